@@ -1,0 +1,37 @@
+"""fmomr_jax: a differentiable, vectorised JAX simulator of the predefined-time fuzzy neural
+network controller for a Mecanum-wheeled omnidirectional mobile robot (Qin et al., Processes
+2023, 11(1), 23).
+
+float64 is the default (the controller's exponentials need it): importing the package turns on
+``jax_enable_x64``. ``settings.dtype = "float32"`` runs the loop in single precision.
+"""
+
+import jax
+
+jax.config.update("jax_enable_x64", True)
+
+from .batch import batch_axes, simulate_batch, simulate_initial_conditions  # noqa: E402
+from .closed_loop import LoopState, SimulationResult, simulate, tracking_error  # noqa: E402
+from .config import Config, ConfigError, load_config  # noqa: E402
+from .metrics import AXES, STATUS_NAMES  # noqa: E402
+from .params import Params, Settings, replace  # noqa: E402
+
+__version__ = "0.1.0"
+
+__all__ = [
+    "AXES",
+    "Config",
+    "ConfigError",
+    "LoopState",
+    "Params",
+    "STATUS_NAMES",
+    "Settings",
+    "SimulationResult",
+    "batch_axes",
+    "load_config",
+    "replace",
+    "simulate",
+    "simulate_batch",
+    "simulate_initial_conditions",
+    "tracking_error",
+]

@@ -1,0 +1,99 @@
+"""Batching: ``vmap`` the closed loop over parameter sets and initial conditions together.
+
+A batched :class:`~fmomr_jax.params.Params` has a leading batch axis on the fields that vary
+and none elsewhere; the ``in_axes`` pytree is inferred by comparing each leaf's rank with the
+unbatched layout (brax-style: ``None`` except on the swept fields).
+"""
+
+from __future__ import annotations
+
+import functools
+
+import jax
+import jax.numpy as jnp
+
+from .closed_loop import SimulationResult, _simulate
+from .params import Params, Settings, replace
+
+# Rank of each leaf in an unbatched Params (fnn_centres/fnn_width are (K, 4)).
+_UNBATCHED_RANK = {
+    "robot.damping": 1,
+    "controller.fnn_centres": 2,
+    "controller.fnn_width": 2,
+    "filter.Q": 1,
+    "filter.R": 1,
+    "noise.position_std": 1,
+    "noise.velocity_std": 1,
+    "limits.twist": 1,
+    "limits.wheel_speed": 1,
+    "limits.torque": 1,
+    "initial.pose": 1,
+    "initial.wheel_speed": 1,
+}
+
+
+def batch_axes(params: Params):
+    """``in_axes`` for ``vmap``: 0 on leaves with one more axis than unbatched, else None."""
+
+    def axis(path, leaf):
+        name = ".".join(str(getattr(p, "name", p)) for p in path)
+        rank = _UNBATCHED_RANK.get(name, 0)
+        ndim = jnp.ndim(leaf)
+        if ndim == rank:
+            return None
+        if ndim == rank + 1:
+            return 0
+        raise ValueError(f"{name} has shape {jnp.shape(leaf)}: expected rank {rank} (or {rank + 1} batched)")
+
+    return jax.tree_util.tree_map_with_path(axis, params)
+
+
+def batch_size(params: Params) -> int:
+    axes = batch_axes(params)
+    sizes = {jnp.shape(leaf)[0] for leaf, ax in zip(jax.tree_util.tree_leaves(params),
+                                                      jax.tree_util.tree_leaves(axes, is_leaf=lambda x: x is None))
+             if ax == 0}
+    if len(sizes) > 1:
+        raise ValueError(f"batched fields disagree on the batch size: {sorted(sizes)}")
+    return sizes.pop() if sizes else 1
+
+
+def _hashable_axes(axes):
+    leaves, treedef = jax.tree_util.tree_flatten(axes, is_leaf=lambda x: x is None)
+    return _AxesKey(tuple(leaves), treedef)
+
+
+class _AxesKey(tuple):
+    """A hashable stand-in for an in_axes pytree (jit needs static args hashable)."""
+
+    def __new__(cls, leaves, treedef):
+        obj = super().__new__(cls, (leaves, treedef))
+        return obj
+
+    def tree(self):
+        leaves, treedef = self
+        return jax.tree_util.tree_unflatten(treedef, list(leaves))
+
+
+@functools.partial(jax.jit, static_argnames=("settings", "axes_key"))
+def _simulate_batch_keyed(params, settings, axes_key):
+    return jax.vmap(lambda p: _simulate(p, settings), in_axes=(axes_key.tree(),))(params)
+
+
+def simulate_batch(params: Params, settings: Settings) -> SimulationResult:
+    """Simulate a batch: every field with a leading batch axis is mapped over, the rest shared.
+
+    One compiled function per (settings, set of batched fields); values never recompile.
+    """
+    axes = batch_axes(params)
+    batch_size(params)  # shape check before compiling
+    return _simulate_batch_keyed(params, settings, _hashable_axes(axes))
+
+
+def simulate_initial_conditions(params: Params, settings: Settings, poses, wheel_speeds=None) -> SimulationResult:
+    """The common case: N initial poses ``Float[Array, "N 3"]``, one parameter set."""
+    poses = jnp.asarray(poses)
+    changes = {"initial.pose": poses}
+    if wheel_speeds is not None:
+        changes["initial.wheel_speed"] = jnp.asarray(wheel_speeds)
+    return simulate_batch(replace(params, **changes), settings)

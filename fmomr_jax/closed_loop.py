@@ -1,0 +1,293 @@
+"""The sampled closed loop: one jitted entry point, one ``lax.scan`` over samples.
+
+Each sample k (t_k = k Ts), in order:
+1. measure the position (with noise if enabled) and filter it (21)-(25);
+2. outer law (11) -> commanded twist (twist limit) -> omega_d = J v (1) (wheel-speed limit);
+3. inner law (20) with omega_d' the backward difference over one sample (zero at k = 0)
+   (**Choice**) and the T1FNN term (16)-(18) -> torque (torque limit), held over the sample;
+4. adaptation (19), once per sample;
+5. plant (4) integrated over the sample by RK4 with ``settings.substeps`` substeps;
+6. divergence check: a run whose new state is non-finite or beyond the thresholds keeps its
+   last healthy state from then on (frozen), so it never spreads NaN through a batch.
+Metrics (``metrics.py``) are folded into the carry from the true error at t_k.
+"""
+
+from __future__ import annotations
+
+import functools
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from . import fuzzy, kalman, metrics
+from .controllers import inner_law, outer_law, saturate, uses_network
+from .dynamics import inertia_matrix, resolve_uncertainty, wheel_acceleration
+from .kinematics import body_to_world, forward_jacobian, inverse_jacobian, world_to_body, wrap_angle
+from .params import Params, Settings, cast
+from .reference import resolve_reference
+
+
+class LoopState(NamedTuple):
+    """What changes from sample to sample (parameters live in :class:`Params`)."""
+
+    pose: Any  # Float[Array, "3"], true world pose (X, Y, theta)
+    wheel_speed: Any  # Float[Array, "4"], true wheel speeds omega
+    fnn_weights: Any  # Float[Array, "K 4"], theta of (19)
+    estimate: Any  # Float[Array, "3"], Kalman estimate of the pose
+    estimate_cov: Any  # Float[Array, "3"], diagonal of H
+    measured_velocity: Any  # Float[Array, "3"], world velocity measured at the last sample (t_{k-1})
+    wheel_speed_d_prev: Any  # Float[Array, "4"], omega_d of the last sample
+    status: Any  # Int[Array, ""], metrics.STATUS_*
+
+
+class SimulationResult(NamedTuple):
+    metrics: dict  # per-run metrics (metrics.finalize); leading batch axis when batched
+    series: dict | None  # time series over samples, when settings.record
+    final_state: LoopState
+
+
+class _Derived(NamedTuple):
+    """Per-run constants computed once, outside the scan."""
+
+    J: Any
+    Jf: Any
+    inertia: Any
+    inertia_inv: Any
+    outer_gains: tuple
+    key: Any
+
+
+def tracking_error(pose, pose_d):
+    """True body-frame error (e_x, e_y, e_th): Rot(th)^T (P_d - P), wrap(th_d - th)."""
+    e_xy = world_to_body(pose[2], pose_d[:2] - pose[:2])
+    return jnp.concatenate([e_xy, wrap_angle(pose_d[2] - pose[2])[None]])
+
+
+def outer_gains(c):
+    """(T, m, sigma, kp) stacked over the axes (x, y, theta)."""
+    return (
+        jnp.stack([c.T_x, c.T_y, c.T_theta]),
+        jnp.stack([c.m_x, c.m_y, c.m_theta]),
+        jnp.stack([c.sigma_x, c.sigma_y, c.sigma_theta]),
+        jnp.stack([c.kp_x, c.kp_y, c.kp_theta]),
+    )
+
+
+def _derive(params: Params) -> _Derived:
+    r = params.robot
+    M = inertia_matrix(r.radius, r.lx, r.ly, r.mass, r.I_z, r.I_w)
+    return _Derived(
+        J=inverse_jacobian(r.radius, r.lx, r.ly),
+        Jf=forward_jacobian(r.radius, r.lx, r.ly),
+        inertia=M,
+        inertia_inv=jnp.linalg.inv(M),
+        outer_gains=outer_gains(params.controller),
+        key=jax.random.key(params.noise.seed),
+    )
+
+
+def initial_state(params: Params) -> LoopState:
+    p0 = params.initial.pose
+    w0 = params.initial.wheel_speed
+    dtype = p0.dtype
+    return LoopState(
+        pose=p0,
+        wheel_speed=w0,
+        fnn_weights=jnp.zeros(params.controller.fnn_centres.shape, dtype),
+        estimate=p0,
+        estimate_cov=params.filter.R,
+        measured_velocity=jnp.zeros(3, dtype),
+        wheel_speed_d_prev=jnp.zeros(4, dtype),
+        status=jnp.asarray(metrics.STATUS_OK, jnp.int32),
+    )
+
+
+def _rk4(f, y, t, h, substeps):
+    """Classical RK4 over [t, t + h] in ``substeps`` equal steps (input held)."""
+    dh = h / substeps
+    for i in range(substeps):
+        ti = t + i * dh
+        k1 = f(y, ti)
+        k2 = f(jax.tree_util.tree_map(lambda a, b: a + 0.5 * dh * b, y, k1), ti + 0.5 * dh)
+        k3 = f(jax.tree_util.tree_map(lambda a, b: a + 0.5 * dh * b, y, k2), ti + 0.5 * dh)
+        k4 = f(jax.tree_util.tree_map(lambda a, b: a + dh * b, y, k3), ti + dh)
+        y = jax.tree_util.tree_map(
+            lambda a, b1, b2, b3, b4: a + (dh / 6.0) * (b1 + 2 * b2 + 2 * b3 + b4), y, k1, k2, k3, k4
+        )
+    return y
+
+
+def _step(params: Params, derived: _Derived, settings: Settings, state: LoopState, k):
+    """One sample of the closed loop. Returns (new state, samples to record/fold)."""
+    dt = settings.dt
+    dtype = state.pose.dtype
+    t = k.astype(dtype) * dt
+    c, lim = params.controller, params.limits
+    reference = resolve_reference(settings.reference)
+    pose_d, pose_d_dot = reference(t, params.reference.radius, params.reference.rate)
+
+    # 1. Measurement and filter.
+    if settings.noise:
+        noise = jax.random.normal(jax.random.fold_in(derived.key, k), (2, 3), dtype)
+        position_noise = params.noise.position_std * noise[0]
+        velocity_noise = params.noise.velocity_std * noise[1]
+    else:
+        position_noise = velocity_noise = jnp.zeros(3, dtype)
+    measured = state.pose + position_noise
+    # Measured world velocity: wheel speeds -> twist (2) -> world frame with the estimated heading.
+    measured_velocity = body_to_world(state.estimate[2], derived.Jf @ state.wheel_speed) + velocity_noise
+    if settings.filter:
+        # **Choice**: the prediction over [t_{k-1}, t_k] uses the mean of the velocities measured
+        # at both ends (trapezoid, exact for the wheel-speed ramp under a held torque). A
+        # one-sided velocity lags a sample behind the fast exact-flow transient, and the filter's
+        # lag then destabilises the loop from the paper's own start.
+        # The kinematic plant moves with a twist held over the sample, so there the velocity at
+        # the end of the interval is exact.
+        span = measured_velocity if settings.plant == "kinematic" else 0.5 * (state.measured_velocity + measured_velocity)
+        velocity = jnp.where(k == 0, jnp.zeros_like(measured_velocity), span)
+        prior, prior_cov = kalman.predict(state.estimate, state.estimate_cov, velocity, params.filter.Q, dt)
+        prior_cov = jnp.where(k == 0, state.estimate_cov, prior_cov)
+        estimate, estimate_cov, gain = kalman.update(prior, prior_cov, measured, params.filter.R)
+        feedback = estimate
+    else:
+        estimate, estimate_cov, gain = measured, state.estimate_cov, jnp.ones(3, dtype)
+        feedback = measured
+
+    # 2. Outer loop (11).
+    error_fb = tracking_error(feedback, pose_d)
+    feedforward = jnp.concatenate([world_to_body(feedback[2], pose_d_dot[:2]), pose_d_dot[2:]])
+    twist = outer_law(error_fb, feedforward, derived.outer_gains, controller=settings.controller,
+                      discretization=settings.discretization, coupling=settings.coupling, dt=dt)
+    twist = saturate(twist, lim.twist, settings.saturation)
+    wheel_speed_d = saturate(derived.J @ twist, lim.wheel_speed, settings.saturation)
+
+    # 3. Inner loop (20) with the network term (16)-(18).
+    wheel_speed_d_dot = jnp.where(k == 0, jnp.zeros_like(wheel_speed_d),
+                                  (wheel_speed_d - state.wheel_speed_d_prev) / dt)
+    wheel_error = wheel_speed_d - state.wheel_speed
+    zeta = fuzzy.normalised_firing(state.wheel_speed, c.fnn_centres, c.fnn_width)
+    network_term = fuzzy.network_output(state.fnn_weights, zeta)
+    torque = inner_law(wheel_error, state.wheel_speed, wheel_speed_d_dot, network_term, derived.inertia,
+                       params.robot.damping, c, controller=settings.controller,
+                       discretization=settings.discretization, dt=dt)
+    torque = saturate(torque, lim.torque, settings.saturation)
+
+    # 4. Adaptation (19).
+    if uses_network(settings.controller):
+        fnn_weights = fuzzy.adapt(state.fnn_weights, zeta, wheel_error, c.gamma_r, dt)
+    else:
+        fnn_weights = state.fnn_weights
+
+    # 5. Plant over the sample, torque held.
+    uncertainty_fn = resolve_uncertainty(settings.uncertainty)
+    if settings.plant == "kinematic":
+        # Perfect velocity tracking: the body moves with the commanded twist.
+        def f(y, tau_):
+            return (body_to_world(y[0][2], twist), jnp.zeros_like(y[1]))
+
+        pose, _ = _rk4(f, (state.pose, state.wheel_speed), t, dt, settings.substeps)
+        wheel_speed = wheel_speed_d
+    else:
+        def f(y, tau_):
+            pose_, omega_ = y
+            return (
+                body_to_world(pose_[2], derived.Jf @ omega_),
+                wheel_acceleration(omega_, torque, tau_, derived.inertia_inv, params.robot.damping,
+                                   uncertainty_fn),
+            )
+
+        pose, wheel_speed = _rk4(f, (state.pose, state.wheel_speed), t, dt, settings.substeps)
+
+    # 6. Divergence: flag and freeze.
+    candidate = LoopState(pose, wheel_speed, fnn_weights, estimate, estimate_cov, measured_velocity,
+                          wheel_speed_d, state.status)
+    finite = jnp.all(jnp.stack([jnp.all(jnp.isfinite(x)) for x in jax.tree_util.tree_leaves(candidate)]))
+    pose_d_next, _ = reference(t + dt, params.reference.radius, params.reference.rate)
+    beyond = (jnp.max(jnp.abs(pose[:2] - pose_d_next[:2])) > settings.divergence_position) | (
+        jnp.max(jnp.abs(wheel_speed)) > settings.divergence_wheel_speed
+    )
+    alive = state.status == metrics.STATUS_OK
+    new_status = jnp.where(
+        ~alive, state.status,
+        jnp.where(~finite, metrics.STATUS_NONFINITE, jnp.where(beyond, metrics.STATUS_DIVERGED, metrics.STATUS_OK)),
+    ).astype(jnp.int32)
+    healthy = new_status == metrics.STATUS_OK
+    new_state = jax.tree_util.tree_map(lambda new, old: jnp.where(healthy, new, old), candidate, state)
+    new_state = new_state._replace(status=new_status)
+
+    sample = {
+        "t": t,
+        "pose": state.pose,
+        "pose_d": pose_d,
+        "error": tracking_error(state.pose, pose_d),
+        "error_feedback": error_fb,
+        "measured": measured,
+        "estimate": estimate,
+        "kalman_gain": gain,
+        "twist": twist,
+        "wheel_speed": state.wheel_speed,
+        "wheel_speed_d": wheel_speed_d,
+        "wheel_error": wheel_error,
+        "torque": torque,
+        "network_term": network_term,
+        "uncertainty": uncertainty_fn(state.wheel_speed, t),
+        "alive": alive,
+        "healthy": healthy,
+    }
+    return new_state, sample
+
+
+def _simulate(params: Params, settings: Settings) -> SimulationResult:
+    dtype = jnp.dtype(settings.dtype)
+    params = cast(params, dtype)
+    derived = _derive(params)
+    state0 = initial_state(params)
+    pose_d0, _ = resolve_reference(settings.reference)(jnp.zeros((), dtype), params.reference.radius,
+                                                       params.reference.rate)
+    carry0 = (state0, metrics.init(tracking_error(state0.pose, pose_d0), dtype))
+
+    def body(carry, k):
+        state, acc = carry
+        new_state, sample = _step(params, derived, settings, state, k)
+        acc = metrics.accumulate(acc, k=k, t=sample["t"], error=sample["error"], torque=sample["torque"],
+                                 wheel_speed=sample["wheel_speed"], alive=sample["alive"],
+                                 healthy=sample["healthy"], settings=settings)
+        out = sample if settings.record else None
+        return (new_state, acc), out
+
+    n = settings.n_steps
+    steps = jnp.arange(n, dtype=jnp.int32)
+    if settings.checkpoint_segments > 0:
+        # Gradients with bounded memory: keep one carry per segment, recompute inside it.
+        segments = settings.checkpoint_segments
+        steps = steps.reshape(segments, n // segments)
+
+        @jax.checkpoint
+        def segment(carry, ks):
+            return jax.lax.scan(body, carry, ks)
+
+        (state, acc), series = jax.lax.scan(segment, carry0, steps)
+        if series is not None:
+            series = jax.tree_util.tree_map(lambda x: x.reshape((n,) + x.shape[2:]), series)
+    else:
+        (state, acc), series = jax.lax.scan(body, carry0, steps)
+
+    T, m, sigma, _ = derived.outer_gains
+    result = metrics.finalize(acc, status=state.status, bound=T, m=m, sigma=sigma, settings=settings)
+    return SimulationResult(metrics=result, series=series, final_state=state)
+
+
+@functools.partial(jax.jit, static_argnames=("settings",))
+def simulate(params: Params, settings: Settings) -> SimulationResult:
+    """Simulate one closed loop (jitted; ``settings`` static, ``params`` traced).
+
+    Args:
+      params: :class:`~fmomr_jax.params.Params` (unbatched).
+      settings: :class:`~fmomr_jax.params.Settings`.
+
+    Returns:
+      :class:`SimulationResult` with per-run metrics, the time series (if ``settings.record``)
+      and the final state.
+    """
+    return _simulate(params, settings)

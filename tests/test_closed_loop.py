@@ -1,0 +1,181 @@
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import fmomr_jax as fm
+from fmomr_jax.metrics import STATUS_OK
+from fmomr_jax.predefined_time import band_entry_time
+
+from helpers import tree_allclose
+
+
+def test_paper_preset_default_start_settles_y_before_T():
+    cfg = fm.load_config("paper", sets=["settings.t_final=1.0"])
+    m = fm.simulate(cfg.params, cfg.settings).metrics
+    assert int(m["status"]) == STATUS_OK
+    assert float(m["settling_time"][1]) < 0.5  # e_y in the 0.05 band before T_y
+    assert bool(m["within_bound"][1])
+    np.testing.assert_allclose(m["e0"], [0.0, 1.0, 0.0])
+
+
+def test_nominal_matches_the_reference_loop_of_model_md(nominal):
+    """MODEL.md section 8: e_y enters 0.02 at about 0.04 s; limits 5 m/s, 1e4 N m: about 0.36 s."""
+    m = fm.simulate(nominal.params, nominal.settings).metrics
+    assert 0.03 <= float(m["settling_time"][1]) <= 0.06
+    p = fm.replace(nominal.params, **{"limits.twist": jnp.full(3, 5.0), "limits.torque": jnp.full(4, 1e4)})
+    m = fm.simulate(p, nominal.settings).metrics
+    assert 0.3 <= float(m["settling_time"][1]) <= 0.42
+    assert float(m["peak_torque"]) <= 1e4
+
+
+def test_explicit_law_diverges_without_spoiling_a_healthy_neighbour():
+    cfg = fm.load_config("nominal", sets=["settings.discretization=explicit", "settings.t_final=0.5"])
+    p = cfg.params
+    limited = fm.replace(p, **{"limits.twist": jnp.full(3, 5.0), "limits.torque": jnp.full(4, 1e4)})
+    alone = fm.simulate(limited, cfg.settings).metrics
+    diverging = fm.simulate(p, cfg.settings).metrics  # no exception
+    assert int(diverging["status"]) != STATUS_OK
+    assert int(alone["status"]) == STATUS_OK
+    batch = jax.tree_util.tree_map(lambda a, b: jnp.stack([a, b]), p, limited)
+    both = fm.simulate_batch(batch, cfg.settings).metrics
+    assert int(both["status"][0]) != STATUS_OK and int(both["status"][1]) == STATUS_OK
+    assert tree_allclose(jax.tree_util.tree_map(lambda x: x[1], both), alone, rtol=1e-12, atol=1e-14)
+
+
+def test_a_nan_input_is_frozen_and_flagged(nominal):
+    poses = jnp.array([[0.0, 0.0, 0.0], [np.nan, 0.0, 0.0], [0.2, 0.1, 0.0]])
+    m = fm.simulate_initial_conditions(nominal.params, nominal.settings, poses).metrics
+    assert list(np.asarray(m["status"])) == [0, 2, 0]
+    assert np.all(np.isnan(np.asarray(m["settling_time"][1])))
+    assert np.all(np.isfinite(np.asarray(m["iae"])[[0, 2]]))
+
+
+def test_kinematic_loop_enters_the_band_at_the_analytic_time():
+    """Perfect velocity tracking: band entry equals t_b(e0) within one sample, random e0."""
+    cfg = fm.load_config("nominal", sets=["settings.plant=kinematic", "settings.filter=false", "settings.t_final=1.0"])
+    rng = np.random.default_rng(1)
+    n = 12
+    # random position offsets (heading on the reference), then random headings alone
+    xy = np.column_stack([rng.uniform(-1.5, 1.5, n), 1.0 + rng.uniform(-1.5, 1.5, n), np.zeros(n)])
+    th = np.column_stack([np.zeros(n), np.ones(n), rng.uniform(-1.5, 1.5, n)])
+    poses = jnp.asarray(np.vstack([xy, th]))
+    m = fm.simulate_initial_conditions(cfg.params, cfg.settings, poses).metrics
+    dt = cfg.settings.dt
+    T = np.array([1.0, 0.5, 1.0])
+    predicted = np.asarray(band_entry_time(m["e0"], 0.02, jnp.asarray(T), 0.2, 0.2))
+    settle = np.asarray(m["settling_time"])
+    checked = np.abs(np.asarray(m["e0"])) > 0.02
+    assert checked.sum() >= 2 * n
+    diff = (settle - predicted)[checked]
+    assert np.all(diff >= -1e-9) and np.all(diff <= dt + 1e-9), diff
+
+
+def test_vmap_equals_a_loop_of_single_runs():
+    cfg = fm.load_config("nominal", sets=["settings.t_final=0.05"])
+    rng = np.random.default_rng(2)
+    poses = jnp.asarray(np.column_stack([rng.uniform(-1, 1, 64), rng.uniform(0, 2, 64), rng.uniform(-1, 1, 64)]))
+    batched = fm.simulate_initial_conditions(cfg.params, cfg.settings, poses).metrics
+    for i in range(64):
+        single = fm.simulate(fm.replace(cfg.params, **{"initial.pose": poses[i]}), cfg.settings).metrics
+        assert tree_allclose(jax.tree_util.tree_map(lambda x: x[i], batched), single, rtol=1e-11, atol=1e-13), i
+
+
+def test_vmap_over_parameters_and_initial_conditions_together():
+    cfg = fm.load_config("nominal", sets=["settings.t_final=0.05"])
+    T_y = jnp.array([0.3, 0.5, 0.8])
+    poses = jnp.array([[0.0, 0.0, 0.0], [0.1, 0.2, 0.0], [0.0, 0.5, 0.3]])
+    p = fm.replace(cfg.params, **{"controller.T_y": T_y, "initial.pose": poses})
+    axes = fm.batch_axes(p)
+    assert axes.controller.T_y == 0 and axes.initial.pose == 0 and axes.controller.T_x is None
+    batched = fm.simulate_batch(p, cfg.settings).metrics
+    for i in range(3):
+        single = fm.simulate(fm.replace(cfg.params, **{"controller.T_y": T_y[i], "initial.pose": poses[i]}),
+                             cfg.settings).metrics
+        assert tree_allclose(jax.tree_util.tree_map(lambda x: x[i], batched), single, rtol=1e-11)
+
+
+def test_jit_equals_no_jit():
+    cfg = fm.load_config("paper", sets=["settings.t_final=0.004", "settings.record=true"])
+    jitted = fm.simulate(cfg.params, cfg.settings)
+    with jax.disable_jit():
+        plain = fm.simulate(cfg.params, cfg.settings)
+    assert tree_allclose(jitted.metrics, plain.metrics, rtol=1e-10, atol=1e-12)
+    assert tree_allclose(jitted.series, plain.series, rtol=1e-10, atol=1e-12)
+
+
+def test_no_recompilation_when_only_values_change():
+    cfg = fm.load_config("nominal", sets=["settings.t_final=0.01"])
+    fm.simulate(cfg.params, cfg.settings)
+    before = fm.simulate._cache_size()
+    for T_y, pose in [(0.4, [0.1, 0.0, 0.0]), (0.9, [0.0, 0.3, 0.2])]:
+        p = fm.replace(cfg.params, **{"controller.T_y": T_y, "initial.pose": jnp.asarray(pose)})
+        fm.simulate(p, cfg.settings)
+    other = fm.load_config("nominal", sets=["settings.t_final=0.01", "controller.m_x=0.3", "limits.torque=500"])
+    fm.simulate(other.params, other.settings)
+    assert fm.simulate._cache_size() == before
+    fm.simulate(cfg.params, cfg.settings.replace(band=0.03))  # a static change does compile
+    assert fm.simulate._cache_size() == before + 1
+
+
+@pytest.mark.parametrize("preset", ["paper", "nominal"])
+def test_float32_is_finite(preset):
+    cfg = fm.load_config(preset, sets=["settings.t_final=0.6", "settings.dtype=float32"])
+    m = fm.simulate(cfg.params, cfg.settings).metrics
+    assert m["iae"].dtype == jnp.float32
+    assert int(m["status"]) == STATUS_OK
+    assert np.all(np.isfinite(np.asarray(m["iae"])))
+    assert float(m["settling_time"][1]) < 0.5
+
+
+def test_checkpointed_scan_equals_plain_scan():
+    cfg = fm.load_config("paper", sets=["settings.t_final=0.1"])
+    plain = fm.simulate(cfg.params, cfg.settings).metrics
+    ckpt = fm.simulate(cfg.params, cfg.settings.replace(checkpoint_segments=10)).metrics
+    assert tree_allclose(plain, ckpt, rtol=0, atol=0)
+
+
+def test_metrics_from_the_series():
+    """Metrics folded in the carry equal the same quantities computed from the time series."""
+    cfg = fm.load_config("paper", sets=["settings.t_final=1.5", "settings.record=true"])
+    r = fm.simulate(cfg.params, cfg.settings)
+    e, t, dt = np.asarray(r.series["error"]), np.asarray(r.series["t"]), cfg.settings.dt
+    m = {k: np.asarray(v) for k, v in r.metrics.items()}
+    np.testing.assert_allclose(m["iae"], np.abs(e).sum(0) * dt, rtol=1e-10)
+    np.testing.assert_allclose(m["ise"], (e**2).sum(0) * dt, rtol=1e-10)
+    np.testing.assert_allclose(m["itae"], (t[:, None] * np.abs(e)).sum(0) * dt, rtol=1e-10)
+    np.testing.assert_allclose(m["peak_torque"], np.abs(np.asarray(r.series["torque"])).max())
+    for i in range(3):
+        outside = np.nonzero(np.abs(e[:, i]) > cfg.settings.band)[0]
+        expected = 0.0 if outside.size == 0 else (outside[-1] + 1) * dt
+        np.testing.assert_allclose(m["settling_time"][i], expected)
+    np.testing.assert_allclose(m["overshoot"][1], min(e[:, 1].min(), 0.0))  # e0_y = 1 > 0
+    late = t >= 0.5 - 0.5 * dt
+    np.testing.assert_allclose(m["floor_rms"], np.sqrt((e[late] ** 2).mean(0)), rtol=1e-10)
+
+
+@pytest.mark.parametrize("reference", ["line", "figure8"])
+def test_other_references_track(reference):
+    cfg = fm.load_config("nominal", sets=[f"settings.reference={reference}", "settings.t_final=2"])
+    m = fm.simulate(cfg.params, cfg.settings).metrics
+    assert int(m["status"]) == STATUS_OK
+    assert np.all(np.isfinite(np.asarray(m["settling_time"])))
+
+
+@pytest.mark.parametrize("uncertainty, limits", [("none", []), ("paper_alt", ["limits.twist=2"])])
+def test_uncertainty_readings_run(uncertainty, limits):
+    # The alternative reading's w3^2 term outgrows any torque from the unlimited exact-flow
+    # transient (|omega| ~ 1e4 rad/s), so it is run under a twist limit.
+    cfg = fm.load_config("nominal", sets=[f"settings.uncertainty={uncertainty}", "settings.t_final=1",
+                                          "settings.coupling=true", *limits])
+    m = fm.simulate(cfg.params, cfg.settings).metrics
+    assert int(m["status"]) == STATUS_OK and float(m["settling_time"][1]) < 0.5
+
+
+def test_reference_derivatives_match_finite_differences():
+    from fmomr_jax.reference import REFERENCES
+
+    for name, ref in REFERENCES.items():
+        t = jnp.asarray(0.7)
+        d = jax.jacfwd(lambda s: ref(s, jnp.asarray(1.3), jnp.asarray(0.8))[0])(t)
+        np.testing.assert_allclose(d, ref(t, jnp.asarray(1.3), jnp.asarray(0.8))[1], rtol=1e-12, atol=1e-14, err_msg=name)
