@@ -30,6 +30,12 @@ class ConfigError(ValueError):
     """A config value is invalid; the message is one line naming field, value and allowed range."""
 
 
+def _name(text) -> str:
+    """User text as typed, or its repr when it holds control characters (one line, always)."""
+    text = str(text)
+    return text if text.isprintable() else repr(text)
+
+
 def did_you_mean(name, choices) -> str:
     close = difflib.get_close_matches(str(name), [str(c) for c in choices], n=1, cutoff=0.5)
     return f" (did you mean {close[0]!r}?)" if close else ""
@@ -228,7 +234,7 @@ def validate_value(path: str, value: Any) -> Any:
 
 
 def _unknown(path, choices):
-    raise ConfigError(f"{path} is not a known key: allowed {sorted(choices)}{did_you_mean(path.split('.')[-1], choices)}")
+    raise ConfigError(f"{_name(path)} is not a known key: allowed {sorted(choices)}{did_you_mean(path.split('.')[-1], choices)}")
 
 
 def validate(data: dict) -> dict:
@@ -236,10 +242,13 @@ def validate(data: dict) -> dict:
     out = {}
     for section, table in data.items():
         if section not in SCHEMA:
-            raise ConfigError(f"[{section}] is not a known section: allowed {sorted(SCHEMA)}{did_you_mean(section, SCHEMA)}")
+            raise ConfigError(f"[{_name(section)}] is not a known section: allowed {sorted(SCHEMA)}{did_you_mean(section, SCHEMA)}")
         if not isinstance(table, dict):
             raise ConfigError(f"[{section}] = {_show(table)} has the wrong type: allowed a table of keys")
         out[section] = {}
+        for (sec, alias), target in _ALIASES.items():
+            if sec == section and alias in table and target in table:
+                raise ConfigError(f"{section}.{alias} and {section}.{target} are both given: allowed one of them")
         for key, value in table.items():
             if key not in SCHEMA[section]:
                 _unknown(f"{section}.{key}", SCHEMA[section])
@@ -253,8 +262,19 @@ def validate(data: dict) -> dict:
     return out
 
 
+MAX_SAMPLES = 100_000_000  # t_final / dt above this is a typo, not a simulation
+
+
 def _cross_check(cfg: dict):
     s, c = cfg.get("settings", {}), cfg.get("controller", {})
+    if "fnn_centres" in c and "fnn_width" in c:
+        try:
+            _rules(c["fnn_centres"], c["fnn_width"])
+        except ValueError:
+            raise ConfigError(
+                f"controller.fnn_width = {_show(c['fnn_width'])} does not fit controller.fnn_centres "
+                f"({len(c['fnn_centres'])} rules): allowed one width, one per rule, or one row of 4 per rule"
+            ) from None
     if "dt" in s and c:
         times = {k: c[k] for k in ("T_x", "T_y", "T_theta", "T_w") if k in c}
         if times:
@@ -266,6 +286,11 @@ def _cross_check(cfg: dict):
     if "dt" in s and "t_final" in s:
         if s["t_final"] < s["dt"]:
             raise ConfigError(f"settings.t_final = {s['t_final']} is out of range: allowed t_final >= settings.dt = {s['dt']}")
+        if s["t_final"] / s["dt"] > MAX_SAMPLES:
+            raise ConfigError(
+                f"settings.t_final = {s['t_final']} is out of range: allowed t_final/dt <= {MAX_SAMPLES:.0e} samples "
+                f"(dt = {s['dt']})"
+            )
         n = int(round(s["t_final"] / s["dt"]))
         segments = s.get("checkpoint_segments", 0)
         if segments and n % segments:
@@ -294,14 +319,14 @@ def merge(base: dict, override: dict) -> dict:
 def parse_set(item: str) -> tuple[str, str, Any]:
     """Parse ``SECTION.KEY=VALUE`` with VALUE in TOML syntax (a bare word is taken as a string)."""
     if "=" not in item:
-        raise ConfigError(f"--set {item!r} is malformed: allowed SECTION.KEY=VALUE, e.g. controller.T_y=0.4")
+        raise ConfigError(f"--set {_name(item)} is malformed: allowed SECTION.KEY=VALUE, e.g. controller.T_y=0.4")
     path, raw = item.split("=", 1)
     path, raw = path.strip(), raw.strip()
     section, dot, key = path.partition(".")
     if not dot or not key or "." in key:
-        raise ConfigError(f"--set {path!r} is malformed: allowed SECTION.KEY=VALUE, e.g. controller.T_y=0.4")
+        raise ConfigError(f"--set {_name(path)} is malformed: allowed SECTION.KEY=VALUE, e.g. controller.T_y=0.4")
     if section not in SCHEMA:
-        raise ConfigError(f"--set {path}: [{section}] is not a known section: allowed {sorted(SCHEMA)}{did_you_mean(section, SCHEMA)}")
+        raise ConfigError(f"--set {_name(path)}: [{_name(section)}] is not a known section: allowed {sorted(SCHEMA)}{did_you_mean(section, SCHEMA)}")
     if key not in SCHEMA[section]:
         _unknown(path, SCHEMA[section])
     try:
@@ -312,7 +337,7 @@ def parse_set(item: str) -> tuple[str, str, Any]:
         elif raw and all(ch.isalnum() or ch in "_-" for ch in raw):
             value = raw  # a bare word: controller=smc
         else:
-            raise ConfigError(f"--set {path}={raw} is not a TOML value: e.g. 0.4, [0.5, 0.3, 0.4], \"smc\"") from None
+            raise ConfigError(f"--set {_name(path)}: {raw!r} is not a TOML value: allowed e.g. 0.4, [0.5, 0.3, 0.4], \"smc\"") from None
     return section, key, value
 
 
