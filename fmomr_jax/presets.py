@@ -58,11 +58,14 @@ _PAPER = {
         "gamma_r": 0.01,
         "fnn_centres": [-100.0, -50.0, 0.0, 50.0, 100.0],
         "fnn_width": 5.0,
-        "kp_x": 5.0,
-        "kp_y": 5.0,
-        "kp_theta": 5.0,
-        "smc_gain": 50.0,
-        "smc_boundary": 0.5,
+        # Baseline gains (MODEL.md section 9), chosen by paper.baseline_grid_search: the best
+        # mean IAE of smc and fpfnnsmc under the paper's noise and the reproduction limits
+        # (docs/reproduction.md). smc_gain / smc_boundary = 500 1/s = 0.5 / Ts.
+        "kp_x": 7.0,
+        "kp_y": 7.0,
+        "kp_theta": 7.0,
+        "smc_gain": 1e4,
+        "smc_boundary": 20.0,
     },
     "filter": {"Q": [20.0, 20.0, 20.0], "R": [0.01, 0.01, 0.01]},
     "noise": {
