@@ -234,7 +234,10 @@ def reference_start(cfg_data: dict) -> tuple[float, float, float]:
 
 
 def parse_vary(table: dict, cfg_data: dict | None = None) -> list[Distribution]:
-    """Parse ``[sweep.vary]`` into distributions (sorted by path, so the order is canonical).
+    """Parse ``[sweep.vary]`` into distributions, in the file's order.
+
+    The order matters only for grids (first grid field slowest) and for which two fields a
+    violation map shows; sampled values never depend on it.
 
     Args:
       table: the ``[sweep.vary]`` table as read from TOML (nested or quoted dotted keys).
@@ -248,7 +251,7 @@ def parse_vary(table: dict, cfg_data: dict | None = None) -> list[Distribution]:
         raise ConfigError(f"[sweep.vary] = {_show(table)} has the wrong type: allowed a table of field = distribution")
     start = reference_start(cfg_data) if cfg_data is not None else (0.0, 0.0, 0.0)
     flat = _flatten(table)
-    return [parse_one(path, flat[path], start) for path in sorted(flat)]
+    return [parse_one(path, spec, start) for path, spec in flat.items()]
 
 
 # ---------------------------------------------------------------------------------------------
@@ -296,16 +299,21 @@ def _grid_indices(distributions, run_ids) -> dict[str, np.ndarray]:
     return out
 
 
-def sample(distributions, n: int, seed: int, offset: int = 0) -> dict[str, np.ndarray]:
-    """Draw runs ``offset .. offset + n - 1``: ``{path: array with leading axis n}``.
+def _ids(n, offset, run_ids):
+    ids = np.arange(offset, offset + n, dtype=np.int64) if run_ids is None else np.asarray(run_ids, np.int64)
+    if ids.size and (ids.min() < 0 or ids.max() >= 2**32):
+        raise ConfigError(f"sweep.runs = {int(ids.max()) + 1} is out of range: allowed 0 < runs <= 2**32")
+    return ids
+
+
+def sample(distributions, n: int, seed: int, offset: int = 0, run_ids=None) -> dict[str, np.ndarray]:
+    """Draw runs ``offset .. offset + n - 1`` (or the given ``run_ids``): ``{path: array, leading axis n}``.
 
     Traced fields give float64 arrays ``(n,)`` (``initial.pose``: ``(n, 3)``); static fields
     (``settings.*``) give object arrays of their values. Run i's values depend only on
     (seed, path, i), so any chunking of the run ids gives the same samples.
     """
-    run_ids = np.arange(offset, offset + n, dtype=np.int64)
-    if run_ids.size and run_ids[-1] >= 2**32:
-        raise ConfigError(f"sweep.runs = {offset + n} is out of range: allowed runs < 2**32")
+    run_ids = _ids(n, offset, run_ids)
     grid_index = _grid_indices(distributions, run_ids)
     out = {}
     for d in distributions:
@@ -350,9 +358,9 @@ def sample(distributions, n: int, seed: int, offset: int = 0) -> dict[str, np.nd
     return out
 
 
-def run_seeds(seed: int, n: int, offset: int = 0) -> np.ndarray:
+def run_seeds(seed: int, n: int, offset: int = 0, run_ids=None) -> np.ndarray:
     """Per-run noise seeds ``Int[ndarray, "n"]`` in [0, 2**31): from (sweep seed, run id) only."""
-    u = _uniforms(seed, _NOISE_STREAM, np.arange(offset, offset + n, dtype=np.int64), 1)[:, 0]
+    u = _uniforms(seed, _NOISE_STREAM, _ids(n, offset, run_ids), 1)[:, 0]
     return np.minimum((u * 2**31).astype(np.int64), 2**31 - 1).astype(np.int32)
 
 
