@@ -169,6 +169,14 @@ def judge(data: dict) -> list:
     return claims
 
 
+def _verdict(claim) -> str:
+    """'held' or 'did not hold', with the share of sub-comparisons that held when there are several."""
+    text = "held" if claim.held else "did not hold"
+    if len(claim.checks) > 1:
+        text += f" ({sum(claim.checks.values())} of {len(claim.checks)})"
+    return text
+
+
 def write_claims(judged: dict, out: Path, header: str = ""):
     """``claims.md``: each claim with its numbers and verdict, per scenario (``judged``: kind -> claims)."""
     lines = ["# The claims of Sec. 5, checked", ""]
@@ -182,7 +190,7 @@ def write_claims(judged: dict, out: Path, header: str = ""):
             by_key.setdefault(c.key, {})[kind] = c
     for key, per_kind in by_key.items():
         first = next(iter(per_kind.values()))
-        verdicts = " | ".join(("held" if per_kind[k].held else "did not hold") if k in per_kind else "n/a" for k in judged)
+        verdicts = " | ".join(_verdict(per_kind[k]) if k in per_kind else "n/a" for k in judged)
         lines.append(f"| {first.statement} | {first.section} | {verdicts} |")
     lines.append("")
     for key, per_kind in by_key.items():

@@ -9,6 +9,8 @@ Qin et al., Processes 2023, 11(1), 23, Sec. 5 (MODEL.md sections 9-11). Three th
   presets were chosen;
 - the claims of Sec. 5, each a pure function of a few measured numbers returning a
   :class:`ClaimResult` (so a test can flip the numbers and watch the verdict flip).
+  Continuous measures (IAE, rms) must differ by more than :data:`MARGIN` to count; Table 4's
+  overshoot and settling time, and the wheel-1 error, compare strictly (a tie is not "smaller").
 """
 
 from __future__ import annotations
@@ -169,6 +171,16 @@ class ClaimResult:
     checks: dict = field(default_factory=dict)  # each sub-comparison -> bool
 
 
+#: Relative margin for the continuous measures (IAE, rms): "lower" means lower by more than
+#: 1 %, so a verdict never rests on a noise-level difference. Ties within it count as "as good".
+MARGIN = 0.01
+
+
+def _lower(a, b) -> bool:
+    """a is lower than b by more than :data:`MARGIN` (both non-negative)."""
+    return float(a) < (1.0 - MARGIN) * float(b)
+
+
 def _never_to_inf(x):
     x = float(x)
     return math.inf if math.isnan(x) else x
@@ -184,7 +196,7 @@ def claim_tracking(position_iae: dict) -> ClaimResult:
     ``position_iae``: controller -> IAE_x + IAE_y (m s).
     """
     p, f, s = (float(position_iae[k]) for k in ("ptc", "fpfnnsmc", "smc"))
-    checks = {"ptc <= fpfnnsmc": p <= f, "ptc < smc": p < s}
+    checks = {"ptc <= fpfnnsmc (within 1 %)": p <= (1.0 + MARGIN) * f, "ptc < smc": _lower(p, s)}
     return ClaimResult(
         "tracking", "5.1, Figs. 6-9",
         "T1FNNPTC tracks the circle at least as well as FPFNNSMC and better than SMC",
@@ -195,7 +207,7 @@ def claim_tracking(position_iae: dict) -> ClaimResult:
 def claim_smc_worst(position_iae: dict) -> ClaimResult:
     """Fig. 6: SMC is worse than both others 'because of the absence of T1FNN'."""
     p, f, s = (float(position_iae[k]) for k in ("ptc", "fpfnnsmc", "smc"))
-    checks = {"smc > fpfnnsmc": s > f, "smc > ptc": s > p}
+    checks = {"smc > fpfnnsmc": _lower(f, s), "smc > ptc": _lower(p, s)}
     return ClaimResult(
         "smc_worst", "5.1, Fig. 6",
         "SMC (no T1FNN) tracks worse than both T1FNNPTC and FPFNNSMC",
@@ -242,11 +254,11 @@ def claim_wheel1(wheel1: dict) -> ClaimResult:
 
 def claim_network_wheel_error(rms_with: float, rms_without: float, t_from: float) -> ClaimResult:
     """Fig. 11: with T1FNN the wheel-speed tracking error is smaller (rms over the four wheels, t >= t_from)."""
-    ok = float(rms_with) < float(rms_without)
+    ok = _lower(rms_with, rms_without)
     return ClaimResult(
         "network_wheel_error", "5.2, Fig. 11",
         "the T1FNN lowers the wheel-speed tracking error",
-        ok, f"rms wheel-speed error for t >= {t_from:g} s: with T1FNN {rms_with:.4g}, without {rms_without:.4g} rad/s",
+        ok, f"rms wheel-speed error for t >= {t_from:g} s: with T1FNN {rms_with:.5g}, without {rms_without:.5g} rad/s",
         {"with < without": ok})
 
 
@@ -258,20 +270,20 @@ def claim_network_indices(with_fnn: dict, without_fnn: dict) -> ClaimResult:
     checks = {}
     for index in ("itae", "iae", "ise"):
         for i, axis in enumerate(AXES):
-            checks[f"{index}_{axis}"] = float(with_fnn[index][i]) < float(without_fnn[index][i])
+            checks[f"{index}_{axis}"] = _lower(with_fnn[index][i], without_fnn[index][i])
     held = [k for k, v in checks.items() if v]
     failed = [k for k, v in checks.items() if not v]
     return ClaimResult(
         "network_indices", "5.2, Fig. 12",
         "the T1FNN lowers the ITAE, IAE and ISE of the tracking error",
         all(checks.values()),
-        f"{len(held)} of {len(checks)} index-axis pairs lower with T1FNN"
-        + (f"; higher or equal: {', '.join(failed)}" if failed else ""), checks)
+        f"{len(held)} of {len(checks)} index-axis pairs lower (by > 1 %) with T1FNN"
+        + (f"; not lower: {', '.join(failed)}" if failed else ""), checks)
 
 
 def claim_filter(rms_estimate: dict | list, rms_measured: dict | list) -> ClaimResult:
     """Figs. 13-15: the filtered position is closer to the truth than the measurement (rms, per axis)."""
-    checks = {f"{axis}": float(rms_estimate[i]) < float(rms_measured[i]) for i, axis in enumerate(AXES)}
+    checks = {f"{axis}": _lower(rms_estimate[i], rms_measured[i]) for i, axis in enumerate(AXES)}
     text = ", ".join(f"{axis} {float(rms_estimate[i]):.3g} vs {float(rms_measured[i]):.3g}" for i, axis in enumerate(AXES))
     return ClaimResult(
         "filter", "5.3, Figs. 13-15",
@@ -281,7 +293,7 @@ def claim_filter(rms_estimate: dict | list, rms_measured: dict | list) -> ClaimR
 
 def claim_filter_tracking(rms_filtered: dict | list, rms_unfiltered: dict | list, t_from: float) -> ClaimResult:
     """Sec. 5.3: with the filter in the feedback the true tracking error is smaller than without it."""
-    checks = {f"{axis}": float(rms_filtered[i]) < float(rms_unfiltered[i]) for i, axis in enumerate(AXES)}
+    checks = {f"{axis}": _lower(rms_filtered[i], rms_unfiltered[i]) for i, axis in enumerate(AXES)}
     text = ", ".join(f"{axis} {float(rms_filtered[i]):.3g} vs {float(rms_unfiltered[i]):.3g}" for i, axis in enumerate(AXES))
     return ClaimResult(
         "filter_tracking", "5.3",

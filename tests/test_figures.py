@@ -148,3 +148,10 @@ def test_bad_input_is_one_line_and_exit_2(capsys, tmp_path):
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 2 and all(line.startswith("fmomr figures: error:") for line in err)
     assert "limits.twist" in err[1]
+
+
+def test_noise_level_differences_do_not_count():
+    """A 0.1 % difference is inside MARGIN: neither 'lower' nor 'worse'."""
+    assert not paper.claim_network_wheel_error(10.0, 10.01, 1.0).held
+    assert paper.claim_tracking({"ptc": 0.2002, "fpfnnsmc": 0.2, "smc": 0.3}).held  # as good, within 1 %
+    assert not paper.claim_smc_worst({"ptc": 0.1, "fpfnnsmc": 0.2, "smc": 0.2001}).held
