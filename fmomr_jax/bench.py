@@ -1,0 +1,279 @@
+"""Benchmark harness behind ``fmomr bench``: throughput of the closed loop, JAX beside NumPy.
+
+Measures, for the full closed loop of the configured preset (default ``nominal``: Kalman filter,
+T1FNN, exact-flow laws, RK4, float64, no injected noise):
+
+- JAX: compile time (ahead-of-time ``lower().compile()``, separate from the runs), the run time
+  of each repeat (``block_until_ready``), run-steps per second, the compiled function's memory
+  (``memory_analysis``; device peak where the backend reports one), per batch size and dtype;
+- the NumPy loop vectorised over the batch and the scalar per-run loop (``benchmarks/numpy_loop.py``),
+  timed in the same run and interleaved with the JAX repeats, so load from other processes
+  hits both alike;
+- the gradient of a scalar loss (sum of the ISE) over its forward time, at one batch size.
+
+A throughput is ``batch * steps / median(seconds)``. Every record carries the load average
+before and after. Nothing here is CPU-specific: on a GPU backend the JAX rows run on the
+device (recorded in ``machine``) and the NumPy rows on the host.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import os
+import platform
+import resource
+import statistics
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+DEFAULT_BATCHES = (1, 64, 1024, 4096, 16384)
+
+
+def load_numpy_loop():
+    """Import ``benchmarks/numpy_loop.py`` from the source tree (it is not part of the package)."""
+    path = Path(__file__).resolve().parents[1] / "benchmarks" / "numpy_loop.py"
+    if not path.exists():
+        return None
+    spec = importlib.util.spec_from_file_location("fmomr_numpy_loop", path)
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module
+    spec.loader.exec_module(module)
+    return module
+
+
+def initial_poses(batch: int, seed: int = 0):
+    """Random start poses ``(batch, 3)`` around the circle's start (0, 1, 0); the first is the paper's."""
+    rng = np.random.default_rng(seed)
+    poses = np.column_stack([rng.uniform(-1, 1, batch), rng.uniform(0, 2, batch), rng.uniform(-0.5, 0.5, batch)])
+    poses[0] = 0.0
+    return poses
+
+
+def machine_info() -> dict:
+    import jax
+
+    device = jax.devices()[0]
+    return {
+        "backend": jax.default_backend(),
+        "device": str(device),
+        "device_kind": device.device_kind,
+        "device_count": jax.device_count(),
+        "platform": platform.platform(),
+        "processor": platform.processor() or platform.machine(),
+        "cpu_count": os.cpu_count(),
+        "cpu_model": _cpu_model(),
+        "loadavg_start": list(os.getloadavg()),
+    }
+
+
+def _cpu_model():
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor()
+
+
+def versions() -> dict:
+    import jax
+    import jaxlib
+
+    return {"python": platform.python_version(), "jax": jax.__version__, "jaxlib": jaxlib.__version__,
+            "numpy": np.__version__}
+
+
+def _timed(fn):
+    t0 = time.perf_counter()
+    fn()
+    return time.perf_counter() - t0
+
+
+def _memory(compiled) -> dict:
+    out = {}
+    try:
+        m = compiled.memory_analysis()
+        out = {"temp_bytes": int(m.temp_size_in_bytes), "argument_bytes": int(m.argument_size_in_bytes),
+               "output_bytes": int(m.output_size_in_bytes)}
+        out["compiled_peak_bytes"] = out["temp_bytes"] + out["argument_bytes"] + out["output_bytes"]
+    except Exception:  # noqa: BLE001 - not every backend reports it
+        pass
+    return out
+
+
+def _device_peak():
+    import jax
+
+    stats = jax.devices()[0].memory_stats() or {}
+    return stats.get("peak_bytes_in_use")
+
+
+class JaxLoop:
+    """One compiled batched closed loop (settings static, poses traced)."""
+
+    def __init__(self, cfg, settings, poses):
+        import jax
+        import jax.numpy as jnp
+
+        from .batch import _hashable_axes, _simulate_batch_keyed, batch_axes
+        from .params import replace
+
+        self.params = replace(cfg.params, **{"initial.pose": jnp.asarray(poses)})
+        self.settings = settings
+        key = _hashable_axes(batch_axes(self.params))
+        t0 = time.perf_counter()
+        lowered = _simulate_batch_keyed.lower(self.params, settings, key)
+        self.compiled = lowered.compile()
+        self.compile_s = time.perf_counter() - t0
+        self._key = key
+        self._jax = jax
+
+    def run(self):
+        return self._jax.block_until_ready(self.compiled(self.params))
+
+    def cost(self) -> dict:
+        try:
+            c = self.compiled.cost_analysis()
+            c = c[0] if isinstance(c, (list, tuple)) else c
+            return {"flops": float(c.get("flops", float("nan"))),
+                    "transcendentals": float(c.get("transcendentals", float("nan")))}
+        except Exception:  # noqa: BLE001
+            return {}
+
+
+def gradient_ratio(cfg, settings, batch: int, repeats: int) -> dict:
+    """Time of grad(sum ISE) w.r.t. every parameter over the forward time of the same loss."""
+    import jax
+    import jax.numpy as jnp
+
+    from .batch import simulate_batch
+    from .params import replace
+
+    params = replace(cfg.params, **{"initial.pose": jnp.asarray(initial_poses(batch))})
+
+    def loss(p):
+        return jnp.sum(simulate_batch(p, settings).metrics["ise"])
+
+    forward = jax.jit(loss)
+    backward = jax.jit(jax.grad(loss, allow_int=True))
+    t0 = time.perf_counter()
+    forward_c = forward.lower(params).compile()
+    forward_compile = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    backward_c = backward.lower(params).compile()
+    backward_compile = time.perf_counter() - t0
+    jax.block_until_ready(forward_c(params))
+    jax.block_until_ready(backward_c(params))
+    f_times, g_times = [], []
+    for _ in range(repeats):
+        f_times.append(_timed(lambda: jax.block_until_ready(forward_c(params))))
+        g_times.append(_timed(lambda: jax.block_until_ready(backward_c(params))))
+    f, g = statistics.median(f_times), statistics.median(g_times)
+    return {"grad_batch": batch, "forward_s": f, "grad_s": g, "grad_over_forward": g / f,
+            "forward_times_s": f_times, "grad_times_s": g_times, "grad_compile_s": backward_compile,
+            "forward_compile_s": forward_compile, "grad_memory": _memory(backward_c)}
+
+
+def run_benchmark(cfg, *, batches=DEFAULT_BATCHES, steps=1000, dtypes=("float64", "float32"), repeats=3,
+                  numpy_loop=True, scalar_loop=True, numpy_max_batch=None, gradient_batch=64, log=print) -> dict:
+    """Run every measurement and return ``{"results": [...], "machine": ..., "versions": ...}``."""
+    base = cfg.settings
+    settings64 = base.replace(t_final=steps * base.dt, record=False)
+    results = []
+    nl = load_numpy_loop() if (numpy_loop or scalar_loop) else None
+    constants = None
+    if nl is not None:
+        try:
+            constants = nl.constants(cfg.params, settings64)
+        except ValueError as err:
+            log(f"NumPy loops skipped: {err}")
+    machine = machine_info()
+
+    for batch in batches:
+        poses = initial_poses(batch)
+        for dtype in dtypes:
+            settings = settings64.replace(dtype=dtype)
+            loop = JaxLoop(cfg, settings, poses)
+            loop.run()  # warm-up (first call allocates)
+            run_numpy = (dtype == "float64" and constants is not None and numpy_loop
+                         and (numpy_max_batch is None or batch <= numpy_max_batch))
+            jax_times, np_times, load = [], [], [os.getloadavg()[0]]
+            for _ in range(repeats):  # interleaved: contention hits both alike
+                jax_times.append(_timed(loop.run))
+                if run_numpy:
+                    np_times.append(_timed(lambda: nl.simulate_batched(constants, poses, steps)))
+            load.append(os.getloadavg()[0])
+            median = statistics.median(jax_times)
+            record = {"impl": "jax", "batch": batch, "dtype": dtype, "steps": steps,
+                      "run_steps_per_s": batch * steps / median, "median_s": median, "times_s": jax_times,
+                      "compile_s": loop.compile_s, "repeats": repeats, "loadavg": load,
+                      "memory": {**_memory(loop.compiled), "device_peak_bytes": _device_peak()},
+                      "cost_per_run_step": {k: v / batch for k, v in loop.cost().items()}}
+            results.append(record)
+            log(f"jax    {dtype}  batch {batch:6d}: {record['run_steps_per_s']:.3g} run-steps/s "
+                f"(median {median:.3g} s, compile {loop.compile_s:.1f} s)")
+            if run_numpy:
+                np_median = statistics.median(np_times)
+                results.append({"impl": "numpy", "batch": batch, "dtype": "float64", "steps": steps,
+                                "run_steps_per_s": batch * steps / np_median, "median_s": np_median,
+                                "times_s": np_times, "repeats": repeats, "loadavg": load})
+                record["speedup_vs_numpy"] = np_median / median
+                log(f"numpy  float64  batch {batch:6d}: {batch * steps / np_median:.3g} run-steps/s "
+                    f"(jax/numpy {record['speedup_vs_numpy']:.2f}x)")
+            del loop
+
+    if scalar_loop and constants is not None:
+        # The per-run loop's cost is linear in the batch: time one run, interleaved with nothing.
+        poses = initial_poses(1)
+        times = [_timed(lambda: nl.simulate_scalar(constants, poses, steps)) for _ in range(repeats)]
+        median = statistics.median(times)
+        scalar_rate = steps / median
+        results.append({"impl": "scalar", "batch": 1, "dtype": "float64", "steps": steps,
+                        "run_steps_per_s": scalar_rate, "median_s": median, "times_s": times, "repeats": repeats,
+                        "loadavg": [os.getloadavg()[0]]})
+        log(f"scalar float64  batch      1: {scalar_rate:.3g} run-steps/s (one run after another)")
+        for r in results:
+            if r["impl"] == "jax":
+                r["speedup_vs_scalar"] = r["run_steps_per_s"] / scalar_rate
+
+    if gradient_batch:
+        grad = gradient_ratio(cfg, settings64, gradient_batch, repeats)
+        for r in results:
+            if r["impl"] == "jax" and r["dtype"] == "float64" and r["batch"] == gradient_batch:
+                r.update(grad)
+                break
+        else:
+            results.append({"impl": "jax", "batch": gradient_batch, "dtype": "float64", "steps": steps,
+                            "run_steps_per_s": gradient_batch * steps / grad["forward_s"], **grad})
+        log(f"gradient at batch {gradient_batch}: grad/forward = {grad['grad_over_forward']:.2f} "
+            f"({grad['grad_s']:.3g} s / {grad['forward_s']:.3g} s)")
+
+    machine["loadavg_end"] = list(os.getloadavg())
+    machine["max_rss_bytes"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
+    return {"results": results, "machine": machine, "versions": versions()}
+
+
+def format_table(report: dict) -> str:
+    """A Markdown table of the throughputs (one row per batch and dtype)."""
+    rows = {}
+    for r in report["results"]:
+        rows.setdefault((r["batch"], r["dtype"]), {})[r["impl"]] = r
+    lines = ["| batch | dtype | JAX run-steps/s | compile s | NumPy run-steps/s | JAX / NumPy | JAX / scalar |",
+             "|---:|---|---:|---:|---:|---:|---:|"]
+    for (batch, dtype), impls in sorted(rows.items(), key=lambda kv: (kv[0][1], kv[0][0])):
+        if "jax" not in impls:
+            continue
+        j = impls["jax"]
+        n = impls.get("numpy")
+        lines.append(f"| {batch} | {dtype} | {j['run_steps_per_s']:.3g} | {j.get('compile_s', float('nan')):.1f} | "
+                     f"{n['run_steps_per_s']:.3g} | {j['speedup_vs_numpy']:.2f} |" if n else
+                     f"| {batch} | {dtype} | {j['run_steps_per_s']:.3g} | {j.get('compile_s', float('nan')):.1f} | - | - |")
+        lines[-1] += f" {j['speedup_vs_scalar']:.0f} |" if "speedup_vs_scalar" in j else " - |"
+    scalar = [r for r in report["results"] if r["impl"] == "scalar"]
+    if scalar:
+        lines.append(f"\nscalar per-run loop: {scalar[0]['run_steps_per_s']:.3g} run-steps/s")
+    return "\n".join(lines)
