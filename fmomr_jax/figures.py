@@ -342,16 +342,19 @@ FIGURES = {
 # Sensitivity: how Table 4 and the indices move with the unstated conditions
 # ---------------------------------------------------------------------------------------------
 
-#: (label, twist limit, torque limit, kp of the baselines or None for the preset's).
+#: (label, twist limit, torque limit, baseline gains {key: value} or None for the preset's).
 SENSITIVITY_VARIANTS = (
     ("no limits", math.inf, math.inf, None),
+    ("torque 1e4 only", math.inf, 1e4, None),
     ("twist 5, torque 1e4", 5.0, 1e4, None),
     ("twist 3, torque 1e4", 3.0, 1e4, None),
     ("twist 2, torque 1e4 (used)", 2.0, 1e4, None),
     ("twist 1.5, torque 1e4", 1.5, 1e4, None),
     ("twist 2, torque 1e3", 2.0, 1e3, None),
-    ("used limits, baseline kp = 3", 2.0, 1e4, 3.0),
-    ("used limits, baseline kp = 15", 2.0, 1e4, 15.0),
+    ("used limits, baseline kp = 3", 2.0, 1e4, {"kp": 3.0}),
+    ("used limits, baseline kp = 15", 2.0, 1e4, {"kp": 15.0}),
+    ("used limits, old placeholder baseline gains kp = 5, smc_gain = 50, smc_boundary = 0.5", 2.0, 1e4,
+     {"kp": 5.0, "smc_gain": 50.0, "smc_boundary": 0.5}),
 )
 
 
@@ -371,17 +374,19 @@ def sensitivity(t_final: float = 10.0, sets=(), kinds=("clean", "noisy")) -> lis
         for controller in ("ptc", "fpfnnsmc"):
             cfg = paper.scenario(kind, controller, t_final, sets=[*sets, ("settings", "record", False)])
             p = cfg.params
-            kp_default = float(p.controller.kp_x)
-            kp = np.array([v[3] if v[3] is not None else kp_default for v in SENSITIVITY_VARIANTS])
+            c = p.controller
+            default = {"kp": float(c.kp_x), "smc_gain": float(c.smc_gain), "smc_boundary": float(c.smc_boundary)}
+            gains = {k: np.array([(v[3] or {}).get(k, d) for v in SENSITIVITY_VARIANTS]) for k, d in default.items()}
             p = replace(p, **{
                 "limits.twist": jnp.asarray(np.repeat([[v[1]] for v in SENSITIVITY_VARIANTS], 3, axis=1)),
                 "limits.torque": jnp.asarray(np.repeat([[v[2]] for v in SENSITIVITY_VARIANTS], 4, axis=1)),
-                "controller.kp_x": kp, "controller.kp_y": kp, "controller.kp_theta": kp,
+                "controller.kp_x": gains["kp"], "controller.kp_y": gains["kp"], "controller.kp_theta": gains["kp"],
+                "controller.smc_gain": gains["smc_gain"], "controller.smc_boundary": gains["smc_boundary"],
             })
             m = {k: np.asarray(v) for k, v in simulate_batch(p, cfg.settings).metrics.items()}
             for i in range(n):
                 if controller == "ptc" and SENSITIVITY_VARIANTS[i][3] is not None:
-                    continue  # the outer gains of ptc are T, m, sigma: kp does not enter
+                    continue  # ptc's gains are T, m, sigma (Table 3): the baseline gains do not enter
                 rows.append({"scenario": kind, "band": cfg.settings.band, "variant": SENSITIVITY_VARIANTS[i][0],
                              "controller": paper.LABELS[controller],
                              "status": int(m["status"][i]),

@@ -139,7 +139,7 @@ def test_sensitivity_rows_match_single_runs():
         m = fm.simulate(cfg.params, cfg.settings).metrics
         np.testing.assert_allclose([r[f"overshoot_{a}"] for a in AXES], m["overshoot"], rtol=1e-12, atol=1e-15)
         assert r["position_iae"] == pytest.approx(float(m["iae"][0] + m["iae"][1]), rel=1e-12)
-    assert not any(r["controller"] == "T1FNNPTC" and "kp" in r["variant"] for r in rows)
+    assert not any(r["controller"] == "T1FNNPTC" and "baseline" in r["variant"] for r in rows)
 
 
 def test_bad_input_is_one_line_and_exit_2(capsys, tmp_path):
