@@ -320,10 +320,22 @@ def run_chunk(spec: SweepSpec, chunk: Chunk, settings, runner: BlockRunner, on_b
 
 @dataclass
 class SweepResult:
-    table: Any  # pyarrow.Table, one row per run, ordered by run id
-    summary: dict | None  # summary.json's content (None on a process that does not merge)
+    """What :func:`sweep` returns. ``table``: a pyarrow Table, one row per run (read lazily from
+    ``out/results.parquet`` when the sweep wrote one); ``summary``: summary.json's content (None
+    on a process that does not merge); ``verdict``: the one-line verdict."""
+
+    rows: Any  # the in-memory table, or None when it lives in out/results.parquet
+    summary: dict | None
     out: Path | None
     verdict: str = ""
+
+    @property
+    def table(self):
+        if self.rows is None and self.out is not None and (self.out / "results.parquet").exists():
+            import pyarrow.parquet as pq
+
+            return pq.read_table(self.out / "results.parquet")
+        return self.rows
 
 
 def _progress(total, enabled):
@@ -457,7 +469,10 @@ def sweep(sweep_file, *, runs=None, chunk=None, seed=None, sets=(), out=None, re
 
     # Rows in chunk order (= run id order unless static fields vary: then by group, run id within).
     digest = store.merge([c.index for c in chunks], "results.parquet")
-    results = store.read("results.parquet")
+    # Read back only what the summary and plots use: memory stays flat in the number of runs.
+    from .sweep_summary import needed_columns
+
+    results = store.read("results.parquet", columns=needed_columns(store.schema("results.parquet").names))
     summary = summarize(results, spec, timing, reproducibility(spec, runner.devices))
     summary["results_sha256"] = digest
     if summary["worst"] is not None:
@@ -475,7 +490,7 @@ def sweep(sweep_file, *, runs=None, chunk=None, seed=None, sets=(), out=None, re
 
     # Written last: a directory with summary.json is complete.
     store.write("summary.json", (json.dumps(_jsonable(summary), indent=2) + "\n").encode())
-    return SweepResult(results, summary, Path(out), verdict(summary))
+    return SweepResult(None, summary, Path(out), verdict(summary))
 
 
 def run_config(spec: SweepSpec, table, run_id: int) -> dict:

@@ -192,8 +192,11 @@ class SweepStore:
                 digest.update(block)
         return digest.hexdigest()
 
+    def schema(self, name: str) -> pa.Schema:
+        return pq.read_schema(self.out / name)
+
     def read(self, name: str, columns=None) -> pa.Table:
-        return pq.read_table(self.out / name, columns=columns)
+        return pq.read_table(self.out / name, columns=columns, use_threads=False, pre_buffer=False)
 
 
 __all__ = ["OutputError", "SweepStore", "atomic_write", "sha256", "table_bytes"]
