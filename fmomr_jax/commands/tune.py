@@ -1,0 +1,56 @@
+"""``fmomr tune FILE``: gradient-based tuning of the gains named in the file's ``[tune]`` table.
+
+Writes ``tuned.toml`` (an override file for ``fmomr simulate --config``), ``sweep_tuned.toml``
+and ``sweep_initial.toml`` (``fmomr sweep`` files checking the tuned and the initial gains on
+fresh start conditions), ``history.csv``, ``loss.png`` and ``report.json`` (hard-limit
+metrics before and after, on the training and the held-out batch) into ``--out`` (default
+``runs/tune-<file stem>``).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+
+def register(sub):
+    p = sub.add_parser("tune", help="tune gains by gradient descent through the closed loop (optax)")
+    p.add_argument("file", metavar="FILE", help="tuning file (TOML with a [tune] table), e.g. tuning/torque_limit.toml")
+    p.add_argument("--steps", type=int, default=None, help="optimiser steps at most (overrides tune.steps)")
+    p.add_argument("--out", metavar="DIR", help="output folder (default runs/tune-<FILE stem>)")
+    p.add_argument("--set", dest="sets", action="append", default=[], metavar="SECTION.KEY=VALUE",
+                   help="override one config value, VALUE in TOML syntax (repeatable)")
+    p.set_defaults(func=run)
+
+
+def run(args) -> int:
+    import dataclasses
+
+    from ..config import ConfigError
+    from ..tuning import load_tuning_file, tune, write_outputs
+
+    cfg, spec, overrides = load_tuning_file(args.file, args.sets)
+    if args.steps is not None:
+        if args.steps < 1:
+            raise ConfigError(f"--steps = {args.steps} is out of range: allowed an integer >= 1")
+        spec = dataclasses.replace(spec, steps=args.steps)
+    for item in args.sets:  # keep --set overrides in tuned.toml too
+        from ..config import parse_set
+
+        section, key, value = parse_set(item)
+        overrides.setdefault(section, {})[key] = value
+    out = Path(args.out) if args.out else Path("runs") / f"tune-{Path(args.file).stem}"
+    print(f"tuning {', '.join(spec.fields)} over {spec.train_runs} runs x {cfg.settings.t_final:g} s "
+          f"({spec.optimizer}, lr {spec.learning_rate:g}, at most {spec.steps} steps)")
+    result = tune(cfg, spec, log=lambda line: print(line, flush=True))
+    files = write_outputs(result, overrides, out, source=str(args.file), spec=spec)
+    report = result.report
+    print(f"stopped: {result.stopped}; best objective {report['objective']['best']:.6g} "
+          f"(initial {report['objective']['initial']:.6g})")
+    for batch in ("train", "held_out"):
+        if batch in report["after"]:
+            before = report["before"][batch]["within_bound_all_axes"]
+            after = report["after"][batch]["within_bound_all_axes"]
+            runs = report["after"][batch]["runs"]
+            print(f"{batch:>9}: within the bound on every axis (hard limits) {before:.1%} -> {after:.1%} of {runs} runs")
+    print(f"wrote {out}/" + ", ".join(files))
+    return 0

@@ -1,0 +1,175 @@
+"""Tuning (issue 4): constraints by reparameterisation, a few optax steps lower the loss, the
+CLI writes tuned.toml / history.csv / loss.png / report.json, and tuned.toml loads back."""
+
+import csv
+import json
+import math
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import fmomr_jax as fm
+from fmomr_jax import cli, tuning
+from fmomr_jax.config import ConfigError
+
+
+def test_constraints_follow_the_schema_dt_and_user_bounds():
+    s = fm.Settings()
+    assert tuning.constraint_for("controller.m_y", s) == tuning.Constraint("controller.m_y", 0.0, 0.5)
+    assert tuning.constraint_for("controller.T_y", s) == tuning.Constraint("controller.T_y", s.dt, math.inf)
+    assert tuning.constraint_for("controller.sigma_x", s).low == 0.0
+    assert tuning.constraint_for("controller.k_d", s) == tuning.Constraint("controller.k_d", 0.0, math.inf)
+    assert tuning.constraint_for("controller.gamma_r", s).low == 0.0
+    assert tuning.constraint_for("controller.T_y", s, (0.1, 0.5)) == tuning.Constraint("controller.T_y", 0.1, 0.5)
+    assert tuning.constraint_for("controller.m_x", s, (-1.0, 0.3)).low == 0.0  # intersected
+    with pytest.raises(ConfigError, match="settings.dt"):
+        tuning.constraint_for("settings.dt", s)
+    with pytest.raises(ConfigError, match="low >= high"):
+        tuning.constraint_for("controller.T_y", s, (0.5, 0.1))
+
+
+@pytest.mark.parametrize("low, high", [(0.0, 0.5), (1e-3, math.inf), (-math.inf, 2.0), (-math.inf, math.inf)])
+def test_reparameterisation_satisfies_its_constraint_and_inverts(low, high):
+    c = tuning.Constraint("controller.x", low, high)
+    u = jnp.linspace(-30.0, 30.0, 121)
+    x = np.asarray(c.to_natural(u))
+    assert np.all(x >= low) and np.all(x <= high)
+    moderate = jnp.linspace(-5.0, 5.0, 21)
+    x = np.asarray(c.to_natural(moderate))
+    assert np.all(x > low) and np.all(x < high)  # strictly inside away from float saturation
+    np.testing.assert_allclose(c.to_unconstrained(x, margin=1e-12), moderate, rtol=1e-9, atol=1e-9)
+
+
+def test_a_start_on_a_bound_is_moved_inside():
+    c = tuning.Constraint("controller.T_y", 0.01, 0.5)
+    x = float(c.to_natural(jnp.asarray(c.to_unconstrained(0.5))))
+    assert 0.01 < x < 0.5 and x == pytest.approx(0.5 - 0.02 * 0.49)
+
+
+def _small_spec(**kw):
+    table = {"fields": ["controller.T_y", "controller.sigma_y", "controller.m_y", "controller.k_d"],
+             "steps": 4, "learning_rate": 0.1, "train_runs": 3, "held_out_runs": 2,
+             "objective": {"iae": 1.0, "late": 1.0, "late_fraction": 0.2},
+             "vary": {"initial.pose": {"disk": 0.5}}}
+    table.update(kw)
+    return tuning.parse_spec(table)
+
+
+def test_a_few_steps_lower_the_loss_and_keep_the_constraints():
+    # A deliberately slow start (T_y = 0.9 s, sigma_y = 1.5) on a 0.15 s horizon with a 0.8 s
+    # target for y: descending shortens the y transient.
+    cfg = fm.load_config("nominal", sets=["settings.t_final=0.15", "controller.T_y=0.9", "controller.sigma_y=1.5"])
+    spec = _small_spec()
+    lines = []
+    result = tuning.tune(cfg, spec, log=lines.append)
+    losses = [row["loss"] for row in result.history]
+    assert len(lines) == len(result.history) and "loss" in lines[0] and "T_y=" in lines[0]
+    assert min(losses[1:]) < losses[0]
+    assert result.report["objective"]["best"] < result.report["objective"]["initial"]
+    for path, value in result.tuned.items():
+        c = tuning.constraint_for(path, cfg.settings)
+        assert c.low < value < c.high, (path, value)
+    assert 0.0 < result.tuned["controller.m_y"] < 0.5
+    assert set(result.report["before"]) == {"train", "held_out"} == set(result.report["after"])
+
+
+def test_per_run_clipping_without_clipping_equals_the_exact_gradient():
+    cfg = fm.load_config("nominal", sets=["settings.t_final=0.05"])
+    spec = _small_spec()
+    reparam = tuning.Reparam([tuning.constraint_for(p, cfg.settings) for p in spec.fields])
+    train, _ = tuning.draw_batches(cfg, spec)
+    params = tuning.batched_params(cfg.params, train)
+    u = reparam.to_unconstrained({p: np.asarray(fm.params.get_field(cfg.params, p)) for p in spec.fields})
+    settings = tuning.training_settings(cfg.settings, spec)
+    exact = tuning.make_value_and_grad(reparam, params, settings, spec.objective)(u)[1]
+    combined = tuning.make_value_and_grad(reparam, params, settings, spec.objective, run_clip_norm=1e300)(u)[1]
+    for p in spec.fields:
+        np.testing.assert_allclose(combined[p], exact[p], rtol=1e-10)
+    clipped = tuning.make_value_and_grad(reparam, params, settings, spec.objective, run_clip_norm=1e-3)(u)[1]
+    assert math.sqrt(sum(float(jnp.sum(g**2)) for g in clipped.values())) <= 1e-3 * (1 + 1e-9)
+
+
+TUNING_FILE = """
+preset = "nominal"
+
+[settings]
+t_final = 0.05
+
+[limits]
+torque = 1e4
+
+[tune]
+fields = ["controller.T_y", "controller.m_y", "controller.sigma_y"]
+steps = 5
+train_runs = 2
+held_out_runs = 2
+
+[tune.bounds]
+"controller.T_y" = [0.05, 0.5]
+
+[tune.objective]
+iae = 1.0
+late = 1.0
+late_fraction = 0.05
+
+[tune.vary]
+"initial.pose" = { disk = 0.3 }
+"""
+
+
+def test_cli_writes_the_outputs_and_tuned_toml_loads_back(tmp_path, capsys):
+    path = tmp_path / "tiny.toml"
+    path.write_text(TUNING_FILE)
+    out = tmp_path / "out"
+    assert cli.main(["tune", str(path), "--steps", "2", "--out", str(out)]) == 0
+    printed = capsys.readouterr().out
+    assert "step    0  loss" in printed and "|grad|" in printed and "held_out" in printed
+    for name in ("tuned.toml", "sweep_tuned.toml", "sweep_initial.toml", "history.csv", "loss.png", "report.json"):
+        assert (out / name).stat().st_size > 0, name
+    rows = list(csv.DictReader((out / "history.csv").open()))
+    assert len(rows) == 3 and {"step", "loss", "grad_norm", "controller.T_y", "controller.m_y"} <= set(rows[0])
+    report = json.loads((out / "report.json").read_text())
+    assert {"before", "after", "fields", "objective"} <= set(report)
+    assert report["before"]["held_out"]["runs"] == 2
+
+    tuned = fm.load_config(config=out / "tuned.toml")
+    assert tuned.data["limits"]["torque"] == [1e4] * 4  # the file's own overrides are kept
+    assert tuned.data["settings"]["band"] == 0.02  # nominal preset
+    for p, field in report["fields"].items():
+        section, key = p.split(".")
+        assert tuned.data[section][key] == pytest.approx(field["tuned"])
+    assert 0.05 < tuned.data["controller"]["T_y"] < 0.5
+    m = fm.simulate(tuned.params, tuned.settings).metrics
+    assert int(m["status"]) == 0
+    assert cli.main(["simulate", "--config", str(out / "tuned.toml")]) == 0
+
+    from fmomr_jax.sweep import load_sweep
+
+    check = load_sweep(out / "sweep_tuned.toml")  # the verification sweep: tuned values, hard limits
+    assert check.config.data["controller"]["T_y"] == pytest.approx(report["fields"]["controller.T_y"]["tuned"])
+    assert check.config.data["settings"]["saturation"] == "hard" and check.seed == 1
+    initial = load_sweep(out / "sweep_initial.toml")
+    assert initial.config.data["controller"]["m_y"] == pytest.approx(report["fields"]["controller.m_y"]["initial"])
+
+
+@pytest.mark.parametrize("change, message", [
+    ({"optimizer": "adamm"}, "tune.optimizer = 'adamm' is unknown"),
+    ({"fields": []}, "tune.fields"),
+    ({"fields": ["settings.dt"], "bounds": {}}, "not a traced field"),
+    ({"steps": 0}, "tune.steps = 0 is out of range"),
+    ({"objective": {"aggregate": "max"}}, "tune.objective.aggregate"),
+    ({"bounds": {"controller.T_x": [0.1, 1.0]}}, "not a tuned field"),
+])
+def test_bad_tuning_files_fail_with_one_line(tmp_path, capsys, change, message):
+    import tomllib
+
+    import tomli_w
+
+    data = tomllib.loads(TUNING_FILE)
+    data["tune"].update(change)
+    path = tmp_path / "bad.toml"
+    path.write_text(tomli_w.dumps(data))
+    assert cli.main(["tune", str(path), "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert message in err and len(err.splitlines()) == 1, err
