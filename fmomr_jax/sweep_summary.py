@@ -8,9 +8,9 @@ ok runs; "bound held" is over all runs (all three axes settled by their T, statu
 Noise floor (MODEL.md section 7): each run reports the rms of |e| over its last second
 (``floor_rms.*``). Where the band is below three times that floor, whether the error "stays in
 the band" is decided by the noise, not by the controller: the summary counts those runs
-(``floor_limited``), gives the fraction without them, and warns. The count is made only when
-the last second lies past every bound T (``window_past_bounds``); otherwise the "floor" would
-measure the transient, and it is left out (None).
+(``floor_limited``), gives the fraction without them, and warns. The count is made only with
+injected noise on and when the last second lies past every bound T (``window_past_bounds``);
+otherwise the "floor" measures an unsettled transient, and the count is left out (None).
 """
 
 from __future__ import annotations
@@ -82,8 +82,11 @@ def summarize(table, spec, timing: dict, reproduce: dict) -> dict:
     # The floor window (the last second) must lie past every bound, or it measures the transient.
     t_final = float(spec.config.data["settings"]["t_final"])
     floor_window_clear = t_final - 1.0 >= max(float(np.max(bound[a])) if len(bound[a]) else 0.0 for a in AXES)
+    # Without injected noise a large "floor" is an unsettled transient, not noise: no count.
+    noisy = bool(spec.config.data["noise"]["enabled"])
+    floor_judged = floor_window_clear and noisy
     limited = np.zeros(len(status), bool)
-    if floor_window_clear:
+    if floor_judged:
         for a in AXES:
             limited |= band < FLOOR_FACTOR * floor[a]
     limited &= ok
@@ -105,7 +108,8 @@ def summarize(table, spec, timing: dict, reproduce: dict) -> dict:
             "rms_median": {a: (float(np.median(floor[a][ok])) if ok.any() else None) for a in AXES},
             "rms_max": {a: (float(np.max(floor[a][ok])) if ok.any() else None) for a in AXES},
             "window_past_bounds": bool(floor_window_clear),
-            "floor_limited": int(limited.sum()) if floor_window_clear else None,
+            "noise_enabled": noisy,
+            "floor_limited": int(limited.sum()) if floor_judged else None,
             "settled_by_T_not_floor_limited": _fraction(within_all[ok & ~limited]),
         },
         "worst": _worst(table, ok, settling, bound),
