@@ -339,3 +339,53 @@ def test_violation_map_fractions_match_the_table(reference_table):
     assert counts.sum() == 24
     held = reference_table.column("within_bound.all").to_numpy() & (reference_table.column("status").to_numpy() == 0)
     assert np.nansum(fraction * counts) == pytest.approx(held.sum())
+
+
+def _synthetic_table(settling_y, floor_y, status):
+    """A results table with the columns the summary reads; x and theta settle at 0.1 s."""
+    import pyarrow as pa
+
+    n = len(settling_y)
+    settling_y = np.asarray(settling_y, float)
+    cols = {"run_id": np.arange(n), "noise_seed": np.arange(n, dtype=np.int32) + 100,
+            "initial.pose.x": np.linspace(0, 1, n), "status": np.asarray(status, np.int8)}
+    bounds = {"x": 1.0, "y": 0.5, "theta": 1.0}
+    for axis in fm.AXES:
+        ts = settling_y if axis == "y" else np.full(n, 0.1)
+        cols[f"settling_time.{axis}"] = ts
+        cols[f"bound.{axis}"] = np.full(n, bounds[axis])
+        cols[f"within_bound.{axis}"] = ts <= bounds[axis]
+        cols[f"floor_rms.{axis}"] = np.asarray(floor_y, float) if axis == "y" else np.full(n, 1e-3)
+        cols[f"e0.{axis}"] = np.full(n, 1.0 if axis == "y" else 0.0)
+    cols["within_bound.all"] = np.all([cols[f"within_bound.{a}"] for a in fm.AXES], axis=0)
+    cols["peak_torque"] = np.arange(n, dtype=float)
+    cols["peak_wheel_speed"] = np.arange(n, dtype=float)
+    return pa.table(cols)
+
+
+def test_summary_warns_when_the_band_is_below_three_noise_floors_and_verdict_names_the_worst():
+    from fmomr_jax.sweep_summary import summarize, verdict
+
+    data = tiny()
+    data["preset"] = "paper"  # noise on, band 0.05
+    data["settings"]["t_final"] = 2.0  # the last second lies past every T
+    spec = load_sweep(data)
+    # Band 0.05: floors 0.02 (3 x = 0.06 > band) are noise-limited, 0.01 are not.
+    table = _synthetic_table(settling_y=[0.2, 0.81, np.nan, 0.3, 0.4], floor_y=[0.01, 0.01, 0.02, 0.02, 0.01],
+                             status=[0, 0, 0, 0, 1])
+    s = summarize(table, spec, {}, {})
+    assert (s["ok"], s["diverged"], s["bound_held"]) == (4, 1, 2)
+    assert s["noise_floor"]["floor_limited"] == 2
+    assert s["noise_floor"]["settled_by_T_not_floor_limited"] == 0.5  # runs 0 (held) and 1 (0.81 s > 0.5 s)
+    assert s["warnings"][0].startswith("band 0.05 is below 3 x the rms noise floor in 2 of 4 ok runs")
+    assert s["never_settled"]["y"] == 1
+    # The worst ok run: run 2 never settled (the failed run 4 is not a candidate).
+    assert s["worst"]["inputs"]["run_id"] == 2 and s["worst"]["settling_time"] is None
+    assert verdict(s) == ("bound held in 2 of 5 runs (40.0 %); 1 failed (1 diverged, 0 non-finite); "
+                          "worst: y never settled (T: T_y = 0.5 s) (run 2, e0 = [0, 1, 0])")
+    s2 = summarize(_synthetic_table([0.2, 0.81], [0.01, 0.01], [0, 0]), spec, {}, {})
+    assert verdict(s2) == ("bound held in 1 of 2 runs (50.0 %); worst: y settled at 0.81 s > T_y = 0.5 s "
+                           "(run 1, e0 = [0, 1, 0])")
+    # Without injected noise there is no floor verdict.
+    data["preset"] = "nominal"
+    assert summarize(table, load_sweep(data), {}, {})["noise_floor"]["floor_limited"] is None
