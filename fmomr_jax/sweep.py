@@ -182,7 +182,8 @@ def plan(spec: SweepSpec):
     """(groups: list of static-value dicts, chunks: list of :class:`Chunk`), deterministic."""
     ids = np.arange(spec.runs, dtype=np.int64)
     if spec.static:
-        values = D.sample(spec.static, spec.runs, spec.seed)
+        # Every grid takes part in the cartesian product, static or not: sample them together.
+        values = D.sample([d for d in spec.distributions if d.static or d.kind == "grid"], spec.runs, spec.seed)
         keys = list(zip(*[values[d.path] for d in spec.static]))
         order = {}
         group_of = np.array([order.setdefault(k, len(order)) for k in keys], np.int64)
@@ -290,18 +291,25 @@ def _metric_columns(metrics: dict) -> dict[str, np.ndarray]:
     return cols
 
 
-def run_chunk(spec: SweepSpec, chunk: Chunk, settings, runner: BlockRunner, on_block=None):
-    """One chunk -> a pyarrow Table, one row per run, ordered by run id."""
+def run_chunk(spec: SweepSpec, chunk: Chunk, settings, runner: BlockRunner, on_block=None, group=None):
+    """One chunk -> a pyarrow Table, one row per run, ordered by run id.
+
+    ``group``: the chunk's static values (checked against the samples), ``settings`` built from them.
+    """
     import jax.numpy as jnp
     import pyarrow as pa
 
     from .params import replace
 
     ids = chunk.run_ids
+    group = group or {}
     samples = D.sample(spec.distributions, ids.size, spec.seed, run_ids=ids)
     seeds = D.run_seeds(spec.seed, ids.size, run_ids=ids)
     params = D.apply(spec.config.params, samples)
     params = replace(params, **{"noise.seed": jnp.asarray(seeds, jnp.int32)})
+    for path, value in group.items():  # the compiled settings are the ones the rows will name
+        if not all(v == value for v in samples[path]):
+            raise AssertionError(f"chunk {chunk.index}: {path} differs from its group's {value}")
     metrics = runner(params, ids.size, settings, on_block)
     cols = {"run_id": ids, "noise_seed": seeds}
     for name, values in D.columns(samples).items():
@@ -427,7 +435,7 @@ def sweep(sweep_file, *, runs=None, chunk=None, seed=None, sets=(), out=None, re
     try:
         for c in todo:
             s = settings[c.group]
-            table = run_chunk(spec, c, s, runner, on_block=bar.update)
+            table = run_chunk(spec, c, s, runner, on_block=bar.update, group=groups[c.group])
             if store is not None:
                 store.write_chunk(c.index, table)
             else:

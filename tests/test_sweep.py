@@ -262,11 +262,15 @@ def test_a_row_is_the_run_of_its_config(reference_table):
 
 def test_static_fields_group_runs_one_compilation_each():
     data = tiny(runs=12, chunk=4)
-    data["sweep"]["vary"]["settings"] = {"dt": {"grid": [1e-3, 2e-3]}}
+    # A static grid and a traced grid: the cartesian product spans both (dt slowest).
+    data["sweep"]["vary"] = {"settings": {"dt": {"grid": [1e-3, 2e-3]}},
+                             "limits": {"torque": {"grid": [1e2, 1e5]}},
+                             "initial": {"pose": {"disk": 2.0}}}
     spec = load_sweep(data)
     groups, chunks = plan(spec)
     assert groups == [{"settings.dt": 1e-3}, {"settings.dt": 2e-3}]
-    assert [c.run_ids.tolist() for c in chunks] == [[0, 2, 4, 6], [8, 10], [1, 3, 5, 7], [9, 11]]
+    # Run i takes cell i mod 4 of dt x torque: runs 0, 1, 4, 5, 8, 9 have dt = 1e-3.
+    assert [c.run_ids.tolist() for c in chunks] == [[0, 1, 4, 5], [8, 9], [2, 3, 6, 7], [10, 11]]
     result = sweep(spec, progress=False)
     dt = result.table.column("settings.dt").to_numpy()
     assert result.summary["timing"]["groups"] == 2 and result.summary["timing"]["compilations"] <= 2
@@ -275,6 +279,12 @@ def test_static_fields_group_runs_one_compilation_each():
     # Settling times are sample times of each run's own dt.
     assert np.allclose(np.round(settle[ok] / dt[ok]) * dt[ok], settle[ok])
     assert sorted(result.table.column("run_id").to_pylist()) == list(range(12))
+    # Each row is the run its inputs name, simulated with its own dt (one run per group).
+    for run_id in (5, 6):
+        cfg = fm.Config(run_config(spec, result.table, run_id))
+        row = result.table.filter(result.table.column("run_id").to_numpy() == run_id)
+        single = np.asarray(fm.simulate(cfg.params, cfg.settings).metrics["iae"])
+        np.testing.assert_allclose(single, [row.column(f"iae.{a}")[0].as_py() for a in fm.AXES], rtol=1e-9)
 
 
 # ---------------------------------------------------------------------------------------------
