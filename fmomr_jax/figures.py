@@ -104,11 +104,13 @@ def write_table4(rows: list[dict], out: Path, note: str = ""):
     lines = ["# Table 4: overshoot peak and settling time, ours beside the paper's", ""]
     if note:
         lines += [note, ""]
-    lines += ["| axis | controller | overshoot (ours) | overshoot (paper) | settling time, s (ours) | settling time, s (paper) |",
+    lines += ["| axis | controller | overshoot (ours) | overshoot (paper) "
+              "| settling time, s (ours) | settling time, s (paper) |",
               "|---|---|---|---|---|---|"]
     for r in rows:
         lines.append(f"| {r['axis']} [{unit[r['axis']]}] | {r['controller']} | {_cell(r['overshoot'])} | "
-                     f"{_cell(r['overshoot_paper'])} | {_cell(r['settling_time'])} | {_cell(r['settling_time_paper'])} |")
+                     f"{_cell(r['overshoot_paper'])} | {_cell(r['settling_time'])} | "
+                     f"{_cell(r['settling_time_paper'])} |")
     (out / "table4.md").write_text("\n".join(lines) + "\n")
 
 
@@ -402,13 +404,15 @@ def write_sensitivity(rows: list[dict], out: Path):
 
     lines = ["# How the reproduced numbers move with the unstated conditions", "",
              "Settling time (s) and overshoot peak per axis, position IAE (IAE_x + IAE_y, m s).", "",
-             "| scenario (band) | variant | controller | status | settling x / y / theta | overshoot x / y / theta | position IAE | peak torque [N m] |",
+             "| scenario (band) | variant | controller | status | settling x / y / theta "
+             "| overshoot x / y / theta | position IAE | peak torque [N m] |",
              "|---|---|---|---|---|---|---|---|"]
     for r in rows:
         settle = " / ".join(_cell(r[f"settling_{a}"], "{:.3g}") for a in AXES)
         over = " / ".join(_cell(r[f"overshoot_{a}"], "{:.3g}") for a in AXES)
         lines.append(f"| {r['scenario']} ({r['band']:g}) | {r['variant']} | {r['controller']} | "
-                     f"{STATUS_NAMES[r['status']]} | {settle} | {over} | {r['position_iae']:.4g} | {r['peak_torque']:.3g} |")
+                     f"{STATUS_NAMES[r['status']]} | {settle} | {over} | {r['position_iae']:.4g} | "
+                     f"{r['peak_torque']:.3g} |")
     (Path(out) / "sensitivity.md").write_text("\n".join(lines) + "\n")
 
 
@@ -423,7 +427,8 @@ def conditions_note(runs: dict) -> str:
     lim = c["limits"]
     ctrl = c["controller"]
     return (f"Conditions: Ts = {s.dt:g} s, horizon {s.t_final:g} s, noise-free (preset `nominal`), settling band "
-            f"{s.band:g} (m or rad); limits: twist {lim['twist'][0]:g} (m/s, m/s, rad/s), torque {lim['torque'][0]:g} N m; "
+            f"{s.band:g} (m or rad); limits: twist {lim['twist'][0]:g} (m/s, m/s, rad/s), "
+            f"torque {lim['torque'][0]:g} N m; "
             f"baseline gains kp = {ctrl['kp_x']:g}, {ctrl['kp_y']:g}, {ctrl['kp_theta']:g} 1/s, "
             f"smc_gain = {ctrl['smc_gain']:g} rad/s^2, smc_boundary = {ctrl['smc_boundary']:g} rad/s.")
 

@@ -284,7 +284,8 @@ def claim_network_indices(with_fnn: dict, without_fnn: dict) -> ClaimResult:
 def claim_filter(rms_estimate: dict | list, rms_measured: dict | list) -> ClaimResult:
     """Figs. 13-15: the filtered position is closer to the truth than the measurement (rms, per axis)."""
     checks = {f"{axis}": _lower(rms_estimate[i], rms_measured[i]) for i, axis in enumerate(AXES)}
-    text = ", ".join(f"{axis} {float(rms_estimate[i]):.3g} vs {float(rms_measured[i]):.3g}" for i, axis in enumerate(AXES))
+    text = ", ".join(f"{axis} {float(rms_estimate[i]):.3g} vs {float(rms_measured[i]):.3g}"
+                     for i, axis in enumerate(AXES))
     return ClaimResult(
         "filter", "5.3, Figs. 13-15",
         "the Kalman estimate is closer to the true pose than the raw measurement",
@@ -294,7 +295,8 @@ def claim_filter(rms_estimate: dict | list, rms_measured: dict | list) -> ClaimR
 def claim_filter_tracking(rms_filtered: dict | list, rms_unfiltered: dict | list, t_from: float) -> ClaimResult:
     """Sec. 5.3: with the filter in the feedback the true tracking error is smaller than without it."""
     checks = {f"{axis}": _lower(rms_filtered[i], rms_unfiltered[i]) for i, axis in enumerate(AXES)}
-    text = ", ".join(f"{axis} {float(rms_filtered[i]):.3g} vs {float(rms_unfiltered[i]):.3g}" for i, axis in enumerate(AXES))
+    text = ", ".join(f"{axis} {float(rms_filtered[i]):.3g} vs {float(rms_unfiltered[i]):.3g}"
+                     for i, axis in enumerate(AXES))
     return ClaimResult(
         "filter_tracking", "5.3",
         "feeding back the estimate instead of the raw measurement gives a smaller true tracking error",
@@ -304,8 +306,10 @@ def claim_filter_tracking(rms_filtered: dict | list, rms_unfiltered: dict | list
 def claim_predefined_bound(settling: list, bound: list) -> ClaimResult:
     """Sec. 3 (the design claim behind Table 4): every axis settles within its predefined time T."""
     checks = {axis: _never_to_inf(settling[i]) <= float(bound[i]) for i, axis in enumerate(AXES)}
-    text = ", ".join(f"{axis} {_fmt(_never_to_inf(settling[i]))} s (T = {float(bound[i]):g})" for i, axis in enumerate(AXES))
+    text = ", ".join(f"{axis} {_fmt(_never_to_inf(settling[i]))} s (T = {float(bound[i]):g})"
+                     for i, axis in enumerate(AXES))
     return ClaimResult(
         "predefined_bound", "3, Table 4",
-        "T1FNNPTC settles on every axis within its predefined time T (Table 4's own y, 0.554 s > T_y = 0.5 s, does not)",
+        "T1FNNPTC settles on every axis within its predefined time T "
+        "(Table 4's own y, 0.554 s > T_y = 0.5 s, does not)",
         all(checks.values()), f"settling times: {text}", checks)
