@@ -66,7 +66,9 @@ def test_cli_never_tracebacks(items):
     err = err_buffer.getvalue()
     assert "Traceback" not in err
     if rc == 2:
-        assert len(err.strip().splitlines()) <= 2  # argparse prints usage + one line
+        lines = err.strip().splitlines()
+        # a ConfigError is one line; an argparse usage error is its usage block + one error line
+        assert "error:" in lines[-1] and sum("error:" in line for line in lines) == 1, lines
 
 
 def _finite_or_flagged(metrics):
