@@ -177,7 +177,8 @@ def parse_one(path: str, spec, reference_start=(0.0, 0.0, 0.0)) -> Distribution:
         if not low < high:
             raise ConfigError(f"{_where(path)}: {kind} = {_show(spec[kind])} has low >= high: allowed low < high")
         if kind == "log_uniform" and low <= 0:
-            raise ConfigError(f"{_where(path)}: log_uniform = {_show(spec[kind])} is out of range: allowed 0 < low < high")
+            raise ConfigError(f"{_where(path)}: log_uniform = {_show(spec[kind])} is out of range: "
+                              f"allowed 0 < low < high")
         for v in (low, high):
             _check_value(path, v, f"{kind} bound")
         return Distribution(path, kind, args=(low, high), spec=dict(spec))
@@ -189,7 +190,8 @@ def parse_one(path: str, spec, reference_start=(0.0, 0.0, 0.0)) -> Distribution:
         if "within" in spec:
             within = _numbers(path, spec, "within", 2)
             if not within[0] < within[1]:
-                raise ConfigError(f"{_where(path)}: within = {_show(spec['within'])} has low >= high: allowed low < high")
+                raise ConfigError(f"{_where(path)}: within = {_show(spec['within'])} has low >= high: "
+                                  f"allowed low < high")
             for v in within:
                 _check_value(path, v, "within bound")
         elif field_.low is not None or field_.high is not None:

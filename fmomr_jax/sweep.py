@@ -104,6 +104,9 @@ def load_sweep(sweep_file, sets=(), runs=None, chunk=None, seed=None, preset=Non
     Raises:
       ConfigError: one line naming the field, the value and the allowed range.
     """
+    if isinstance(sweep_file, (str, Path)) and not Path(sweep_file).is_file():
+        raise ConfigError(f"sweep file {sweep_file} does not exist: allowed a TOML file such as "
+                          f"sweeps/settling_bound.toml")
     data = read_toml(sweep_file) if isinstance(sweep_file, (str, Path)) else dict(sweep_file)
     table = data.get("sweep")
     if table is None:

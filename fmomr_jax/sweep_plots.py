@@ -18,7 +18,8 @@ import numpy as np  # noqa: E402
 from .metrics import AXES  # noqa: E402
 
 _UNITS = {"x": "m", "y": "m", "theta": "rad"}
-_GAINS = {"x": ("T_x", "m_x", "sigma_x"), "y": ("T_y", "m_y", "sigma_y"), "theta": ("T_theta", "m_theta", "sigma_theta")}
+_GAINS = {"x": ("T_x", "m_x", "sigma_x"), "y": ("T_y", "m_y", "sigma_y"),
+          "theta": ("T_theta", "m_theta", "sigma_theta")}
 
 
 def _col(table, name):
@@ -145,7 +146,8 @@ def violation_map(table, spec) -> bytes:
     y = np.arange(len(t2) + 1) - 0.5 if s2 == "category" else t2
     mesh = ax.pcolormesh(x, y, np.ma.masked_invalid(fraction), vmin=0, vmax=1, cmap="RdYlGn", shading="flat")
     fig.colorbar(mesh, ax=ax, label="fraction settled by T (all axes)")
-    for s, set_scale, set_ticks, ticks in ((s1, ax.set_xscale, ax.set_xticks, t1), (s2, ax.set_yscale, ax.set_yticks, t2)):
+    axes = ((s1, ax.set_xscale, ax.set_xticks, t1), (s2, ax.set_yscale, ax.set_yticks, t2))
+    for s, set_scale, set_ticks, ticks in axes:
         if s == "log":
             set_scale("log")
         elif s == "category":

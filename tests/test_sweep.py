@@ -226,7 +226,7 @@ def test_device_count_does_not_change_results(reference_table, tmp_path):
         "import sys, json, pyarrow.parquet as pq, jax\n"
         "from fmomr_jax.sweep import sweep\n"
         "assert len(jax.local_devices()) == 4, jax.local_devices()\n"
-        f"r = sweep(json.loads(sys.argv[1]), chunk=9, progress=False)\n"
+        "r = sweep(json.loads(sys.argv[1]), chunk=9, progress=False)\n"
         "pq.write_table(r.table, sys.argv[2])\n"
     )
     env = {**os.environ, "XLA_FLAGS": "--xla_force_host_platform_device_count=4"}
@@ -301,7 +301,7 @@ def test_cli_writes_table_summary_plots_and_verdict(tmp_path, capsys):
     assert cli.main(["sweep", str(path), "--out", str(out), "--no-progress"]) == 0
     stdout = capsys.readouterr().out
     summary = json.loads((out / "summary.json").read_text())
-    table = pq.read_table(out / "results.parquet")
+    assert pq.read_table(out / "results.parquet").num_rows == 24
     assert stdout.strip().splitlines()[-1].startswith(f"bound held in {summary['bound_held']:,} of 24 runs")
     for png in ("settling_vs_e0.png", "settling_hist.png", "violation_map.png"):
         assert (out / png).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"

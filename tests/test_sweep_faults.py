@@ -258,7 +258,8 @@ def test_processes_share_chunks_and_one_merges(tmp_path, reference):
     part = sweep(spec_dict(), out=out, progress=False, plots=False, process_index=1, process_count=2,
                  log=lines.append)
     assert part.summary is None and "2 of 4 not there yet" in lines[-1]
-    assert sorted(p.name for p in (out / "chunks").glob("*.parquet")) == ["chunk-000001.parquet", "chunk-000003.parquet"]
+    written = sorted(p.name for p in (out / "chunks").glob("*.parquet"))
+    assert written == ["chunk-000001.parquet", "chunk-000003.parquet"]
     merged = sweep(spec_dict(), out=out, resume=True, progress=False, plots=False, process_index=0, process_count=2)
     assert merged.summary["timing"]["runs_computed"] == 12
     assert_tables_identical(merged.table, reference)

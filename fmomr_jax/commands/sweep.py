@@ -30,7 +30,8 @@ def run(args) -> int:
         raise ConfigError("--resume needs --out DIR: allowed the directory of the interrupted sweep")
     if (args.process_index is None) != (args.process_count is None):
         raise ConfigError("--process-index and --process-count go together: allowed both or neither")
-    if args.process_count is not None and not (args.process_count >= 1 and 0 <= args.process_index < args.process_count):
+    count, index = args.process_count, args.process_index
+    if count is not None and not (count >= 1 and 0 <= index < count):
         raise ConfigError(f"--process-index = {args.process_index} is out of range: allowed 0 <= index < "
                           f"--process-count = {args.process_count} (>= 1)")
     spec = load_sweep(args.file, args.sets, args.runs, args.chunk, args.seed)
