@@ -19,13 +19,107 @@ from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
+from jax import lax
 
 from . import fuzzy, kalman, metrics
 from .controllers import inner_law, outer_law, saturate, uses_network
 from .dynamics import inertia_matrix, resolve_uncertainty, wheel_acceleration
-from .kinematics import body_to_world, forward_jacobian, inverse_jacobian, world_to_body, wrap_angle
+from .kinematics import forward_jacobian, inverse_jacobian
 from .params import Params, Settings, cast
 from .reference import resolve_reference
+
+
+# ---------------------------------------------------------------------------------------------
+# Rotations at vector speed (performance; same math as kinematics.py)
+# ---------------------------------------------------------------------------------------------
+# XLA's CPU float64 sin and cos are scalar calls (benchmarks/limit.py) and the loop takes the
+# sine and cosine of a heading about a dozen times per sample. In float64 they come from one
+# shared argument reduction and the fdlibm kernels (k_sin.c, k_cos.c: < 1 ulp for
+# |theta| < 1e5 rad; beyond, the two-part pi/2 loses bits as libm-free reductions do), written
+# in jnp arithmetic that XLA vectorises over the batch. float32 keeps jnp.sin/jnp.cos.
+
+_S = (-1.66666666666666324348e-01, 8.33333333332248946124e-03, -1.98412698298579493134e-04,
+      2.75573137070700676789e-06, -2.50507602534068634195e-08, 1.58969099521155010221e-10)
+_C = (4.16666666666666019037e-02, -1.38888888888741095749e-03, 2.48015872894767294178e-05,
+      -2.75573143513906633035e-07, 2.08757232129817482790e-09, -1.13596475577881948265e-11)
+_INV_PIO2 = 6.36619772367581382433e-01
+_PIO2_1, _PIO2_2, _PIO2_2T = 1.57079632673412561417e00, 6.07710050630396597660e-11, 2.02226624879595063154e-21
+_TWO_PI_HI, _TWO_PI_LO = 6.28318530717958623200e00, 2.44929359829470635445e-16
+
+
+@jax.custom_jvp
+def _sincos64(x):
+    n = jnp.round(x * _INV_PIO2)  # x = n pi/2 + (y0 + y1), |y0| <= pi/4
+    t = x - n * _PIO2_1
+    w = n * _PIO2_2
+    y0 = t - w
+    y1 = ((t - y0) - w) - n * _PIO2_2T
+    z = y0 * y0
+    zz = z * z
+    r = _S[1] + z * (_S[2] + z * _S[3]) + z * zz * (_S[4] + z * _S[5])
+    v = z * y0
+    sin_r = y0 - ((z * (0.5 * y1 - v * r) - y1) - v * _S[0])
+    rc = z * (_C[0] + z * (_C[1] + z * _C[2])) + zz * zz * (_C[3] + z * (_C[4] + z * _C[5]))
+    hz = 0.5 * z
+    ww = 1.0 - hz
+    cos_r = ww + (((1.0 - ww) - hz) + (z * rc - y0 * y1))
+    quadrant = n.astype(jnp.int64) & 3
+    sin = jnp.where(quadrant == 0, sin_r, jnp.where(quadrant == 1, cos_r, jnp.where(quadrant == 2, -sin_r, -cos_r)))
+    cos = jnp.where(quadrant == 0, cos_r, jnp.where(quadrant == 1, -sin_r, jnp.where(quadrant == 2, -cos_r, sin_r)))
+    finite = jnp.isfinite(x)
+    return jnp.where(finite, sin, jnp.nan), jnp.where(finite, cos, jnp.nan)
+
+
+@_sincos64.defjvp
+def _sincos64_jvp(primals, tangents):
+    (x,), (dx,) = primals, tangents
+    sin, cos = _sincos64(x)
+    return (sin, cos), (cos * dx, -sin * dx)
+
+
+def sincos(theta):
+    """(sin theta, cos theta); one shared vectorised evaluation in float64."""
+    theta = jnp.asarray(theta)
+    if theta.dtype == jnp.float64:
+        return _sincos64(theta)
+    return jnp.sin(theta), jnp.cos(theta)
+
+
+def _body_to_world(sin, cos, v):
+    """(X', Y', th') from the body twist (v_x, v_y, w_z) (Sec. 2.1), heading given by (sin, cos)."""
+    return jnp.stack([cos * v[0] - sin * v[1], sin * v[0] + cos * v[1], v[2]])
+
+
+def _world_to_body(sin, cos, a):
+    """Rot(th)^T (a_X, a_Y)."""
+    return jnp.stack([cos * a[0] + sin * a[1], -sin * a[0] + cos * a[1]])
+
+
+def _wrap(angle):
+    """Wrap to [-pi, pi] as angle - 2 pi round(angle / 2 pi) (2 pi in two parts): equal to
+    kinematics.wrap_angle's atan2(sin, cos) to rounding, without three transcendental calls."""
+    turns = jnp.round(angle * (1.0 / (2.0 * np.pi)))
+    return (angle - turns * _TWO_PI_HI) - turns * _TWO_PI_LO
+
+
+def _matvec(A, x):
+    """A @ x for a small matrix, written out as a sum of columns: XLA fuses it with its
+    neighbours instead of calling a batched matrix product for a 3x4 or 4x3."""
+    return sum(A[:, j] * x[j] for j in range(A.shape[1]))
+
+
+def _materialise(tree, k):
+    """Identity, computed behind a conditional XLA cannot fold (k >= 0 always holds): the
+    values are written out once instead of being fused into, and recomputed by, every consumer."""
+    return lax.cond(k >= 0, lambda x: x, lambda x: jax.tree_util.tree_map(lambda a: jnp.full_like(a, jnp.nan), x), tree)
+
+
+def _sincos_at(theta, k):
+    """sincos inside the loop body, materialised (the polynomial is cheap enough for XLA to
+    copy into each of its consumers otherwise)."""
+    sc = sincos(theta)
+    return _materialise(sc, k) if jnp.asarray(theta).dtype == jnp.float64 else sc
 
 
 class LoopState(NamedTuple):
@@ -60,8 +154,13 @@ class _Derived(NamedTuple):
 
 def tracking_error(pose, pose_d):
     """True body-frame error (e_x, e_y, e_th): Rot(th)^T (P_d - P), wrap(th_d - th)."""
-    e_xy = world_to_body(pose[2], pose_d[:2] - pose[:2])
-    return jnp.concatenate([e_xy, wrap_angle(pose_d[2] - pose[2])[None]])
+    sin, cos = sincos(pose[2])
+    return _tracking_error(sin, cos, pose, pose_d)
+
+
+def _tracking_error(sin, cos, pose, pose_d):
+    e_xy = _world_to_body(sin, cos, pose_d[:2] - pose[:2])
+    return jnp.concatenate([e_xy, _wrap(pose_d[2] - pose[2])[None]])
 
 
 def outer_gains(c):
@@ -136,7 +235,8 @@ def _step(params: Params, derived: _Derived, settings: Settings, state: LoopStat
         position_noise = velocity_noise = jnp.zeros(3, dtype)
     measured = state.pose + position_noise
     # Measured world velocity: wheel speeds -> twist (2) -> world frame with the estimated heading.
-    measured_velocity = body_to_world(state.estimate[2], derived.Jf @ state.wheel_speed) + velocity_noise
+    measured_velocity = _body_to_world(*_sincos_at(state.estimate[2], k), _matvec(derived.Jf, state.wheel_speed))
+    measured_velocity = measured_velocity + velocity_noise
     if settings.filter:
         # **Choice**: the prediction over [t_{k-1}, t_k] uses the mean of the velocities measured
         # at both ends (trapezoid, exact for the wheel-speed ramp under a held torque). A
@@ -155,12 +255,14 @@ def _step(params: Params, derived: _Derived, settings: Settings, state: LoopStat
         feedback = measured
 
     # 2. Outer loop (11).
-    error_fb = tracking_error(feedback, pose_d)
-    feedforward = jnp.concatenate([world_to_body(feedback[2], pose_d_dot[:2]), pose_d_dot[2:]])
+    sin_fb, cos_fb = _sincos_at(feedback[2], k)
+    error_fb = _tracking_error(sin_fb, cos_fb, feedback, pose_d)
+    feedforward = jnp.concatenate([_world_to_body(sin_fb, cos_fb, pose_d_dot[:2]), pose_d_dot[2:]])
     twist = outer_law(error_fb, feedforward, derived.outer_gains, controller=settings.controller,
                       discretization=settings.discretization, coupling=settings.coupling, dt=dt)
     twist = saturate(twist, lim.twist, settings.saturation)
-    wheel_speed_d = saturate(derived.J @ twist, lim.wheel_speed, settings.saturation)
+    wheel_speed_d = saturate(_matvec(derived.J, twist), lim.wheel_speed, settings.saturation)
+    twist, wheel_speed_d = _materialise((twist, wheel_speed_d), k)
 
     # 3. Inner loop (20) with the network term (16)-(18).
     wheel_speed_d_dot = jnp.where(k == 0, jnp.zeros_like(wheel_speed_d),
@@ -172,6 +274,7 @@ def _step(params: Params, derived: _Derived, settings: Settings, state: LoopStat
                        params.robot.damping, c, controller=settings.controller,
                        discretization=settings.discretization, dt=dt)
     torque = saturate(torque, lim.torque, settings.saturation)
+    torque = _materialise(torque, k)
 
     # 4. Adaptation (19).
     if uses_network(settings.controller):
@@ -184,7 +287,7 @@ def _step(params: Params, derived: _Derived, settings: Settings, state: LoopStat
     if settings.plant == "kinematic":
         # Perfect velocity tracking: the body moves with the commanded twist.
         def f(y, tau_):
-            return (body_to_world(y[0][2], twist), jnp.zeros_like(y[1]))
+            return (_body_to_world(*_sincos_at(y[0][2], k), twist), jnp.zeros_like(y[1]))
 
         pose, _ = _rk4(f, (state.pose, state.wheel_speed), t, dt, settings.substeps)
         wheel_speed = wheel_speed_d
@@ -192,7 +295,7 @@ def _step(params: Params, derived: _Derived, settings: Settings, state: LoopStat
         def f(y, tau_):
             pose_, omega_ = y
             return (
-                body_to_world(pose_[2], derived.Jf @ omega_),
+                _body_to_world(*_sincos_at(pose_[2], k), _matvec(derived.Jf, omega_)),
                 wheel_acceleration(omega_, torque, tau_, derived.inertia_inv, params.robot.damping,
                                    uncertainty_fn),
             )
@@ -220,7 +323,7 @@ def _step(params: Params, derived: _Derived, settings: Settings, state: LoopStat
         "t": t,
         "pose": state.pose,
         "pose_d": pose_d,
-        "error": tracking_error(state.pose, pose_d),
+        "error": _tracking_error(*_sincos_at(state.pose[2], k), state.pose, pose_d),
         "error_feedback": error_fb,
         "measured": measured,
         "estimate": estimate,
