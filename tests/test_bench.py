@@ -2,6 +2,7 @@
 
 import json
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -92,3 +93,47 @@ def test_bench_bad_input_is_one_line(capsys):
     assert main(["bench", "--grad-batch", "-1"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "--grad-batch = -1" in err[0]
+
+
+# The vectorised float64 kernels the fast loop uses, against NumPy's libm (independent code).
+
+
+def _ulps(ours, reference):
+    return np.abs(np.asarray(ours) - reference) / np.spacing(np.abs(reference))
+
+
+def test_vectorised_log_within_one_ulp_of_libm():
+    from fmomr_jax.predefined_time import fast_log
+
+    rng = np.random.default_rng(0)
+    x = np.concatenate([np.exp(rng.uniform(-700, 700, 200_000)), rng.uniform(0.5, 2.0, 200_000),
+                        1.0 + rng.uniform(-1e-6, 1e-6, 1000), [2.2250738585072014e-308, 0.5, 2.0, 1.7976931348623157e308]])
+    reference = np.log(x)
+    ours = np.asarray(jax.jit(fast_log)(jnp.asarray(x)))
+    nonzero = reference != 0
+    assert _ulps(ours, reference)[nonzero].max() <= 1.0
+    assert np.all(ours[~nonzero] == 0.0)
+    special = np.asarray(jax.jit(fast_log)(jnp.array([0.0, -1.0, np.inf, np.nan])))
+    assert special[0] == -np.inf and np.isnan(special[1]) and special[2] == np.inf and np.isnan(special[3])
+    np.testing.assert_allclose(jax.grad(fast_log)(3.0), 1 / 3.0, rtol=1e-15)
+    assert fast_log(jnp.float32(2.0)).dtype == jnp.float32
+
+
+def test_vectorised_sincos_within_one_ulp_of_libm_and_wrap_equals_atan2():
+    from fmomr_jax.closed_loop import _wrap, sincos
+    from fmomr_jax.kinematics import wrap_angle
+
+    rng = np.random.default_rng(1)
+    x = np.concatenate([rng.uniform(-4, 4, 200_000), rng.uniform(-1e5, 1e5, 200_000),
+                        rng.uniform(-1e-8, 1e-8, 1000), np.arange(-40, 41) * np.pi / 4, [0.0, -0.0]])
+    s, c = jax.jit(sincos)(jnp.asarray(x))
+    for ours, reference in ((s, np.sin(x)), (c, np.cos(x))):
+        ours = np.asarray(ours)
+        assert np.max(np.abs(ours - reference)) <= 1.2e-16  # at most half an ulp of 1 in absolute terms
+        big = np.abs(reference) > 1e-3
+        assert _ulps(ours, reference)[big].max() <= 1.0
+    assert np.all(np.isnan(np.asarray(sincos(jnp.array([np.inf, np.nan]))[0])))
+    ds, dc = jax.jacfwd(lambda t: jnp.stack(sincos(t)))(0.7)
+    np.testing.assert_allclose([ds, dc], [np.cos(0.7), -np.sin(0.7)], rtol=1e-15)
+    angles = jnp.asarray(np.concatenate([rng.uniform(-50, 50, 10_000), np.linspace(-3.14, 3.14, 101)]))
+    np.testing.assert_allclose(_wrap(angles), wrap_angle(angles), rtol=0, atol=4e-15)
