@@ -23,9 +23,9 @@ run, dropped afterwards); metrics are folded in the scan carry, no time series a
 
 **Determinism.** A run's inputs depend on (seed, run id) only. Its outputs are bitwise
 reproducible because every run always executes as one lane of a compiled batch of exactly
-``block`` lanes per device: XLA's CPU code differs in the last bit between batch widths (an
-earlier measurement: batch 7 against batch 40 of the same runs differed by 1e-17 in ISE), not
-between lanes of one width. Changing ``block`` may change the last bits; chunk size and device
+``block`` lanes per device: XLA's CPU code differs in the last bit between batch widths (measured:
+the same 7 runs as a batch of 7 and inside a batch of 40 differed by up to 5.6e-17 in
+``floor_peak``), not between lanes of one width (docs/sweeps.md). Changing ``block`` may change the last bits; chunk size and device
 count do not.
 
 **Devices.** The batch axis is sharded over all local devices with a 1-D ``jax.sharding.Mesh``;
