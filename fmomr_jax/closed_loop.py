@@ -122,6 +122,29 @@ def _sincos_at(theta, k):
     return _materialise(sc, k) if jnp.asarray(theta).dtype == jnp.float64 else sc
 
 
+
+def _uncertainty_paper(wheel_speed, t):
+    """dynamics.uncertainty_paper, (38), with the vectorised sin and cos (tested equal)."""
+    w = wheel_speed
+    return jnp.stack([15.0 * sincos(w[0])[0], 20.0 * sincos(w[1])[1] + 0.6 * t, 3.0 * w[2], 2.0 * w[3]])
+
+
+def _uncertainty_paper_alt(wheel_speed, t):
+    """dynamics.uncertainty_paper_alt, (38) read the other way, with the vectorised sin and cos."""
+    w = wheel_speed
+    return jnp.stack([15.0 * sincos(w[0])[0], 20.0 * sincos(w[1])[1] + 0.6 * t**3, w[2] ** 2, w[3]])
+
+
+# The named uncertainty models the loop evaluates with the vectorised sincos (float64).
+_FAST_UNCERTAINTY = {"paper": _uncertainty_paper, "paper_alt": _uncertainty_paper_alt}
+
+
+def _loop_uncertainty(uncertainty, dtype):
+    if isinstance(uncertainty, str) and uncertainty in _FAST_UNCERTAINTY and dtype == jnp.float64:
+        return _FAST_UNCERTAINTY[uncertainty]
+    return resolve_uncertainty(uncertainty)
+
+
 class LoopState(NamedTuple):
     """What changes from sample to sample (parameters live in :class:`Params`)."""
 
@@ -283,7 +306,7 @@ def _step(params: Params, derived: _Derived, settings: Settings, state: LoopStat
         fnn_weights = state.fnn_weights
 
     # 5. Plant over the sample, torque held.
-    uncertainty_fn = resolve_uncertainty(settings.uncertainty)
+    uncertainty_fn = _loop_uncertainty(settings.uncertainty, dtype)
     if settings.plant == "kinematic":
         # Perfect velocity tracking: the body moves with the commanded twist.
         def f(y, tau_):

@@ -137,3 +137,14 @@ def test_vectorised_sincos_within_one_ulp_of_libm_and_wrap_equals_atan2():
     np.testing.assert_allclose([ds, dc], [np.cos(0.7), -np.sin(0.7)], rtol=1e-15)
     angles = jnp.asarray(np.concatenate([rng.uniform(-50, 50, 10_000), np.linspace(-3.14, 3.14, 101)]))
     np.testing.assert_allclose(_wrap(angles), wrap_angle(angles), rtol=0, atol=4e-15)
+
+
+def test_loop_uncertainty_models_equal_the_dynamics_module():
+    from fmomr_jax.closed_loop import _FAST_UNCERTAINTY
+    from fmomr_jax.dynamics import UNCERTAINTY_MODELS
+
+    omega = jnp.asarray(np.random.default_rng(2).uniform(-2e4, 2e4, (1000, 4)))
+    for name, fast in _FAST_UNCERTAINTY.items():
+        ours = jax.vmap(lambda w: fast(w, 0.7))(omega)
+        reference = jax.vmap(lambda w: UNCERTAINTY_MODELS[name](w, 0.7))(omega)
+        np.testing.assert_allclose(ours, reference, rtol=1e-15, atol=1e-13, err_msg=name)
