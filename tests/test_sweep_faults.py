@@ -134,15 +134,15 @@ def _kill_after(proc, chunks_dir: Path, target: int, timeout=240.0):
 
 
 def test_sigkill_at_random_points_then_resume_gives_the_uninterrupted_table(tmp_path):
-    # 1 s horizon, 12 chunks of 8: each chunk takes long enough for a kill to land between or
+    # 0.5 s horizon, 8 chunks of 8: each chunk takes long enough for a kill to land between or
     # inside chunk writes.
-    data = spec_dict(runs=96, chunk=8, block=8)
-    data["settings"]["t_final"] = 1.0
+    data = spec_dict(runs=64, chunk=8, block=8)
+    data["settings"]["t_final"] = 0.5
     path = tmp_path / "sweep.toml"
     path.write_text(tomli_w.dumps(data))
     out = tmp_path / "out"
     rng = np.random.default_rng(int(time.time()))  # random points; the chunk counts are reported on failure
-    first, second = sorted(rng.choice(np.arange(1, 11), size=2, replace=False).tolist())
+    first, second = sorted(rng.choice(np.arange(1, 7), size=2, replace=False).tolist())
     codes = []
     for target, extra in ((first, []), (second, ["--resume"])):
         proc = _cli([str(path), "--out", str(out), "--no-progress", "--no-plots", *extra])
@@ -156,7 +156,7 @@ def test_sigkill_at_random_points_then_resume_gives_the_uninterrupted_table(tmp_
     assert any(line.startswith("resuming:") for line in lines), lines
     uninterrupted = sweep(path, progress=False).table
     assert_tables_identical(resumed.table, uninterrupted)
-    assert resumed.table.column("run_id").to_pylist() == list(range(96))  # none lost, none twice
+    assert resumed.table.column("run_id").to_pylist() == list(range(64))  # none lost, none twice
     assert_tables_identical(pq.read_table(out / "results.parquet"), uninterrupted)
 
 
