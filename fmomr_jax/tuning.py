@@ -79,8 +79,9 @@ class Constraint:
     def to_unconstrained(self, x, margin: float = 0.02):
         """u(x), the inverse; a start on (or past) a bound is moved ``margin`` inside it.
 
-        ``margin`` is a share of the interval for a bounded field and a relative step
-        (x -> low + margin * max(|low|, 1)) for a half-bounded one.
+        ``margin`` is a share of the interval for a bounded field; a half-bounded field's start
+        on or past its bound moves to low + margin * max(|low|, 1) (or high - ...), and any
+        other start is kept exactly.
         """
         x = np.asarray(x, np.float64)
         lo, hi = self.low, self.high
@@ -88,9 +89,11 @@ class Constraint:
             y = np.clip((x - lo) / (hi - lo), margin, 1.0 - margin)
             return np.log(y) - np.log1p(-y)
         if math.isfinite(lo):
-            return np.log(np.maximum(x - lo, margin * max(abs(lo), 1.0)))
+            gap = x - lo
+            return np.log(np.where(gap > 0, gap, margin * max(abs(lo), 1.0)))
         if math.isfinite(hi):
-            return -np.log(np.maximum(hi - x, margin * max(abs(hi), 1.0)))
+            gap = hi - x
+            return -np.log(np.where(gap > 0, gap, margin * max(abs(hi), 1.0)))
         return x
 
     def describe(self) -> str:
@@ -484,14 +487,23 @@ def make_value_and_grad(reparam: Reparam, params: Params, settings: Settings, ob
 
     def value_and_grad(u):
         (losses, result), grads = per_run(u, params)
-        value, weights = jax.value_and_grad(lambda l: objectives.aggregate(l, objective))(losses)
-        norms = jnp.sqrt(sum(jnp.sum(jnp.reshape(g, (g.shape[0], -1)) ** 2, axis=1)
-                             for g in jax.tree_util.tree_leaves(grads)))
-        scale = weights * jnp.minimum(1.0, run_clip_norm / jnp.maximum(norms, 1e-300))
-        grad = jax.tree_util.tree_map(lambda g: jnp.tensordot(scale, g, axes=1), grads)
+        value, grad = combine_run_gradients(losses, grads, objective, run_clip_norm)
         return (value, result), grad
 
     return jax.jit(value_and_grad)
+
+
+def combine_run_gradients(losses, grads, objective: objectives.Objective, run_clip_norm: float):
+    """(aggregate, sum_i w_i min(1, c / |g_i|) g_i) with w_i = d(aggregate)/d(l_i).
+
+    ``losses``: ``Float[Array, "batch"]``; ``grads``: a pytree whose leaves have a leading
+    batch axis (run i's gradient); c = ``run_clip_norm`` (inf: the exact gradient).
+    """
+    value, weights = jax.value_and_grad(lambda l: objectives.aggregate(l, objective))(losses)
+    norms = jnp.sqrt(sum(jnp.sum(jnp.reshape(g, (g.shape[0], -1)) ** 2, axis=1)
+                         for g in jax.tree_util.tree_leaves(grads)))
+    scale = weights * jnp.minimum(1.0, run_clip_norm / jnp.maximum(norms, 1e-300))
+    return value, jax.tree_util.tree_map(lambda g: jnp.tensordot(scale, g, axes=1), grads)
 
 
 def tune(cfg: Config, spec: TuneSpec, *, train=None, held_out=None, log: Callable[[str], Any] | None = print,
@@ -672,6 +684,7 @@ def plot_loss(history: list, path):
     plt.close(fig)
 
 
-__all__ = ["Constraint", "OPTIMIZERS", "Reparam", "TuneResult", "TuneSpec", "constraint_for", "draw_batches",
+__all__ = ["Constraint", "OPTIMIZERS", "Reparam", "TuneResult", "TuneSpec", "combine_run_gradients", "constraint_for",
+           "draw_batches",
            "evaluate", "load_tuning_file", "verification_sweep", "make_loss", "parse_spec", "summarize", "tune", "tuned_overrides",
            "write_outputs"]

@@ -45,6 +45,9 @@ def test_a_start_on_a_bound_is_moved_inside():
     c = tuning.Constraint("controller.T_y", 0.01, 0.5)
     x = float(c.to_natural(jnp.asarray(c.to_unconstrained(0.5))))
     assert 0.01 < x < 0.5 and x == pytest.approx(0.5 - 0.02 * 0.49)
+    positive = tuning.Constraint("controller.gamma_r", 0.0, math.inf)
+    assert float(positive.to_natural(jnp.asarray(positive.to_unconstrained(0.01)))) == pytest.approx(0.01, rel=1e-14)
+    assert float(positive.to_natural(jnp.asarray(positive.to_unconstrained(0.0)))) == pytest.approx(0.02)
 
 
 def _small_spec(**kw):
@@ -57,10 +60,10 @@ def _small_spec(**kw):
 
 
 def test_a_few_steps_lower_the_loss_and_keep_the_constraints():
-    # A deliberately slow start (T_y = 0.9 s, sigma_y = 1.5) on a 0.15 s horizon with a 0.8 s
+    # A deliberately slow start (T_y = 0.9 s, sigma_y = 1.5) on a 0.1 s horizon with a 0.18 s
     # target for y: descending shortens the y transient.
-    cfg = fm.load_config("nominal", sets=["settings.t_final=0.15", "controller.T_y=0.9", "controller.sigma_y=1.5"])
-    spec = _small_spec()
+    cfg = fm.load_config("nominal", sets=["settings.t_final=0.1", "controller.T_y=0.9", "controller.sigma_y=1.5"])
+    spec = _small_spec(held_out_runs=3)  # the same batch size as training: one compilation to verify
     lines = []
     result = tuning.tune(cfg, spec, log=lines.append)
     losses = [row["loss"] for row in result.history]
@@ -74,9 +77,9 @@ def test_a_few_steps_lower_the_loss_and_keep_the_constraints():
     assert set(result.report["before"]) == {"train", "held_out"} == set(result.report["after"])
 
 
-def test_per_run_clipping_without_clipping_equals_the_exact_gradient():
-    cfg = fm.load_config("nominal", sets=["settings.t_final=0.05"])
-    spec = _small_spec()
+def test_per_run_combination_without_clipping_equals_the_exact_gradient():
+    cfg = fm.load_config("nominal", sets=["settings.t_final=0.02"])
+    spec = _small_spec(fields=["controller.T_y", "controller.m_y"], train_runs=2)
     reparam = tuning.Reparam([tuning.constraint_for(p, cfg.settings) for p in spec.fields])
     train, _ = tuning.draw_batches(cfg, spec)
     params = tuning.batched_params(cfg.params, train)
@@ -84,10 +87,23 @@ def test_per_run_clipping_without_clipping_equals_the_exact_gradient():
     settings = tuning.training_settings(cfg.settings, spec)
     exact = tuning.make_value_and_grad(reparam, params, settings, spec.objective)(u)[1]
     combined = tuning.make_value_and_grad(reparam, params, settings, spec.objective, run_clip_norm=1e300)(u)[1]
+    assert all(float(jnp.abs(exact[p])) > 0 for p in spec.fields)
     for p in spec.fields:
         np.testing.assert_allclose(combined[p], exact[p], rtol=1e-10)
-    clipped = tuning.make_value_and_grad(reparam, params, settings, spec.objective, run_clip_norm=1e-3)(u)[1]
-    assert math.sqrt(sum(float(jnp.sum(g**2)) for g in clipped.values())) <= 1e-3 * (1 + 1e-9)
+
+
+@pytest.mark.parametrize("aggregate", ["mean", "cvar"])
+def test_run_gradients_are_clipped_then_weighted_by_the_aggregate(aggregate):
+    from fmomr_jax import objectives
+
+    objective = objectives.Objective(aggregate=aggregate, cvar_alpha=0.5)
+    losses = jnp.array([1.0, 3.0, 2.0, 4.0])
+    grads = {"a": jnp.array([[3.0, 4.0], [0.3, 0.4], [6.0, 8.0], [0.0, 1.0]])}  # norms 5, 0.5, 10, 1
+    value, g = tuning.combine_run_gradients(losses, grads, objective, run_clip_norm=1.0)
+    clipped = np.array([[0.6, 0.8], [0.3, 0.4], [0.6, 0.8], [0.0, 1.0]])
+    weights = np.full(4, 0.25) if aggregate == "mean" else np.array([0.0, 0.5, 0.0, 0.5])  # worst 2 runs
+    np.testing.assert_allclose(g["a"], weights @ clipped, rtol=1e-12)
+    assert float(value) == pytest.approx(2.5 if aggregate == "mean" else 3.5)
 
 
 TUNING_FILE = """
