@@ -31,8 +31,8 @@ import numpy as np
 
 jax.config.update("jax_enable_x64", True)
 
-import fmomr_jax as fm  # noqa: E402
-from fmomr_jax.closed_loop import _simulate  # noqa: E402
+import fmomr_jax as fm
+from fmomr_jax.closed_loop import _simulate
 
 TRANSCENDENTAL = {"exp", "exp2", "log", "log1p", "expm1", "sin", "cos", "tan", "atan2", "pow", "tanh", "logistic",
                   "sqrt", "rsqrt", "erf", "atan", "asin", "acos"}
@@ -127,8 +127,8 @@ def _numpy_cost(op, batch, loops=400, repeats=7):
 def op_costs(batch):
     """ns per element for each micro-benchmark op: {'jax': {...}, 'numpy': {...}}, interleaved."""
     out = {"jax": {}, "numpy": {}}
-    for name in MICRO:
-        out["jax"][name] = _jax_cost(MICRO[name], batch)
+    for name, op in MICRO.items():
+        out["jax"][name] = _jax_cost(op, batch)
         out["numpy"][name] = _numpy_cost(NUMPY[name], batch)
     # The chain op itself carries a multiply-add: take it off the transcendental's price.
     base_j, base_n = out["jax"]["add/mul"], out["numpy"]["add/mul"]
@@ -160,8 +160,8 @@ def main():
     print(f"  other ops (flops, compares, selects): {sum(v for k, v in counts.items() if k not in TRANSCENDENTAL)}")
     costs = op_costs(args.batch)
     print(f"op cost, ns per element at batch {args.batch} (load average {os.getloadavg()[0]:.2f}):")
-    for name in MICRO:
-        print(f"  {name:8s} XLA {costs['jax'][name]:6.2f}   NumPy (1 thread) {costs['numpy'][name]:6.2f}")
+    for name, numpy_cost in costs["numpy"].items():
+        print(f"  {name:8s} XLA {costs['jax'][name]:6.2f}   NumPy (1 thread) {numpy_cost:6.2f}")
     report = {"batch": args.batch, "counts": counts, "costs_ns": costs, "loadavg": list(os.getloadavg())}
     as_exp = {name: (costs["jax"]["exp"] if name not in ("add/mul", "div") else costs["jax"][name]) for name in MICRO}
     costs["exp_priced"] = as_exp

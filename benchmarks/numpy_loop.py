@@ -63,9 +63,9 @@ class LoopConstants:
     divergence_wheel_speed: float
 
 
-SUPPORTED = dict(controller="ptc", discretization="exact", filter=True, noise=False, uncertainty="paper",
-                 reference="circle", plant="dynamic", saturation="hard", coupling=False, substeps=1,
-                 dtype="float64", checkpoint_segments=0)
+SUPPORTED = {"controller": "ptc", "discretization": "exact", "filter": True, "noise": False, "uncertainty": "paper",
+                 "reference": "circle", "plant": "dynamic", "saturation": "hard", "coupling": False, "substeps": 1,
+                 "dtype": "float64", "checkpoint_segments": 0}
 
 
 def constants(params, settings) -> LoopConstants:
@@ -180,10 +180,10 @@ def simulate_batched(k: LoopConstants, poses, n_steps: int | None = None):
 
     pose_d0, _ = _reference(0.0, k)
     e0 = _body_error(pose, pose_d0)
-    acc = dict(last_outside=np.full((3, B), -1, np.int64), e_max=e0.copy(), e_min=e0.copy(),
-               iae=np.zeros((3, B)), ise=np.zeros((3, B)), itae=np.zeros((3, B)), floor_sq=np.zeros((3, B)),
-               floor_peak=np.zeros((3, B)), floor_count=np.zeros(B), peak_torque=np.zeros(B),
-               peak_wheel_speed=np.zeros(B), soft_outside=np.zeros((3, B)))
+    acc = {"last_outside": np.full((3, B), -1, np.int64), "e_max": e0.copy(), "e_min": e0.copy(),
+               "iae": np.zeros((3, B)), "ise": np.zeros((3, B)), "itae": np.zeros((3, B)), "floor_sq": np.zeros((3, B)),
+               "floor_peak": np.zeros((3, B)), "floor_count": np.zeros(B), "peak_torque": np.zeros(B),
+               "peak_wheel_speed": np.zeros(B), "soft_outside": np.zeros((3, B))}
     floor_start = max(k.t_final - 1.0, 0.0)
     kappa = 0.1 * k.band
 
@@ -273,8 +273,8 @@ def simulate_batched(k: LoopConstants, poses, n_steps: int | None = None):
         wheel_speed_d_prev = np.where(healthy, wheel_speed_d, wheel_speed_d_prev)
         status = new_status
 
-    state = dict(pose=pose.T, wheel_speed=omega.T, fnn_weights=np.moveaxis(weights, -1, 0), estimate=estimate.T,
-                 estimate_cov=np.broadcast_to(cov, (3, B)).T, status=status)
+    state = {"pose": pose.T, "wheel_speed": omega.T, "fnn_weights": np.moveaxis(weights, -1, 0), "estimate": estimate.T,
+                 "estimate_cov": np.broadcast_to(cov, (3, B)).T, "status": status}
     return _finalize({key: np.asarray(v).T for key, v in acc.items()}, e0.T, status, k, n), state
 
 
@@ -294,11 +294,11 @@ def _finalize(acc, e0, status, k: LoopConstants, n):
     with np.errstate(invalid="ignore"):
         within = settling <= k.T
     count = np.maximum(acc["floor_count"], 1.0)[:, None]
-    return dict(e0=e0, settling_time=settling, bound=np.broadcast_to(k.T, e0.shape), predicted=predicted,
-                within_bound=within, overshoot=overshoot, iae=acc["iae"], ise=acc["ise"], itae=acc["itae"],
-                floor_rms=np.sqrt(acc["floor_sq"] / count), floor_peak=acc["floor_peak"],
-                soft_outside=acc["soft_outside"], peak_torque=acc["peak_torque"],
-                peak_wheel_speed=acc["peak_wheel_speed"], status=status)
+    return {"e0": e0, "settling_time": settling, "bound": np.broadcast_to(k.T, e0.shape), "predicted": predicted,
+                "within_bound": within, "overshoot": overshoot, "iae": acc["iae"], "ise": acc["ise"], "itae": acc["itae"],
+                "floor_rms": np.sqrt(acc["floor_sq"] / count), "floor_peak": acc["floor_peak"],
+                "soft_outside": acc["soft_outside"], "peak_torque": acc["peak_torque"],
+                "peak_wheel_speed": acc["peak_wheel_speed"], "status": status}
 
 
 # ---------------------------------------------------------------------------------------------
@@ -330,7 +330,7 @@ def _run_scalar(k: LoopConstants, pose0, n):
     K = len(centres)
     T, m, sigma = k.T.tolist(), k.m.tolist(), k.sigma.tolist()
     lim_v, lim_w, lim_tau = k.limit_twist.tolist(), k.limit_wheel_speed.tolist(), k.limit_torque.tolist()
-    clip = lambda x, lim: [min(max(v, -l), l) for v, l in zip(x, lim)]  # noqa: E731
+    clip = lambda x, lim: [min(max(v, -l), l) for v, l in zip(x, lim)]
 
     pose = [float(v) for v in pose0]
     omega = [0.0] * 4
@@ -434,10 +434,10 @@ def _run_scalar(k: LoopConstants, pose0, n):
         if healthy:
             pose, omega, weights, estimate, cov, mv_prev, wd_prev = npose, nomega, nweights, est, ncov, mv, wd
         status = new_status
-    acc = dict(last_outside=last_outside, e_max=e_max, e_min=e_min, iae=iae, ise=ise, itae=itae,
-               floor_sq=floor_sq, floor_peak=floor_peak, floor_count=floor_count, peak_torque=peak_torque,
-               peak_wheel_speed=peak_w, soft_outside=soft)
-    state = dict(pose=pose, wheel_speed=omega, fnn_weights=weights, estimate=estimate, estimate_cov=cov, status=status)
+    acc = {"last_outside": last_outside, "e_max": e_max, "e_min": e_min, "iae": iae, "ise": ise, "itae": itae,
+               "floor_sq": floor_sq, "floor_peak": floor_peak, "floor_count": floor_count, "peak_torque": peak_torque,
+               "peak_wheel_speed": peak_w, "soft_outside": soft}
+    state = {"pose": pose, "wheel_speed": omega, "fnn_weights": weights, "estimate": estimate, "estimate_cov": cov, "status": status}
     return e0, acc, state
 
 

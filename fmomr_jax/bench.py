@@ -70,13 +70,10 @@ def machine_info() -> dict:
 
 
 def _cpu_model():
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor()
+    cpuinfo = Path("/proc/cpuinfo")  # Linux; elsewhere platform.processor() is what there is
+    lines = cpuinfo.read_text().splitlines() if cpuinfo.exists() else []
+    models = [line.split(":", 1)[1].strip() for line in lines if line.startswith("model name")]
+    return models[0] if models else platform.processor()
 
 
 def versions() -> dict:
@@ -100,8 +97,8 @@ def _memory(compiled) -> dict:
         out = {"temp_bytes": int(m.temp_size_in_bytes), "argument_bytes": int(m.argument_size_in_bytes),
                "output_bytes": int(m.output_size_in_bytes)}
         out["compiled_peak_bytes"] = out["temp_bytes"] + out["argument_bytes"] + out["output_bytes"]
-    except Exception:  # noqa: BLE001 - not every backend reports it
-        pass
+    except Exception as err:  # noqa: BLE001 - not every backend reports it
+        out = {"unavailable": f"{type(err).__name__}: {err}"}
     return out
 
 
@@ -205,7 +202,7 @@ def run_benchmark(cfg, *, batches=DEFAULT_BATCHES, steps=1000, dtypes=("float64"
             for _ in range(repeats):  # interleaved: contention hits both alike
                 jax_times.append(_timed(loop.run))
                 if run_numpy:
-                    np_times.append(_timed(lambda: nl.simulate_batched(constants, poses, steps)))
+                    np_times.append(_timed(lambda p=poses: nl.simulate_batched(constants, p, steps)))
             load.append(os.getloadavg()[0])
             median = statistics.median(jax_times)
             record = {"impl": "jax", "batch": batch, "dtype": dtype, "steps": steps,

@@ -29,7 +29,6 @@ from .kinematics import forward_jacobian, inverse_jacobian
 from .params import Params, Settings, cast
 from .reference import resolve_reference
 
-
 # ---------------------------------------------------------------------------------------------
 # Rotations at vector speed (performance; same math as kinematics.py)
 # ---------------------------------------------------------------------------------------------

@@ -32,7 +32,6 @@ import jax.numpy as jnp
 import numpy as np
 from jax import lax
 
-
 # ---------------------------------------------------------------------------------------------
 # float64 log and exp as polynomials XLA can vectorise
 # ---------------------------------------------------------------------------------------------

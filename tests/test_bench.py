@@ -145,6 +145,6 @@ def test_loop_uncertainty_models_equal_the_dynamics_module():
 
     omega = jnp.asarray(np.random.default_rng(2).uniform(-2e4, 2e4, (1000, 4)))
     for name, fast in _FAST_UNCERTAINTY.items():
-        ours = jax.vmap(lambda w: fast(w, 0.7))(omega)
-        reference = jax.vmap(lambda w: UNCERTAINTY_MODELS[name](w, 0.7))(omega)
+        ours = jax.vmap(lambda w, f=fast: f(w, 0.7))(omega)
+        reference = jax.vmap(lambda w, f=UNCERTAINTY_MODELS[name]: f(w, 0.7))(omega)
         np.testing.assert_allclose(ours, reference, rtol=1e-15, atol=1e-13, err_msg=name)

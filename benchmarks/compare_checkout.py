@@ -1,0 +1,54 @@
+"""A/B one checkout of fmomr_jax against the batched NumPy loop, interleaved in one process.
+
+Run it once per checkout, alternating, e.g. the core as first committed against the tree:
+
+    git archive 9c879a6 | tar -x -C /tmp/orig
+    PYTHONPATH=/tmp/orig .venv/bin/python benchmarks/compare_checkout.py 4096 300
+    .venv/bin/python benchmarks/compare_checkout.py 4096 300
+
+Each prints the package it imported, the JAX and NumPy throughputs (medians of 5 interleaved
+repeats, compile excluded) and their ratio; the ratio cancels most of the load from other
+processes, the absolute numbers do not.
+"""
+
+import os
+import statistics
+import sys
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import numpy_loop as nl
+
+import fmomr_jax as fm
+from fmomr_jax.batch import _hashable_axes, _simulate_batch_keyed, batch_axes
+
+
+def main(batch=4096, steps=300, repeats=5):
+    cfg = fm.load_config("nominal", sets=[f"settings.t_final={steps * 1e-3}"])
+    rng = np.random.default_rng(0)
+    poses = np.column_stack([rng.uniform(-1, 1, batch), rng.uniform(0, 2, batch), rng.uniform(-0.5, 0.5, batch)])
+    poses[0] = 0.0
+    params = fm.replace(cfg.params, **{"initial.pose": jnp.asarray(poses)})
+    compiled = _simulate_batch_keyed.lower(params, cfg.settings, _hashable_axes(batch_axes(params))).compile()
+    jax.block_until_ready(compiled(params))
+    constants = nl.constants(cfg.params, cfg.settings)
+    jax_times, numpy_times = [], []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        jax.block_until_ready(compiled(params))
+        jax_times.append(time.perf_counter() - t0)
+        t0 = time.perf_counter()
+        nl.simulate_batched(constants, poses, steps)
+        numpy_times.append(time.perf_counter() - t0)
+    j, n = statistics.median(jax_times), statistics.median(numpy_times)
+    print(f"{Path(fm.__file__).parent}  B={batch} steps={steps}: jax {batch * steps / j:.3g} run-steps/s, "
+          f"numpy {batch * steps / n:.3g}, jax/numpy {n / j:.2f}, load {os.getloadavg()[0]:.1f}")
+
+
+if __name__ == "__main__":
+    main(*(int(a) for a in sys.argv[1:3]))
