@@ -363,43 +363,71 @@ def _step(params: Params, derived: _Derived, settings: Settings, state: LoopStat
     return new_state, sample
 
 
-def _simulate(params: Params, settings: Settings) -> SimulationResult:
+def run_loop(params: Params, settings: Settings, *, extra=None, truncate: bool = False):
+    """The closed loop's scan, shared by :func:`simulate` and the tuning objectives.
+
+    Args:
+      params: cast to ``settings.dtype`` here.
+      extra: optional ``(init(dtype), fold(acc, params=..., sample=..., bound=...))``: one more
+        per-run accumulator folded in the carry next to the metrics (the objectives' integrals).
+      truncate: with ``settings.checkpoint_segments > 0``, cut the gradient through the loop
+        state at each segment's start (truncated backpropagation; values unchanged).
+
+    Returns:
+      ``(metrics, extra accumulator or None, series or None, final state)``.
+    """
     dtype = jnp.dtype(settings.dtype)
     params = cast(params, dtype)
     derived = _derive(params)
     state0 = initial_state(params)
     pose_d0, _ = resolve_reference(settings.reference)(jnp.zeros((), dtype), params.reference.radius,
                                                        params.reference.rate)
-    carry0 = (state0, metrics.init(tracking_error(state0.pose, pose_d0), dtype))
+    T, m, sigma, _ = derived.outer_gains
+    extra_init, extra_fold = extra if extra is not None else (None, None)
+    carry0 = (state0, metrics.init(tracking_error(state0.pose, pose_d0), dtype),
+              extra_init(dtype) if extra is not None else None)
 
     def body(carry, k):
-        state, acc = carry
+        state, acc, extra_acc = carry
         new_state, sample = _step(params, derived, settings, state, k)
         acc = metrics.accumulate(acc, k=k, t=sample["t"], error=sample["error"], torque=sample["torque"],
                                  wheel_speed=sample["wheel_speed"], alive=sample["alive"],
                                  healthy=sample["healthy"], settings=settings)
+        if extra is not None:
+            extra_acc = extra_fold(extra_acc, params=params, sample=sample, bound=T)
         out = sample if settings.record else None
-        return (new_state, acc), out
+        return (new_state, acc, extra_acc), out
 
     n = settings.n_steps
     steps = jnp.arange(n, dtype=jnp.int32)
     if settings.checkpoint_segments > 0:
-        # Gradients with bounded memory: keep one carry per segment, recompute inside it.
+        # Gradients with bounded memory: reverse mode keeps one carry per segment and recomputes
+        # each segment's steps while differentiating it: ~(segments + n / segments) carries.
         segments = settings.checkpoint_segments
         steps = steps.reshape(segments, n // segments)
 
         @jax.checkpoint
         def segment(carry, ks):
+            if truncate:
+                # The loop state enters each segment as a constant: a gradient then sees each
+                # gain's effect within one segment only. Biased, but bounded where a chaotic
+                # run's full sensitivity grows exponentially with the horizon.
+                state, acc, extra_acc = carry
+                carry = (jax.lax.stop_gradient(state), acc, extra_acc)
             return jax.lax.scan(body, carry, ks)
 
-        (state, acc), series = jax.lax.scan(segment, carry0, steps)
+        (state, acc, extra_acc), series = jax.lax.scan(segment, carry0, steps)
         if series is not None:
             series = jax.tree_util.tree_map(lambda x: x.reshape((n,) + x.shape[2:]), series)
     else:
-        (state, acc), series = jax.lax.scan(body, carry0, steps)
+        (state, acc, extra_acc), series = jax.lax.scan(body, carry0, steps)
 
-    T, m, sigma, _ = derived.outer_gains
     result = metrics.finalize(acc, status=state.status, bound=T, m=m, sigma=sigma, settings=settings)
+    return result, extra_acc, series, state
+
+
+def _simulate(params: Params, settings: Settings) -> SimulationResult:
+    result, _, series, state = run_loop(params, settings)
     return SimulationResult(metrics=result, series=series, final_state=state)
 
 

@@ -11,7 +11,6 @@ line naming the field, the value and the allowed range.
 from __future__ import annotations
 
 import copy
-import dataclasses
 import difflib
 import math
 import tomllib

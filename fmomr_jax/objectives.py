@@ -41,10 +41,8 @@ from dataclasses import dataclass
 import jax
 import jax.numpy as jnp
 
-from . import metrics
-from .closed_loop import _derive, _step, initial_state, tracking_error
-from .params import Params, Settings, cast
-from .reference import resolve_reference
+from .closed_loop import run_loop
+from .params import Params, Settings
 
 TERMS = ("iae", "ise", "itae", "outside", "late", "effort", "twist_effort", "saturation")
 AXIS_TERMS = ("iae", "ise", "itae", "outside", "late")
@@ -146,48 +144,14 @@ def default_segments(n_steps: int) -> int:
 
 
 def _rollout(params: Params, settings: Settings, objective: Objective, truncate: bool = False):
-    dtype = jnp.dtype(settings.dtype)
-    params = cast(params, dtype)
-    derived = _derive(params)
-    state0 = initial_state(params)
-    reference = resolve_reference(settings.reference)
-    pose_d0, _ = reference(jnp.zeros((), dtype), params.reference.radius, params.reference.rate)
-    T, m, sigma, _ = derived.outer_gains
-    carry0 = (state0, metrics.init(tracking_error(state0.pose, pose_d0), dtype), init_terms(dtype))
+    """The closed loop of :func:`fmomr_jax.simulate` with the objective's integrals in its carry."""
 
-    def body(carry, k):
-        state, acc, terms = carry
-        new_state, sample = _step(params, derived, settings, state, k)
-        acc = metrics.accumulate(acc, k=k, t=sample["t"], error=sample["error"], torque=sample["torque"],
-                                 wheel_speed=sample["wheel_speed"], alive=sample["alive"],
-                                 healthy=sample["healthy"], settings=settings)
-        terms = accumulate_terms(terms, t=sample["t"], error=sample["error"], sample=sample, params=params,
-                                 bound=T, settings=settings, objective=objective)
-        return (new_state, acc, terms), None
+    def fold(acc, *, params, sample, bound):
+        return accumulate_terms(acc, t=sample["t"], error=sample["error"], sample=sample, params=params,
+                                bound=bound, settings=settings, objective=objective)
 
-    n = settings.n_steps
-    steps = jnp.arange(n, dtype=jnp.int32)
-    if settings.checkpoint_segments > 0:
-        # Reverse mode keeps one carry per segment and recomputes each segment's steps while
-        # differentiating it: memory ~ (segments + n / segments) carries instead of n.
-        segments = settings.checkpoint_segments
-        steps = steps.reshape(segments, n // segments)
-
-        @jax.checkpoint
-        def segment(carry, ks):
-            if truncate:
-                # Truncated backpropagation: the loop state enters each segment as a constant,
-                # so a gradient sees each gain's effect within one segment only (the integrals
-                # still sum over the whole horizon). Biased, but bounded where a chaotic run's
-                # full sensitivity grows exponentially with the horizon.
-                state, acc, terms = carry
-                carry = (jax.lax.stop_gradient(state), acc, terms)
-            return jax.lax.scan(body, carry, ks)
-
-        (state, acc, terms), _ = jax.lax.scan(segment, carry0, steps)
-    else:
-        (state, acc, terms), _ = jax.lax.scan(body, carry0, steps)
-    result = metrics.finalize(acc, status=state.status, bound=T, m=m, sigma=sigma, settings=settings)
+    result, terms, _, _ = run_loop(params, settings.replace(record=False), extra=(init_terms, fold),
+                                   truncate=truncate)
     return result, terms
 
 

@@ -9,7 +9,7 @@ change recompiles. Section and field names match the TOML config (``fmomr simula
 from __future__ import annotations
 
 import dataclasses
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any, Callable
 
 import jax
