@@ -1,5 +1,7 @@
 """Small test helpers (diffrax-style), importable as ``from helpers import ...``."""
 
+import copy
+
 import jax
 import numpy as np
 
@@ -9,3 +11,40 @@ def tree_allclose(a, b, rtol=1e-12, atol=1e-12, equal_nan=True):
     assert len(leaves_a) == len(leaves_b)
     return all(np.allclose(np.asarray(x), np.asarray(y), rtol=rtol, atol=atol, equal_nan=equal_nan)
                for x, y in zip(leaves_a, leaves_b))
+
+
+# A sweep small enough for a test: 24 runs over 0.2 s, narrow blocks, two varied fields.
+TINY_SWEEP = {
+    "preset": "nominal",
+    "settings": {"t_final": 0.2},
+    "sweep": {
+        "runs": 24,
+        "seed": 3,
+        "chunk": 10,
+        "block": 8,
+        "vary": {
+            "initial": {"pose": {"disk": 2.0, "heading": [-1.5, 1.5]}},
+            "limits": {"torque": {"log_uniform": [1e2, 1e5]}},
+        },
+    },
+}
+
+
+def tiny_sweep(**sweep_changes):
+    """A deep copy of :data:`TINY_SWEEP` with some ``[sweep]`` keys changed."""
+    data = copy.deepcopy(TINY_SWEEP)
+    data["sweep"].update(sweep_changes)
+    return data
+
+
+def assert_tables_identical(a, b):
+    """Same columns, same rows, bitwise (NaN == NaN): two pyarrow tables."""
+    assert a.column_names == b.column_names
+    assert a.num_rows == b.num_rows
+    for name in a.column_names:
+        x = a.column(name).to_numpy(zero_copy_only=False)
+        y = b.column(name).to_numpy(zero_copy_only=False)
+        if x.dtype.kind == "f":
+            assert np.array_equal(x.view(np.uint64), y.view(np.uint64)), name
+        else:
+            assert np.array_equal(x, y), name

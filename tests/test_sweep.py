@@ -4,7 +4,6 @@ Tiny horizons (0.2 s, 200 samples) and narrow blocks keep this file fast; every 
 shares one compiled function per settings within the process.
 """
 
-import copy
 import json
 import os
 import subprocess
@@ -15,6 +14,7 @@ from pathlib import Path
 import numpy as np
 import pyarrow.parquet as pq
 import pytest
+from helpers import TINY_SWEEP, assert_tables_identical, tiny_sweep
 
 import fmomr_jax as fm
 from fmomr_jax import cli
@@ -25,39 +25,8 @@ from fmomr_jax.sweep_plots import analytic_curves, violation_map_data
 
 ROOT = Path(__file__).resolve().parents[1]
 
-TINY = {
-    "preset": "nominal",
-    "settings": {"t_final": 0.2},
-    "sweep": {
-        "runs": 24,
-        "seed": 3,
-        "chunk": 10,
-        "block": 8,
-        "vary": {
-            "initial": {"pose": {"disk": 2.0, "heading": [-1.5, 1.5]}},
-            "limits": {"torque": {"log_uniform": [1e2, 1e5]}},
-        },
-    },
-}
-
-
-def tiny(**sweep_changes):
-    data = copy.deepcopy(TINY)
-    data["sweep"].update(sweep_changes)
-    return data
-
-
-def assert_tables_identical(a, b):
-    """Same columns, same rows, bitwise (NaN == NaN)."""
-    assert a.column_names == b.column_names
-    assert a.num_rows == b.num_rows
-    for name in a.column_names:
-        x = a.column(name).to_numpy(zero_copy_only=False)
-        y = b.column(name).to_numpy(zero_copy_only=False)
-        if x.dtype.kind == "f":
-            assert np.array_equal(x.view(np.uint64), y.view(np.uint64)), name
-        else:
-            assert np.array_equal(x, y), name
+TINY = TINY_SWEEP
+tiny = tiny_sweep
 
 
 # ---------------------------------------------------------------------------------------------

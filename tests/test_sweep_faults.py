@@ -4,7 +4,6 @@ output directories, corrupted chunks, determinism. The soak (item 5) is benchmar
 SIGKILL tests run the CLI in a subprocess; everything else runs in-process on 0.2 s horizons.
 """
 
-import copy
 import errno
 import json
 import os
@@ -18,42 +17,17 @@ import numpy as np
 import pyarrow.parquet as pq
 import pytest
 import tomli_w
+from helpers import assert_tables_identical, tiny_sweep
 
 import fmomr_jax as fm
 from fmomr_jax import cli, sweep_store
 from fmomr_jax.sweep import BlockRunner, load_sweep, run_config, sweep
 from fmomr_jax.sweep_store import OutputError
 
-BASE = {
-    "preset": "nominal",
-    "settings": {"t_final": 0.2},
-    "sweep": {
-        "runs": 24,
-        "seed": 3,
-        "chunk": 6,
-        "block": 8,
-        "vary": {
-            "initial": {"pose": {"disk": 2.0, "heading": [-1.5, 1.5]}},
-            "limits": {"torque": {"log_uniform": [1e2, 1e5]}},
-        },
-    },
-}
-
 
 def spec_dict(**sweep_changes):
-    data = copy.deepcopy(BASE)
-    data["sweep"].update(sweep_changes)
-    return data
-
-
-def assert_tables_identical(a, b):
-    assert a.column_names == b.column_names and a.num_rows == b.num_rows
-    for name in a.column_names:
-        x, y = (t.column(name).to_numpy(zero_copy_only=False) for t in (a, b))
-        if x.dtype.kind == "f":
-            assert np.array_equal(x.view(np.uint64), y.view(np.uint64)), name
-        else:
-            assert np.array_equal(x, y), name
+    """The shared tiny sweep in chunks of 6 runs (4 chunks: room to kill between them)."""
+    return tiny_sweep(**{"chunk": 6, **sweep_changes})
 
 
 def no_partial_files(out: Path):
