@@ -281,11 +281,16 @@ def claim_network_indices(with_fnn: dict, without_fnn: dict) -> ClaimResult:
         + (f"; not lower: {', '.join(failed)}" if failed else ""), checks)
 
 
+def _lower_per_axis(lower, higher) -> tuple[dict, str]:
+    """Per axis: is ``lower`` below ``higher`` (by the claims' margin)? And 'x a vs b, ...'."""
+    checks = {f"{axis}": _lower(lower[i], higher[i]) for i, axis in enumerate(AXES)}
+    text = ", ".join(f"{axis} {float(lower[i]):.3g} vs {float(higher[i]):.3g}" for i, axis in enumerate(AXES))
+    return checks, text
+
+
 def claim_filter(rms_estimate: dict | list, rms_measured: dict | list) -> ClaimResult:
     """Figs. 13-15: the filtered position is closer to the truth than the measurement (rms, per axis)."""
-    checks = {f"{axis}": _lower(rms_estimate[i], rms_measured[i]) for i, axis in enumerate(AXES)}
-    text = ", ".join(f"{axis} {float(rms_estimate[i]):.3g} vs {float(rms_measured[i]):.3g}"
-                     for i, axis in enumerate(AXES))
+    checks, text = _lower_per_axis(rms_estimate, rms_measured)
     return ClaimResult(
         "filter", "5.3, Figs. 13-15",
         "the Kalman estimate is closer to the true pose than the raw measurement",
@@ -294,9 +299,7 @@ def claim_filter(rms_estimate: dict | list, rms_measured: dict | list) -> ClaimR
 
 def claim_filter_tracking(rms_filtered: dict | list, rms_unfiltered: dict | list, t_from: float) -> ClaimResult:
     """Sec. 5.3: with the filter in the feedback the true tracking error is smaller than without it."""
-    checks = {f"{axis}": _lower(rms_filtered[i], rms_unfiltered[i]) for i, axis in enumerate(AXES)}
-    text = ", ".join(f"{axis} {float(rms_filtered[i]):.3g} vs {float(rms_unfiltered[i]):.3g}"
-                     for i, axis in enumerate(AXES))
+    checks, text = _lower_per_axis(rms_filtered, rms_unfiltered)
     return ClaimResult(
         "filter_tracking", "5.3",
         "feeding back the estimate instead of the raw measurement gives a smaller true tracking error",
