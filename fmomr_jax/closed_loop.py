@@ -25,64 +25,14 @@ from jax import lax
 from . import fuzzy, kalman, metrics
 from .controllers import inner_law, outer_law, saturate, uses_network
 from .dynamics import inertia_matrix, resolve_uncertainty, wheel_acceleration
+from .fastmath import sincos
 from .kinematics import forward_jacobian, inverse_jacobian
 from .params import Params, Settings, cast
 from .reference import resolve_reference
 
-# ---------------------------------------------------------------------------------------------
-# Rotations at vector speed (performance; same math as kinematics.py)
-# ---------------------------------------------------------------------------------------------
-# XLA's CPU float64 sin and cos are scalar calls (benchmarks/limit.py) and the loop takes the
-# sine and cosine of a heading about a dozen times per sample. In float64 they come from one
-# shared argument reduction and the fdlibm kernels (k_sin.c, k_cos.c: < 1 ulp for
-# |theta| < 1e5 rad; beyond, the two-part pi/2 loses bits as libm-free reductions do), written
-# in jnp arithmetic that XLA vectorises over the batch. float32 keeps jnp.sin/jnp.cos.
-
-_S = (-1.66666666666666324348e-01, 8.33333333332248946124e-03, -1.98412698298579493134e-04,
-      2.75573137070700676789e-06, -2.50507602534068634195e-08, 1.58969099521155010221e-10)
-_C = (4.16666666666666019037e-02, -1.38888888888741095749e-03, 2.48015872894767294178e-05,
-      -2.75573143513906633035e-07, 2.08757232129817482790e-09, -1.13596475577881948265e-11)
-_INV_PIO2 = 6.36619772367581382433e-01
-_PIO2_1, _PIO2_2, _PIO2_2T = 1.57079632673412561417e00, 6.07710050630396597660e-11, 2.02226624879595063154e-21
+# Rotations at vector speed (performance; same math as kinematics.py). The heading's sine and
+# cosine come from fastmath.sincos: XLA's CPU float64 sin/cos are scalar calls.
 _TWO_PI_HI, _TWO_PI_LO = 6.28318530717958623200e00, 2.44929359829470635445e-16
-
-
-@jax.custom_jvp
-def _sincos64(x):
-    n = jnp.round(x * _INV_PIO2)  # x = n pi/2 + (y0 + y1), |y0| <= pi/4
-    t = x - n * _PIO2_1
-    w = n * _PIO2_2
-    y0 = t - w
-    y1 = ((t - y0) - w) - n * _PIO2_2T
-    z = y0 * y0
-    zz = z * z
-    r = _S[1] + z * (_S[2] + z * _S[3]) + z * zz * (_S[4] + z * _S[5])
-    v = z * y0
-    sin_r = y0 - ((z * (0.5 * y1 - v * r) - y1) - v * _S[0])
-    rc = z * (_C[0] + z * (_C[1] + z * _C[2])) + zz * zz * (_C[3] + z * (_C[4] + z * _C[5]))
-    hz = 0.5 * z
-    ww = 1.0 - hz
-    cos_r = ww + (((1.0 - ww) - hz) + (z * rc - y0 * y1))
-    quadrant = n.astype(jnp.int64) & 3
-    sin = jnp.where(quadrant == 0, sin_r, jnp.where(quadrant == 1, cos_r, jnp.where(quadrant == 2, -sin_r, -cos_r)))
-    cos = jnp.where(quadrant == 0, cos_r, jnp.where(quadrant == 1, -sin_r, jnp.where(quadrant == 2, -cos_r, sin_r)))
-    finite = jnp.isfinite(x)
-    return jnp.where(finite, sin, jnp.nan), jnp.where(finite, cos, jnp.nan)
-
-
-@_sincos64.defjvp
-def _sincos64_jvp(primals, tangents):
-    (x,), (dx,) = primals, tangents
-    sin, cos = _sincos64(x)
-    return (sin, cos), (cos * dx, -sin * dx)
-
-
-def sincos(theta):
-    """(sin theta, cos theta); one shared vectorised evaluation in float64."""
-    theta = jnp.asarray(theta)
-    if theta.dtype == jnp.float64:
-        return _sincos64(theta)
-    return jnp.sin(theta), jnp.cos(theta)
 
 
 def _body_to_world(sin, cos, v):
@@ -120,28 +70,6 @@ def _sincos_at(theta, k):
     sc = sincos(theta)
     return _materialise(sc, k) if jnp.asarray(theta).dtype == jnp.float64 else sc
 
-
-
-def _uncertainty_paper(wheel_speed, t):
-    """dynamics.uncertainty_paper, (38), with the vectorised sin and cos (tested equal)."""
-    w = wheel_speed
-    return jnp.stack([15.0 * sincos(w[0])[0], 20.0 * sincos(w[1])[1] + 0.6 * t, 3.0 * w[2], 2.0 * w[3]])
-
-
-def _uncertainty_paper_alt(wheel_speed, t):
-    """dynamics.uncertainty_paper_alt, (38) read the other way, with the vectorised sin and cos."""
-    w = wheel_speed
-    return jnp.stack([15.0 * sincos(w[0])[0], 20.0 * sincos(w[1])[1] + 0.6 * t**3, w[2] ** 2, w[3]])
-
-
-# The named uncertainty models the loop evaluates with the vectorised sincos (float64).
-_FAST_UNCERTAINTY = {"paper": _uncertainty_paper, "paper_alt": _uncertainty_paper_alt}
-
-
-def _loop_uncertainty(uncertainty, dtype):
-    if isinstance(uncertainty, str) and uncertainty in _FAST_UNCERTAINTY and dtype == jnp.float64:
-        return _FAST_UNCERTAINTY[uncertainty]
-    return resolve_uncertainty(uncertainty)
 
 
 class LoopState(NamedTuple):
@@ -305,7 +233,7 @@ def _step(params: Params, derived: _Derived, settings: Settings, state: LoopStat
         fnn_weights = state.fnn_weights
 
     # 5. Plant over the sample, torque held.
-    uncertainty_fn = _loop_uncertainty(settings.uncertainty, dtype)
+    uncertainty_fn = resolve_uncertainty(settings.uncertainty)
     if settings.plant == "kinematic":
         # Perfect velocity tracking: the body moves with the commanded twist.
         def f(y, tau_):

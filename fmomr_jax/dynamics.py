@@ -15,6 +15,7 @@ from typing import Callable
 
 import jax.numpy as jnp
 
+from .fastmath import sincos
 from .kinematics import forward_jacobian
 
 
@@ -44,17 +45,13 @@ def inertia_pattern(radius, lx, ly, mass, I_z, I_w):
 def uncertainty_paper(wheel_speed, t):
     """Uncertainty (38), reading chosen by default: [15 sin w1, 20 cos w2 + 0.6 t, 3 w3, 2 w4]."""
     w = wheel_speed
-    return jnp.stack(
-        [15.0 * jnp.sin(w[0]), 20.0 * jnp.cos(w[1]) + 0.6 * t, 3.0 * w[2], 2.0 * w[3]]
-    )
+    return jnp.stack([15.0 * sincos(w[0])[0], 20.0 * sincos(w[1])[1] + 0.6 * t, 3.0 * w[2], 2.0 * w[3]])
 
 
 def uncertainty_paper_alt(wheel_speed, t):
     """Uncertainty (38), alternative parse: [15 sin w1, 20 cos w2 + 0.6 t^3, w3^2, w4]."""
     w = wheel_speed
-    return jnp.stack(
-        [15.0 * jnp.sin(w[0]), 20.0 * jnp.cos(w[1]) + 0.6 * t**3, w[2] ** 2, w[3]]
-    )
+    return jnp.stack([15.0 * sincos(w[0])[0], 20.0 * sincos(w[1])[1] + 0.6 * t**3, w[2] ** 2, w[3]])
 
 
 def uncertainty_none(wheel_speed, t):

@@ -139,12 +139,17 @@ def test_vectorised_sincos_within_one_ulp_of_libm_and_wrap_equals_atan2():
     np.testing.assert_allclose(_wrap(angles), wrap_angle(angles), rtol=0, atol=4e-15)
 
 
-def test_loop_uncertainty_models_equal_the_dynamics_module():
-    from fmomr_jax.closed_loop import _FAST_UNCERTAINTY
+def test_uncertainty_models_with_the_vectorised_sincos_equal_libm():
     from fmomr_jax.dynamics import UNCERTAINTY_MODELS
 
-    omega = jnp.asarray(np.random.default_rng(2).uniform(-2e4, 2e4, (1000, 4)))
-    for name, fast in _FAST_UNCERTAINTY.items():
-        ours = jax.vmap(lambda w, f=fast: f(w, 0.7))(omega)
-        reference = jax.vmap(lambda w, f=UNCERTAINTY_MODELS[name]: f(w, 0.7))(omega)
+    omega = np.random.default_rng(2).uniform(-2e4, 2e4, (1000, 4))
+    t = 0.7
+    references = {
+        "paper": np.stack([15 * np.sin(omega[:, 0]), 20 * np.cos(omega[:, 1]) + 0.6 * t, 3 * omega[:, 2],
+                           2 * omega[:, 3]], axis=1),
+        "paper_alt": np.stack([15 * np.sin(omega[:, 0]), 20 * np.cos(omega[:, 1]) + 0.6 * t**3, omega[:, 2] ** 2,
+                               omega[:, 3]], axis=1),
+    }
+    for name, reference in references.items():
+        ours = jax.vmap(lambda w, f=UNCERTAINTY_MODELS[name]: f(w, t))(jnp.asarray(omega))
         np.testing.assert_allclose(ours, reference, rtol=1e-15, atol=1e-13, err_msg=name)

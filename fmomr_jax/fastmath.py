@@ -1,0 +1,57 @@
+"""Elementwise float64 transcendental functions that XLA vectorises over a batch.
+
+XLA's CPU float64 sin and cos are scalar library calls (``benchmarks/limit.py``); the loop takes
+the sine and cosine of a heading about a dozen times per sample, and of two wheel speeds in
+the uncertainty (38). Here they come from one shared argument reduction and the fdlibm kernels
+(k_sin.c, k_cos.c: < 1 ulp for |theta| < 1e5 rad; beyond, the two-part pi/2 loses bits as
+libm-free reductions do), written in jnp arithmetic. float32 keeps jnp.sin/jnp.cos. The
+derivative is exact (custom JVP).
+"""
+
+import jax
+import jax.numpy as jnp
+
+_S = (-1.66666666666666324348e-01, 8.33333333332248946124e-03, -1.98412698298579493134e-04,
+      2.75573137070700676789e-06, -2.50507602534068634195e-08, 1.58969099521155010221e-10)
+_C = (4.16666666666666019037e-02, -1.38888888888741095749e-03, 2.48015872894767294178e-05,
+      -2.75573143513906633035e-07, 2.08757232129817482790e-09, -1.13596475577881948265e-11)
+_INV_PIO2 = 6.36619772367581382433e-01
+_PIO2_1, _PIO2_2, _PIO2_2T = 1.57079632673412561417e00, 6.07710050630396597660e-11, 2.02226624879595063154e-21
+
+
+@jax.custom_jvp
+def _sincos64(x):
+    n = jnp.round(x * _INV_PIO2)  # x = n pi/2 + (y0 + y1), |y0| <= pi/4
+    t = x - n * _PIO2_1
+    w = n * _PIO2_2
+    y0 = t - w
+    y1 = ((t - y0) - w) - n * _PIO2_2T
+    z = y0 * y0
+    zz = z * z
+    r = _S[1] + z * (_S[2] + z * _S[3]) + z * zz * (_S[4] + z * _S[5])
+    v = z * y0
+    sin_r = y0 - ((z * (0.5 * y1 - v * r) - y1) - v * _S[0])
+    rc = z * (_C[0] + z * (_C[1] + z * _C[2])) + zz * zz * (_C[3] + z * (_C[4] + z * _C[5]))
+    hz = 0.5 * z
+    ww = 1.0 - hz
+    cos_r = ww + (((1.0 - ww) - hz) + (z * rc - y0 * y1))
+    quadrant = n.astype(jnp.int64) & 3
+    sin = jnp.where(quadrant == 0, sin_r, jnp.where(quadrant == 1, cos_r, jnp.where(quadrant == 2, -sin_r, -cos_r)))
+    cos = jnp.where(quadrant == 0, cos_r, jnp.where(quadrant == 1, -sin_r, jnp.where(quadrant == 2, -cos_r, sin_r)))
+    finite = jnp.isfinite(x)
+    return jnp.where(finite, sin, jnp.nan), jnp.where(finite, cos, jnp.nan)
+
+
+@_sincos64.defjvp
+def _sincos64_jvp(primals, tangents):
+    (x,), (dx,) = primals, tangents
+    sin, cos = _sincos64(x)
+    return (sin, cos), (cos * dx, -sin * dx)
+
+
+def sincos(theta):
+    """(sin theta, cos theta); one shared vectorised evaluation in float64."""
+    theta = jnp.asarray(theta)
+    if theta.dtype == jnp.float64:
+        return _sincos64(theta)
+    return jnp.sin(theta), jnp.cos(theta)
