@@ -4,11 +4,17 @@ network controller for a Mecanum-wheeled omnidirectional mobile robot (Qin et al
 
 float64 is the default (the controller's exponentials need it): importing the package turns on
 ``jax_enable_x64``. ``settings.dtype = "float32"`` runs the loop in single precision.
+It also asks JAX for one CPU device per core (unless you chose a count; ``JAX_NUM_CPU_DEVICES=1``
+keeps one), so that batches run on every core: :mod:`fmomr_jax.devices`.
 """
 
 import jax
 
 jax.config.update("jax_enable_x64", True)
+
+from .devices import use_cpu_cores  # noqa: E402
+
+use_cpu_cores()
 
 from .batch import batch_axes, simulate_batch, simulate_initial_conditions  # noqa: E402
 from .closed_loop import LoopState, SimulationResult, simulate, tracking_error  # noqa: E402

@@ -13,6 +13,7 @@ import jax
 import jax.numpy as jnp
 
 from .closed_loop import SimulationResult, _simulate
+from .devices import local_devices, map_over_devices
 from .params import Params, Settings, replace
 
 # Rank of each leaf in an unbatched Params (fnn_centres/fnn_width are (K, 4)).
@@ -75,19 +76,23 @@ class _AxesKey(tuple):
         return jax.tree_util.tree_unflatten(treedef, list(leaves))
 
 
-@functools.partial(jax.jit, static_argnames=("settings", "axes_key"))
-def _simulate_batch_keyed(params, settings, axes_key):
-    return jax.vmap(lambda p: _simulate(p, settings), in_axes=(axes_key.tree(),))(params)
+@functools.partial(jax.jit, static_argnames=("settings", "axes_key", "devices"))
+def _simulate_batch_keyed(params, settings, axes_key, devices=None):
+    """The vmapped loop; with ``devices`` (a tuple of two or more) the batch is split over them."""
+    axes = axes_key.tree()
+    return map_over_devices(jax.vmap(lambda p: _simulate(p, settings), in_axes=(axes,)), params, axes, devices)
 
 
 def simulate_batch(params: Params, settings: Settings) -> SimulationResult:
     """Simulate a batch: every field with a leading batch axis is mapped over, the rest shared.
 
-    One compiled function per (settings, set of batched fields); values never recompile.
+    One compiled function per (settings, set of batched fields, batch size); values never
+    recompile. The batch is split over ``jax.local_devices()`` (one CPU device per core, see
+    :mod:`fmomr_jax.devices`).
     """
     axes = batch_axes(params)
     batch_size(params)  # shape check before compiling
-    return _simulate_batch_keyed(params, settings, _hashable_axes(axes))
+    return _simulate_batch_keyed(params, settings, _hashable_axes(axes), local_devices())
 
 
 def simulate_initial_conditions(params: Params, settings: Settings, poses, wheel_speeds=None) -> SimulationResult:

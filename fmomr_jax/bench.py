@@ -12,8 +12,10 @@ T1FNN, exact-flow laws, RK4, float64, no injected noise):
 - the gradient of a scalar loss (sum of the ISE) over its forward time, at one batch size.
 
 A throughput is ``batch * steps / median(seconds)``. Every record carries the load average
-before and after. Nothing here is CPU-specific: on a GPU backend the JAX rows run on the
-device (recorded in ``machine``) and the NumPy rows on the host.
+before and after. The JAX batch is split over the local devices as ``simulate_batch`` splits it
+(one CPU device per core, :mod:`fmomr_jax.devices`; ``devices=1`` measures one). Nothing here is
+CPU-specific: on a GPU backend the JAX rows run on the device (recorded in ``machine``) and the
+NumPy rows on the host.
 """
 
 from __future__ import annotations
@@ -112,7 +114,7 @@ def _device_peak():
 class JaxLoop:
     """One compiled batched closed loop (settings static, poses traced)."""
 
-    def __init__(self, cfg, settings, poses):
+    def __init__(self, cfg, settings, poses, devices):
         import jax
         import jax.numpy as jnp
 
@@ -123,7 +125,7 @@ class JaxLoop:
         self.settings = settings
         key = _hashable_axes(batch_axes(self.params))
         t0 = time.perf_counter()
-        lowered = _simulate_batch_keyed.lower(self.params, settings, key)
+        lowered = _simulate_batch_keyed.lower(self.params, settings, key, devices)
         self.compiled = lowered.compile()
         self.compile_s = time.perf_counter() - t0
         self._key = key
@@ -142,18 +144,19 @@ class JaxLoop:
             return {}
 
 
-def gradient_ratio(cfg, settings, batch: int, repeats: int) -> dict:
+def gradient_ratio(cfg, settings, batch: int, repeats: int, devices) -> dict:
     """Time of grad(sum ISE) w.r.t. every parameter over the forward time of the same loss."""
     import jax
     import jax.numpy as jnp
 
-    from .batch import simulate_batch
+    from .batch import _hashable_axes, _simulate_batch_keyed, batch_axes
     from .params import replace
 
     params = replace(cfg.params, **{"initial.pose": jnp.asarray(initial_poses(batch))})
+    key = _hashable_axes(batch_axes(params))
 
     def loss(p):
-        return jnp.sum(simulate_batch(p, settings).metrics["ise"])
+        return jnp.sum(_simulate_batch_keyed(p, settings, key, devices).metrics["ise"])
 
     forward = jax.jit(loss)
     backward = jax.jit(jax.grad(loss, allow_int=True))
@@ -176,8 +179,17 @@ def gradient_ratio(cfg, settings, batch: int, repeats: int) -> dict:
 
 
 def run_benchmark(cfg, *, batches=DEFAULT_BATCHES, steps=1000, dtypes=("float64", "float32"), repeats=3,
-                  numpy_loop=True, scalar_loop=True, numpy_max_batch=None, gradient_batch=64, log=print) -> dict:
-    """Run every measurement and return ``{"results": [...], "machine": ..., "versions": ...}``."""
+                  numpy_loop=True, scalar_loop=True, numpy_max_batch=None, gradient_batch=64, devices=None,
+                  log=print) -> dict:
+    """Run every measurement and return ``{"results": [...], "machine": ..., "versions": ...}``.
+
+    ``devices``: split each JAX batch over the first ``devices`` local devices (None: all of
+    them, as ``simulate_batch`` does; 1: no split).
+    """
+    import jax
+
+    local = tuple(jax.local_devices())
+    split = local[: devices or len(local)]
     base = cfg.settings
     settings64 = base.replace(t_final=steps * base.dt, record=False)
     results = []
@@ -189,12 +201,13 @@ def run_benchmark(cfg, *, batches=DEFAULT_BATCHES, steps=1000, dtypes=("float64"
         except ValueError as err:
             log(f"NumPy loops skipped: {err}")
     machine = machine_info()
+    machine["split_over_devices"] = len(split)
 
     for batch in batches:
         poses = initial_poses(batch)
         for dtype in dtypes:
             settings = settings64.replace(dtype=dtype)
-            loop = JaxLoop(cfg, settings, poses)
+            loop = JaxLoop(cfg, settings, poses, split)
             loop.run()  # warm-up (first call allocates)
             run_numpy = (dtype == "float64" and constants is not None and numpy_loop
                          and (numpy_max_batch is None or batch <= numpy_max_batch))
@@ -205,7 +218,7 @@ def run_benchmark(cfg, *, batches=DEFAULT_BATCHES, steps=1000, dtypes=("float64"
                     np_times.append(_timed(lambda p=poses: nl.simulate_batched(constants, p, steps)))
             load.append(os.getloadavg()[0])
             median = statistics.median(jax_times)
-            record = {"impl": "jax", "batch": batch, "dtype": dtype, "steps": steps,
+            record = {"impl": "jax", "batch": batch, "dtype": dtype, "steps": steps, "devices": len(split),
                       "run_steps_per_s": batch * steps / median, "median_s": median, "times_s": jax_times,
                       "compile_s": loop.compile_s, "repeats": repeats, "loadavg": load,
                       "memory": {**_memory(loop.compiled), "device_peak_bytes": _device_peak()},
@@ -238,7 +251,7 @@ def run_benchmark(cfg, *, batches=DEFAULT_BATCHES, steps=1000, dtypes=("float64"
                 r["speedup_vs_scalar"] = r["run_steps_per_s"] / scalar_rate
 
     if gradient_batch:
-        grad = gradient_ratio(cfg, settings64, gradient_batch, repeats)
+        grad = gradient_ratio(cfg, settings64, gradient_batch, repeats, split)
         for r in results:
             if r["impl"] == "jax" and r["dtype"] == "float64" and r["batch"] == gradient_batch:
                 r.update(grad)

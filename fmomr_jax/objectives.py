@@ -42,6 +42,7 @@ import jax
 import jax.numpy as jnp
 
 from .closed_loop import run_loop
+from .devices import local_devices, map_over_devices
 from .params import Params, Settings
 
 TERMS = ("iae", "ise", "itae", "outside", "late", "effort", "twist_effort", "saturation")
@@ -201,7 +202,8 @@ def aggregate(losses, objective: Objective):
 
 
 def batch_loss(params: Params, settings: Settings, objective: Objective, axes=None, truncate: bool = False):
-    """Aggregated loss over a batch: ``vmap`` of :func:`rollout` over the leaves in ``axes``.
+    """Aggregated loss over a batch: ``vmap`` of :func:`rollout` over the leaves in ``axes``,
+    the batch split over the local devices (:func:`fmomr_jax.devices.map_over_devices`).
 
     ``axes``: an in_axes pytree (``fmomr_jax.batch_axes``); None for one unbatched run.
     Returns ``(loss, (metrics, terms))``, metrics and terms with a leading batch axis.
@@ -211,7 +213,8 @@ def batch_loss(params: Params, settings: Settings, objective: Objective, axes=No
         losses = run_loss(terms, objective)[None]
         result, terms = jax.tree_util.tree_map(lambda x: x[None], (result, terms))
     else:
-        result, terms = jax.vmap(lambda p: _rollout(p, settings, objective, truncate), in_axes=(axes,))(params)
+        per_run = jax.vmap(lambda p: _rollout(p, settings, objective, truncate), in_axes=(axes,))
+        result, terms = map_over_devices(per_run, params, axes, local_devices())
         losses = run_loss(terms, objective)
     return aggregate(losses, objective), (result, terms)
 

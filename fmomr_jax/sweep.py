@@ -29,8 +29,8 @@ the same 7 runs as a batch of 7 and inside a batch of 40 differed by up to 5.6e-
 count do not.
 
 **Devices.** The batch axis is sharded over all local devices with a 1-D ``jax.sharding.Mesh``;
-set ``XLA_FLAGS=--xla_force_host_platform_device_count=N`` (before jax is imported) to split a
-CPU. Several processes (``jax.distributed`` or a job array) share a sweep directory on a common
+on a CPU, ``import fmomr_jax`` makes one device per core (:mod:`fmomr_jax.devices`;
+``JAX_NUM_CPU_DEVICES=N`` chooses another count). Several processes (``jax.distributed`` or a job array) share a sweep directory on a common
 filesystem: process p of P computes the chunks k with k mod P == p; process 0 merges once
 every chunk is there (after a barrier under ``jax.distributed``; else rerun with ``--resume``).
 """
@@ -264,7 +264,7 @@ class BlockRunner:
             cache_key = (settings, key, self.lanes, tuple(self.devices))
             if cache_key not in _COMPILED:
                 t0 = time.perf_counter()
-                _COMPILED[cache_key] = _simulate_batch_keyed.lower(placed, settings, key).compile()
+                _COMPILED[cache_key] = _simulate_batch_keyed.lower(placed, settings, key, tuple(self.devices)).compile()
                 self.compile_s += time.perf_counter() - t0
                 self.compilations += 1
             result = _COMPILED[cache_key](placed)

@@ -45,6 +45,7 @@ import numpy as np
 
 from . import objectives
 from .config import SCHEMA, Config, ConfigError, field_is_traced, load_config, read_toml
+from .devices import local_devices, map_over_devices
 from .metrics import AXES, STATUS_NAMES
 from .params import Params, Settings, get_field, replace
 
@@ -486,7 +487,7 @@ def make_value_and_grad(reparam: Reparam, params: Params, settings: Settings, ob
     per_run = jax.vmap(jax.value_and_grad(run_loss, has_aux=True), in_axes=(None, axes))
 
     def value_and_grad(u):
-        (losses, result), grads = per_run(u, params)
+        (losses, result), grads = map_over_devices(lambda p: per_run(u, p), params, axes, local_devices())
         value, grad = combine_run_gradients(losses, grads, objective, run_clip_norm)
         return (value, result), grad
 

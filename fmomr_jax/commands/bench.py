@@ -35,6 +35,9 @@ def register(sub):
     p.add_argument("--no-scalar", action="store_true", help="skip the scalar per-run loop")
     p.add_argument("--grad-batch", type=int, default=64, metavar="N",
                    help="batch at which grad/forward is timed (0: skip)")
+    p.add_argument("--devices", type=_positive_int, default=None, metavar="N",
+                   help="split each JAX batch over the first N local devices (default: all, as simulate_batch "
+                        "does; 1: one device)")
     p.add_argument("--json", metavar="FILE", help="write {results, machine, versions} as JSON")
     p.set_defaults(func=run)
 
@@ -44,6 +47,11 @@ def run(args) -> int:
 
     if args.grad_batch < 0:
         raise ConfigError(f"--grad-batch = {args.grad_batch} is out of range: allowed an integer >= 0")
+    import jax
+
+    if args.devices is not None and args.devices > jax.local_device_count():
+        raise ConfigError(f"--devices = {args.devices} is out of range: allowed 1 to {jax.local_device_count()} "
+                          f"(the local {jax.default_backend()} devices)")
     # The benchmark's default is the noise-free preset (the NumPy loop has no JAX PRNG).
     cfg = load_config(args.preset or ("nominal" if not args.config else None), args.config, args.sets)
 
@@ -51,9 +59,11 @@ def run(args) -> int:
 
     report = run_benchmark(cfg, batches=args.batch, steps=args.steps, dtypes=args.dtype, repeats=args.repeats,
                            numpy_loop=not args.no_numpy, scalar_loop=not args.no_scalar,
-                           numpy_max_batch=args.numpy_max_batch, gradient_batch=args.grad_batch)
+                           numpy_max_batch=args.numpy_max_batch, gradient_batch=args.grad_batch,
+                           devices=args.devices)
     print(format_table(report))
-    print(f"device: {report['machine']['device_kind']} ({report['machine']['backend']}), "
+    print(f"device: {report['machine']['device_kind']} ({report['machine']['backend']}), batch split over "
+          f"{report['machine']['split_over_devices']} of {report['machine']['device_count']} devices, "
           f"load average {report['machine']['loadavg_start'][0]:.2f} -> {report['machine']['loadavg_end'][0]:.2f}")
     if args.json:
         path = Path(args.json)
