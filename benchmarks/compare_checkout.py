@@ -34,7 +34,13 @@ def main(batch=4096, steps=300, repeats=5):
     poses = np.column_stack([rng.uniform(-1, 1, batch), rng.uniform(0, 2, batch), rng.uniform(-0.5, 0.5, batch)])
     poses[0] = 0.0
     params = fm.replace(cfg.params, **{"initial.pose": jnp.asarray(poses)})
-    compiled = _simulate_batch_keyed.lower(params, cfg.settings, _hashable_axes(batch_axes(params))).compile()
+    key = _hashable_axes(batch_axes(params))
+    try:  # split over the local devices as simulate_batch does, where the checkout can
+        from fmomr_jax.devices import local_devices
+        lowered = _simulate_batch_keyed.lower(params, cfg.settings, key, local_devices())
+    except ImportError:  # a checkout from before fmomr_jax/devices.py: one device
+        lowered = _simulate_batch_keyed.lower(params, cfg.settings, key)
+    compiled = lowered.compile()
     jax.block_until_ready(compiled(params))
     constants = nl.constants(cfg.params, cfg.settings)
     jax_times, numpy_times = [], []

@@ -5,15 +5,23 @@
    output size, split into transcendental calls (exp, log, sin, ...) and the rest (flops:
    add, mul, compare, select, ...). XLA's ``cost_analysis`` of the compiled batched loop is
    printed beside it (it counts after fusion, which may duplicate work).
-2. Cost of each op on this machine: a chain of the op on a ``(batch,)`` float64 array inside a
-   ``lax.scan`` (so it runs as the loop does, vectorised over the batch), nanoseconds per element;
-   and the same op in NumPy (SIMD, one thread) for comparison.
+2. Cost of each op on this machine: a chain of 8 of the op on a ``(lanes,)`` float64 array
+   inside a ``lax.scan`` (vectorised, as the loop runs), split over the local devices (one per
+   core, as ``simulate_batch`` splits the loop) and on one device (where XLA's thread pool
+   splits a large fusion itself), the cheaper of the two kept; nanoseconds per element; and the
+   same op in NumPy (SIMD, one thread) for comparison. 65536 lanes (512 KB) by default: at the
+   loop's 4096 a chain of cheap ops takes about a microsecond per scan iteration, and the
+   price would be the iteration's overhead rather than the op's. Short chains leave the CPU
+   independent elements to overlap (a chain of 32 multiply-adds measured 0.07 ns per op, a
+   chain of 8 0.04-0.05: latency, not throughput).
 3. limit = 1 / sum_op (count_op * cost_op): run-steps/s if the loop did nothing but its own
    arithmetic at the machine's vectorised rate. Three pricings: XLA's own op costs; every
    transcendental call priced like XLA's vectorised exp (the issue's definition: "a chained
    float64 exp"), the rest like a fused multiply-add; and NumPy's (SIMD, one thread) op costs.
 
-Run: ``.venv/bin/python benchmarks/limit.py [--batch 4096] [--json FILE]``.
+Run: ``.venv/bin/python benchmarks/limit.py [--lanes 65536] [--json FILE] [--mix FILE]``; the
+mix of an older checkout: ``PYTHONPATH=DIR .venv/bin/python benchmarks/limit.py --counts-only
+--json FILE``.
 """
 
 from __future__ import annotations
@@ -96,13 +104,15 @@ def work_per_run_step(cfg):
     return dict(counts)
 
 
-def _jax_cost(op, batch, steps=200, chain=8, repeats=7):
+def _jax_cost(op, batch, devices, steps=50, chain=8, repeats=7):
+    from fmomr_jax.devices import map_over_devices  # here: --counts-only runs on older checkouts
+
     def body(x, _):
         for _ in range(chain):
             x = op(x)
         return x, None
 
-    f = jax.jit(lambda x: jax.lax.scan(body, x, None, length=steps)[0])
+    f = jax.jit(lambda x: map_over_devices(lambda y: jax.lax.scan(body, y, None, length=steps)[0], x, 0, devices))
     x = jnp.linspace(0.2, 0.9, batch)
     jax.block_until_ready(f(x))
     times = []
@@ -125,17 +135,28 @@ def _numpy_cost(op, batch, loops=400, repeats=7):
 
 
 def op_costs(batch):
-    """ns per element for each micro-benchmark op: {'jax': {...}, 'numpy': {...}}, interleaved."""
-    out = {"jax": {}, "numpy": {}}
+    """ns per element for each micro-benchmark op, interleaved: {'jax_split': split over the
+    local devices, 'jax_one_device': one device, 'jax': the cheaper of the two, 'numpy': ...}.
+
+    Both XLA timings use the whole machine in their own way: a split gives each core its
+    share, and on one device XLA's thread pool splits a large enough fusion itself (a chain of
+    cheap arithmetic runs no faster split). The machine does each op at least as fast as the
+    cheaper of the two.
+    """
+    from fmomr_jax.devices import local_devices
+
+    out = {"jax_split": {}, "jax_one_device": {}, "numpy": {}}
     for name, op in MICRO.items():
-        out["jax"][name] = _jax_cost(op, batch)
+        out["jax_split"][name] = _jax_cost(op, batch, local_devices())
+        out["jax_one_device"][name] = _jax_cost(op, batch, None)
         out["numpy"][name] = _numpy_cost(NUMPY[name], batch)
     # The chain op itself carries a multiply-add: take it off the transcendental's price.
-    base_j, base_n = out["jax"]["add/mul"], out["numpy"]["add/mul"]
-    for name in MICRO:
-        if name != "add/mul":
-            out["jax"][name] = max(out["jax"][name] - base_j, 0.0)
-            out["numpy"][name] = max(out["numpy"][name] - base_n, 0.0)
+    for costs in out.values():
+        base = costs["add/mul"]
+        for name in MICRO:
+            if name != "add/mul":
+                costs[name] = max(costs[name] - base, 0.0)
+    out["jax"] = {name: min(out["jax_split"][name], out["jax_one_device"][name]) for name in MICRO}
     return out
 
 
@@ -147,29 +168,56 @@ def limit(counts, costs):
     return sum(breakdown.values()), dict(breakdown)
 
 
-def main():
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--batch", type=int, default=4096)
-    parser.add_argument("--json", metavar="FILE")
-    args = parser.parse_args()
-    cfg = fm.load_config("nominal")
-    counts = work_per_run_step(cfg)
+def _describe(counts):
     transcendental = {k: v for k, v in counts.items() if k in TRANSCENDENTAL}
-    print("work per run-step (one scan body, one run):")
-    print(f"  transcendental calls: {sum(transcendental.values())}  {dict(sorted(transcendental.items()))}")
-    print(f"  other ops (flops, compares, selects): {sum(v for k, v in counts.items() if k not in TRANSCENDENTAL)}")
-    costs = op_costs(args.batch)
-    print(f"op cost, ns per element at batch {args.batch} (load average {os.getloadavg()[0]:.2f}):")
-    for name, numpy_cost in costs["numpy"].items():
-        print(f"  {name:8s} XLA {costs['jax'][name]:6.2f}   NumPy (1 thread) {numpy_cost:6.2f}")
-    report = {"batch": args.batch, "counts": counts, "costs_ns": costs, "loadavg": list(os.getloadavg())}
-    as_exp = {name: (costs["jax"]["exp"] if name not in ("add/mul", "div") else costs["jax"][name]) for name in MICRO}
-    costs["exp_priced"] = as_exp
+    other = sum(v for k, v in counts.items() if k not in TRANSCENDENTAL)
+    return (f"  transcendental calls: {sum(transcendental.values())}  {dict(sorted(transcendental.items()))}\n"
+            f"  other ops (flops, compares, selects): {other}")
+
+
+def _price(name, counts, costs, report):
     for which in ("jax", "exp_priced", "numpy"):
         ns, breakdown = limit(counts, costs[which])
         report[f"limit_{which}"] = {"ns_per_run_step": ns, "run_steps_per_s": 1e9 / ns, "breakdown_ns": breakdown}
         top = ", ".join(f"{k} {v:.0f}" for k, v in sorted(breakdown.items(), key=lambda kv: -kv[1]))
-        print(f"limit at {which} op costs: {ns:.0f} ns/run-step = {1e9 / ns:.3g} run-steps/s  ({top} ns)")
+        print(f"{name} at {which} op costs: {ns:.0f} ns/run-step = {1e9 / ns:.3g} run-steps/s  ({top} ns)")
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--lanes", type=int, default=65536,
+                        help="array size of the op micro-benchmarks (default 65536 = 512 KB of float64)")
+    parser.add_argument("--json", metavar="FILE")
+    parser.add_argument("--counts-only", action="store_true",
+                        help="count the work and stop (runs on older checkouts: PYTHONPATH=...)")
+    parser.add_argument("--mix", metavar="FILE", help="also price the counts in FILE (a --json of another checkout)")
+    args = parser.parse_args()
+    cfg = fm.load_config("nominal")
+    counts = work_per_run_step(cfg)
+    print("work per run-step (one scan body, one run):")
+    print(_describe(counts))
+    report = {"lanes": args.lanes, "counts": counts}
+    if not args.counts_only:
+        from fmomr_jax.devices import local_devices
+
+        costs = op_costs(args.lanes)
+        print(f"op cost, ns per element over {args.lanes} lanes (load average {os.getloadavg()[0]:.2f}); XLA split over "
+              f"{len(local_devices())} devices / on one device / the cheaper:")
+        for name, numpy_cost in costs["numpy"].items():
+            print(f"  {name:8s} XLA {costs['jax_split'][name]:6.2f} / {costs['jax_one_device'][name]:6.2f} / "
+                  f"{costs['jax'][name]:6.2f}   NumPy (1 thread) {numpy_cost:6.2f}")
+        # The issue's pricing: every transcendental call at the price of a chained exp.
+        costs["exp_priced"] = {name: costs["jax"]["exp"] if name not in ("add/mul", "div") else costs["jax"][name]
+                               for name in MICRO}
+        report.update(costs_ns=costs, loadavg=list(os.getloadavg()))
+        _price("limit", counts, costs, report)
+        if args.mix:
+            with open(args.mix) as fh:
+                other = json.load(fh)["counts"]
+            print(f"the mix of {args.mix}:")
+            print(_describe(other))
+            report["mix"] = {"file": args.mix, "counts": other}
+            _price("its limit", other, costs, report["mix"])
     if args.json:
         with open(args.json, "w") as fh:
             json.dump(report, fh, indent=1)

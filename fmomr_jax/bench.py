@@ -221,8 +221,9 @@ def run_benchmark(cfg, *, batches=DEFAULT_BATCHES, steps=1000, dtypes=("float64"
             record = {"impl": "jax", "batch": batch, "dtype": dtype, "steps": steps, "devices": len(split),
                       "run_steps_per_s": batch * steps / median, "median_s": median, "times_s": jax_times,
                       "compile_s": loop.compile_s, "repeats": repeats, "loadavg": load,
-                      "memory": {**_memory(loop.compiled), "device_peak_bytes": _device_peak()},
-                      "cost_per_run_step": {k: v / batch for k, v in loop.cost().items()}}
+                      # Both analyses describe one device's program: its share of the lanes.
+                      "memory": {**_memory(loop.compiled), "device_peak_bytes": _device_peak(), "per_device": True},
+                      "cost_per_run_step": {k: v / -(-batch // len(split)) for k, v in loop.cost().items()}}
             results.append(record)
             log(f"jax    {dtype}  batch {batch:6d}: {record['run_steps_per_s']:.3g} run-steps/s "
                 f"(median {median:.3g} s, compile {loop.compile_s:.1f} s)")

@@ -25,7 +25,7 @@ from jax import lax
 from . import fuzzy, kalman, metrics
 from .controllers import inner_law, outer_law, saturate, uses_network
 from .dynamics import inertia_matrix, resolve_uncertainty, wheel_acceleration
-from .fastmath import sincos
+from .fastmath import max_abs, sincos
 from .kinematics import forward_jacobian, inverse_jacobian
 from .params import Params, Settings, cast
 from .reference import resolve_reference
@@ -257,8 +257,8 @@ def _step(params: Params, derived: _Derived, settings: Settings, state: LoopStat
                           wheel_speed_d, state.status)
     finite = jnp.all(jnp.stack([jnp.all(jnp.isfinite(x)) for x in jax.tree_util.tree_leaves(candidate)]))
     pose_d_next, _ = reference(t + dt, params.reference.radius, params.reference.rate)
-    beyond = (jnp.max(jnp.abs(pose[:2] - pose_d_next[:2])) > settings.divergence_position) | (
-        jnp.max(jnp.abs(wheel_speed)) > settings.divergence_wheel_speed
+    beyond = (max_abs(pose[:2] - pose_d_next[:2]) > settings.divergence_position) | (
+        max_abs(wheel_speed) > settings.divergence_wheel_speed
     )
     alive = state.status == metrics.STATUS_OK
     new_status = jnp.where(

@@ -54,7 +54,10 @@ def outer_law(error, feedforward, gains, *, controller, discretization, coupling
     """
     T, m, sigma, kp = gains
     if uses_predefined_time(controller):
-        feedback = RATES[discretization](error, T, m, sigma, dt)
+        # One axis at a time (performance): with (T, m, sigma) per axis, a batched (B, 3) rate
+        # reads them at stride 3 and XLA's CPU code for it did not vectorise (13 % of the loop).
+        rate = RATES[discretization]
+        feedback = jnp.stack([rate(error[i], T[i], m[i], sigma[i], dt) for i in range(3)])
     else:
         feedback = kp * error
     twist = feedback + feedforward

@@ -1,4 +1,4 @@
-"""Elementwise float64 transcendental functions that XLA vectorises over a batch.
+"""Kernels that XLA's CPU backend vectorises over a batch: float64 sin/cos, short reductions.
 
 XLA's CPU float64 sin and cos are scalar library calls (``benchmarks/limit.py``); the loop takes
 the sine and cosine of a heading about a dozen times per sample, and of two wheel speeds in
@@ -6,7 +6,13 @@ the uncertainty (38). Here they come from one shared argument reduction and the 
 (k_sin.c, k_cos.c: < 1 ulp for |theta| < 1e5 rad; beyond, the two-part pi/2 loses bits as
 libm-free reductions do), written in jnp arithmetic. float32 keeps jnp.sin/jnp.cos. The
 derivative is exact (custom JVP).
+
+:func:`max_abs` writes the maximum over a short vector (2-4 wheels or axes) as elementwise
+maxima: under ``vmap`` a reduction over such a short minor axis compiled to a separate library
+call (YNNPACK) per use, together about 8 % of the loop's time.
 """
+
+import functools
 
 import jax
 import jax.numpy as jnp
@@ -55,3 +61,10 @@ def sincos(theta):
     if theta.dtype == jnp.float64:
         return _sincos64(theta)
     return jnp.sin(theta), jnp.cos(theta)
+
+
+def max_abs(x):
+    """max_i |x_i| of a short vector ``Float[Array, "n"]``, as ``jnp.max(jnp.abs(x))`` (NaN
+    propagates), written out as ``n - 1`` elementwise maxima."""
+    a = jnp.abs(x)
+    return functools.reduce(jnp.maximum, [a[i] for i in range(a.shape[0])])

@@ -12,18 +12,33 @@ zeta is computed as a softmax of the log-firing: the plain product underflows to
 
 from __future__ import annotations
 
+import functools
+
 import jax
 import jax.numpy as jnp
 
 
 def log_firing(inputs, centres, widths):
-    """log f_k = -sum_j ((x_j - c_kj)/s_kj)^2, ``Float[Array, "K"]``."""
-    return -jnp.sum(((inputs[None, :] - centres) / widths) ** 2, axis=-1)
+    """log f_k = -sum_j ((x_j - c_kj)/s_kj)^2, ``Float[Array, "K"]``.
+
+    The sum over the inputs is written out (performance): as a reduction over a minor axis of
+    four it compiled to a separate library call that took 14 % of the loop's time on CPU.
+    """
+    return -sum(((inputs[j] - centres[:, j]) / widths[:, j]) ** 2 for j in range(centres.shape[-1]))
 
 
 def normalised_firing(inputs, centres, widths):
     """zeta (18): softmax of the log-firing; finite and summing to 1 for any finite input."""
-    return jax.nn.softmax(log_firing(inputs, centres, widths))
+    log_f = log_firing(inputs, centres, widths)
+    rules = log_f.shape[0]
+    if rules > 16:
+        return jax.nn.softmax(log_f)
+    # A few rules (the paper's five): max and sum written out (performance). As reductions over
+    # a minor axis of five they compiled, on CPU, to a library call costing 16 % of the loop.
+    # The shift by the max changes no value of zeta, so it needs no gradient.
+    top = jax.lax.stop_gradient(functools.reduce(jnp.maximum, [log_f[k] for k in range(rules)]))
+    firing = jnp.exp(log_f - top)
+    return firing / sum(firing[k] for k in range(rules))
 
 
 def network_output(weights, zeta):

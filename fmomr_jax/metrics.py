@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import jax.numpy as jnp
 
+from .fastmath import max_abs
 from .predefined_time import band_entry_time
 
 STATUS_OK, STATUS_DIVERGED, STATUS_NONFINITE = 0, 1, 2
@@ -67,8 +68,8 @@ def accumulate(carry, *, k, t, error, torque, wheel_speed, alive, healthy, setti
         "floor_sq": carry["floor_sq"] + in_floor * a**2,
         "floor_peak": jnp.maximum(carry["floor_peak"], in_floor * a),
         "floor_count": carry["floor_count"] + in_floor,
-        "peak_torque": jnp.maximum(carry["peak_torque"], jnp.max(jnp.abs(torque))),
-        "peak_wheel_speed": jnp.maximum(carry["peak_wheel_speed"], jnp.max(jnp.abs(wheel_speed))),
+        "peak_torque": jnp.maximum(carry["peak_torque"], max_abs(torque)),
+        "peak_wheel_speed": jnp.maximum(carry["peak_wheel_speed"], max_abs(wheel_speed)),
         "soft_outside": carry["soft_outside"] + dt / (1.0 + jnp.exp(-(a - settings.band) / kappa)),
     }
     gate = {"peak_torque": alive & healthy, "peak_wheel_speed": alive & healthy}

@@ -139,6 +139,17 @@ def test_vectorised_sincos_within_one_ulp_of_libm_and_wrap_equals_atan2():
     np.testing.assert_allclose(_wrap(angles), wrap_angle(angles), rtol=0, atol=4e-15)
 
 
+def test_written_out_max_abs_equals_jnp_max_and_propagates_nan():
+    from fmomr_jax.fastmath import max_abs
+
+    rng = np.random.default_rng(3)
+    for n in (1, 2, 3, 4):
+        x = rng.normal(size=(100, n)) * 10.0 ** rng.integers(-3, 5, size=(100, 1))
+        np.testing.assert_array_equal(jax.vmap(max_abs)(jnp.asarray(x)), np.max(np.abs(x), axis=1))
+    assert np.isnan(float(max_abs(jnp.array([1.0, np.nan, 3.0]))))
+    assert float(max_abs(jnp.array([-np.inf, 2.0]))) == np.inf
+
+
 def test_uncertainty_models_with_the_vectorised_sincos_equal_libm():
     from fmomr_jax.dynamics import UNCERTAINTY_MODELS
 

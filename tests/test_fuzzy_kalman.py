@@ -25,6 +25,25 @@ def test_normalised_firing_finite_and_sums_to_one_far_out(dtype):
     assert float(jnp.sum(f)) == 0.0
 
 
+def test_written_out_softmax_equals_jax_nn_softmax_values_and_gradient():
+    """normalised_firing writes the max and sum out for a few rules (performance)."""
+    import jax
+
+    c, s = paper_rules()
+    rng = np.random.default_rng(4)
+    for x in [*rng.uniform(-150, 150, (20, 4)), np.array([1e4, -1e4, 1e4, 5e3])]:
+        x = jnp.asarray(x)
+        ours = fuzzy.normalised_firing(x, c, s)
+        reference = jax.nn.softmax(fuzzy.log_firing(x, c, s))
+        np.testing.assert_allclose(ours, reference, rtol=1e-14, atol=1e-300)
+        jac = jax.jacrev(fuzzy.normalised_firing)(x, c, s)
+        jac_ref = jax.jacrev(lambda v: jax.nn.softmax(fuzzy.log_firing(v, c, s)))(x)
+        np.testing.assert_allclose(jac, jac_ref, rtol=1e-12, atol=1e-300)
+    log_f = fuzzy.log_firing(jnp.array([3.0, -7.0, 11.0, 0.5]), c, s)
+    np.testing.assert_allclose(log_f, -jnp.sum(((jnp.array([3.0, -7.0, 11.0, 0.5]) - c) / s) ** 2, axis=1),
+                               rtol=1e-15)
+
+
 def test_grid_rule_base_has_625_rules():
     c = fuzzy.grid_centres([-100.0, -50.0, 0.0, 50.0, 100.0])
     assert c.shape == (625, 4)
