@@ -385,7 +385,7 @@ def resolve(preset: str | None = None, file_data: dict | None = None, sets=(), e
 
 
 def _rules(centres, widths):
-    c = np.asarray(centres, float)
+    c = np.atleast_1d(np.asarray(centres, float))  # a scalar is one rule
     if c.ndim == 1:  # one centre per rule, the same on every input (the paper's rule base)
         c = np.repeat(c[:, None], 4, axis=1)
     w = np.asarray(widths, float)

@@ -82,6 +82,17 @@ def test_config_file_names_a_base_preset_and_overrides(tmp_path):
     assert fm.load_config(config=g).data == cfg.data
 
 
+@pytest.mark.parametrize("centres, widths, shape", [(0.0, 5.0, (1, 4)), ([-50.0, 50.0], 5.0, (2, 4)),
+                                                    ([[0.0, 1.0, 2.0, 3.0]], [[1.0, 2.0, 3.0, 4.0]], (1, 4))])
+def test_rule_bases_become_k_rows_of_four(centres, widths, shape):
+    """A scalar centre is one rule (found by the CLI property test: it used to reach the loop
+    as a 0-d array)."""
+    cfg = fm.load_config("nominal", sets=[f"controller.fnn_centres={centres}", f"controller.fnn_width={widths}",
+                                          "settings.t_final=0.01"])
+    assert cfg.params.controller.fnn_centres.shape == shape == cfg.params.controller.fnn_width.shape
+    assert int(fm.simulate(cfg.params, cfg.settings).metrics["status"]) == 0
+
+
 def test_noise_covariance_alias():
     cfg = fm.load_config("paper", sets=["noise.position_covariance=0.04"])
     np.testing.assert_allclose(np.asarray(cfg.params.noise.position_std), [0.2, 0.2, 0.2])
