@@ -86,6 +86,8 @@ def test_bench_command_runs_on_a_tiny_size(tmp_path, capsys):
     jax64 = next(r for r in report["results"] if r["impl"] == "jax" and r["dtype"] == "float64")
     assert jax64["compile_s"] > 0 and jax64["grad_over_forward"] > 0 and "speedup_vs_numpy" in jax64
     assert report["machine"]["device_kind"] and report["versions"]["jax"]
+    # The JAX batch is split over every local device, as simulate_batch splits it.
+    assert report["machine"]["split_over_devices"] == jax.local_device_count() == jax64["devices"]
     assert "JAX / NumPy" in capsys.readouterr().out
 
 
@@ -93,6 +95,10 @@ def test_bench_bad_input_is_one_line(capsys):
     assert main(["bench", "--grad-batch", "-1"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "--grad-batch = -1" in err[0]
+    too_many = jax.local_device_count() + 1
+    assert main(["bench", "--devices", str(too_many)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and f"--devices = {too_many} is out of range: allowed 1 to" in err[0]
 
 
 # The vectorised float64 kernels the fast loop uses, against NumPy's libm (independent code).

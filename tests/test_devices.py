@@ -54,7 +54,7 @@ def test_a_split_batch_equals_one_device(n):
 
 @needs_two
 def test_gradient_through_the_split_equals_one_device():
-    cfg, params = _batch(3, torque_limit=float("inf"))  # a saturated torque has no gradient
+    cfg, params = _batch(3, t_final=0.02, torque_limit=float("inf"))  # a saturated torque has no gradient
     params = fm.replace(params, **{"initial.pose": params.initial.pose.at[-1].set(0.2)})
     key = _hashable_axes(batch_axes(params))
 
