@@ -58,10 +58,20 @@ def _matvec(A, x):
     return sum(A[:, j] * x[j] for j in range(A.shape[1]))
 
 
+@jax.custom_jvp
 def _materialise(tree, k):
     """Identity, computed behind a conditional XLA cannot fold (k >= 0 always holds): the
-    values are written out once instead of being fused into, and recomputed by, every consumer."""
+    values are written out once instead of being fused into, and recomputed by, every consumer.
+
+    Its derivative is the identity, without the conditional: the tangent and cotangent passes
+    then carry no extra conditionals (each is a few kernels of its own)."""
     return lax.cond(k >= 0, lambda x: x, lambda x: jax.tree_util.tree_map(lambda a: jnp.full_like(a, jnp.nan), x), tree)
+
+
+@_materialise.defjvp
+def _materialise_jvp(primals, tangents):
+    tree, k = primals
+    return _materialise(tree, k), tangents[0]
 
 
 def _sincos_at(theta, k):
