@@ -1,11 +1,14 @@
-"""Kernels that XLA's CPU backend vectorises over a batch: float64 sin/cos, short reductions.
+"""Kernels that XLA's CPU backend vectorises over a batch: float64 log, sin/cos, short reductions.
 
-XLA's CPU float64 sin and cos are scalar library calls (``benchmarks/limit.py``); the loop takes
-the sine and cosine of a heading about a dozen times per sample, and of two wheel speeds in
-the uncertainty (38). Here they come from one shared argument reduction and the fdlibm kernels
-(k_sin.c, k_cos.c: < 1 ulp for |theta| < 1e5 rad; beyond, the two-part pi/2 loses bits as
-libm-free reductions do), written in jnp arithmetic. float32 keeps jnp.sin/jnp.cos. The
-derivative is exact (custom JVP).
+XLA's CPU float64 log (and pow, = exp(b log a)), sin and cos are scalar library calls, 3.5-8x
+the price of its exp (``benchmarks/limit.py``). The exact-flow rate needs three logs per axis
+and sample; the loop takes the sine and cosine of a heading about a dozen times per sample, and
+of two wheel speeds in the uncertainty (38). These are the FreeBSD/fdlibm algorithms (e_log.c:
+< 1 ulp; k_sin.c, k_cos.c with one shared argument reduction: < 1 ulp for |theta| < 1e5 rad,
+beyond it the two-part pi/2 loses bits as libm-free reductions do), written with jnp arithmetic
+and bit operations so that XLA vectorises them. float32 keeps jnp.log/jnp.sin/jnp.cos. Like XLA
+on CPU they treat subnormals as zero. Derivatives are exact (custom JVPs). Checked against
+NumPy in tests/test_bench.py.
 
 :func:`max_abs` writes the maximum over a short vector (2-4 wheels or axes) as elementwise
 maxima: under ``vmap`` a reduction over such a short minor axis compiled to a separate library
@@ -16,6 +19,12 @@ import functools
 
 import jax
 import jax.numpy as jnp
+import numpy as np
+from jax import lax
+
+_LG = (6.666666666666735130e-01, 3.999999999940941908e-01, 2.857142874366239149e-01, 2.222219843214978396e-01,
+       1.818357216161805012e-01, 1.531383769920937332e-01, 1.479819860511658591e-01)
+_LN2_HI, _LN2_LO = 6.93147180369123816490e-01, 1.90821492927058770002e-10
 
 _S = (-1.66666666666666324348e-01, 8.33333333332248946124e-03, -1.98412698298579493134e-04,
       2.75573137070700676789e-06, -2.50507602534068634195e-08, 1.58969099521155010221e-10)
@@ -23,6 +32,34 @@ _C = (4.16666666666666019037e-02, -1.38888888888741095749e-03, 2.480158728947672
       -2.75573143513906633035e-07, 2.08757232129817482790e-09, -1.13596475577881948265e-11)
 _INV_PIO2 = 6.36619772367581382433e-01
 _PIO2_1, _PIO2_2, _PIO2_2T = 1.57079632673412561417e00, 6.07710050630396597660e-11, 2.02226624879595063154e-21
+
+
+@jax.custom_jvp
+def _log64(x):
+    # x = 2^k (1 + f) with sqrt(2)/2 <= 1 + f < sqrt(2), then log(1 + f) from s = f / (2 + f).
+    ix = lax.bitcast_convert_type(x, jnp.int64) + np.int64((0x3FF00000 - 0x3FE6A09E) << 32)
+    k = ((ix >> 52) - 0x3FF).astype(jnp.float64)
+    f = lax.bitcast_convert_type((ix & np.int64(0x000FFFFFFFFFFFFF)) + np.int64(0x3FE6A09E << 32), jnp.float64) - 1.0
+    hfsq = 0.5 * f * f
+    s = f / (2.0 + f)
+    z = s * s
+    w = z * z
+    r = z * (_LG[0] + w * (_LG[2] + w * (_LG[4] + w * _LG[6]))) + w * (_LG[1] + w * (_LG[3] + w * _LG[5]))
+    out = s * (hfsq + r) + k * _LN2_LO - hfsq + f + k * _LN2_HI
+    special = jnp.where(x == 0, -jnp.inf, jnp.where(x == jnp.inf, jnp.inf, jnp.nan))
+    return jnp.where((x > 0) & (x < jnp.inf), out, special)
+
+
+@_log64.defjvp
+def _log64_jvp(primals, tangents):
+    (x,), (dx,) = primals, tangents
+    return _log64(x), dx / x
+
+
+def fast_log(x):
+    """Natural log: vectorisable polynomial in float64 (< 1 ulp), ``jnp.log`` otherwise."""
+    x = jnp.asarray(x)
+    return _log64(x) if x.dtype == jnp.float64 else jnp.log(x)
 
 
 @jax.custom_jvp

@@ -27,86 +27,9 @@ pattern keeps NaN out of the unselected branch's gradient).
 
 from __future__ import annotations
 
-import jax
 import jax.numpy as jnp
-import numpy as np
-from jax import lax
 
-# ---------------------------------------------------------------------------------------------
-# float64 log and exp as polynomials XLA can vectorise
-# ---------------------------------------------------------------------------------------------
-# XLA's CPU float64 log (and pow, = exp(b log a)) are scalar calls, about 4x the price of its
-# exp (benchmarks/limit.py); the exact-flow rate needs three logs per axis and sample. These
-# are the FreeBSD/fdlibm algorithms (e_log.c, e_exp.c: < 1 ulp), written with jnp arithmetic and
-# bit operations so XLA vectorises them over the batch; float32 keeps jnp.log/jnp.exp. Like XLA
-# on CPU they treat subnormals as zero. Checked against NumPy in tests/test_bench.py.
-
-_LG = (6.666666666666735130e-01, 3.999999999940941908e-01, 2.857142874366239149e-01, 2.222219843214978396e-01,
-       1.818357216161805012e-01, 1.531383769920937332e-01, 1.479819860511658591e-01)
-_LN2_HI, _LN2_LO, _INV_LN2 = 6.93147180369123816490e-01, 1.90821492927058770002e-10, 1.44269504088896338700e00
-_EP = (1.66666666666666019037e-01, -2.77777777770155933842e-03, 6.61375632143793436117e-05,
-       -1.65339022054652515390e-06, 4.13813679705723846039e-08)
-
-
-@jax.custom_jvp
-def _log64(x):
-    # x = 2^k (1 + f) with sqrt(2)/2 <= 1 + f < sqrt(2), then log(1 + f) from s = f / (2 + f).
-    ix = lax.bitcast_convert_type(x, jnp.int64) + np.int64((0x3FF00000 - 0x3FE6A09E) << 32)
-    k = ((ix >> 52) - 0x3FF).astype(jnp.float64)
-    f = lax.bitcast_convert_type((ix & np.int64(0x000FFFFFFFFFFFFF)) + np.int64(0x3FE6A09E << 32), jnp.float64) - 1.0
-    hfsq = 0.5 * f * f
-    s = f / (2.0 + f)
-    z = s * s
-    w = z * z
-    r = z * (_LG[0] + w * (_LG[2] + w * (_LG[4] + w * _LG[6]))) + w * (_LG[1] + w * (_LG[3] + w * _LG[5]))
-    out = s * (hfsq + r) + k * _LN2_LO - hfsq + f + k * _LN2_HI
-    special = jnp.where(x == 0, -jnp.inf, jnp.where(x == jnp.inf, jnp.inf, jnp.nan))
-    return jnp.where((x > 0) & (x < jnp.inf), out, special)
-
-
-@_log64.defjvp
-def _log64_jvp(primals, tangents):
-    (x,), (dx,) = primals, tangents
-    return _log64(x), dx / x
-
-
-@jax.custom_jvp
-def _exp64(x):
-    # x = k ln2 + r, |r| <= ln2/2; exp(r) from a rational approximation; times 2^k in two factors.
-    xc = jnp.clip(x, -746.0, 710.0)
-    k = jnp.round(xc * _INV_LN2)
-    hi = xc - k * _LN2_HI
-    lo = k * _LN2_LO
-    r = hi - lo
-    rr = r * r
-    c = r - rr * (_EP[0] + rr * (_EP[1] + rr * (_EP[2] + rr * (_EP[3] + rr * _EP[4]))))
-    y = 1.0 + ((r * c) / (2.0 - c) - lo + hi)
-    ki = k.astype(jnp.int64)
-    k1 = ki >> 1
-    scale1 = lax.bitcast_convert_type((k1 + 1023) << 52, jnp.float64)
-    scale2 = lax.bitcast_convert_type((ki - k1 + 1023) << 52, jnp.float64)
-    out = y * scale1 * scale2
-    return jnp.where(x > 709.782712893384, jnp.inf, jnp.where(x < -745.2, 0.0, jnp.where(jnp.isnan(x), x, out)))
-
-
-@_exp64.defjvp
-def _exp64_jvp(primals, tangents):
-    (x,), (dx,) = primals, tangents
-    y = _exp64(x)
-    return y, y * dx
-
-
-def fast_log(x):
-    """Natural log: vectorisable polynomial in float64 (< 1 ulp), ``jnp.log`` otherwise."""
-    x = jnp.asarray(x)
-    return _log64(x) if x.dtype == jnp.float64 else jnp.log(x)
-
-
-def fast_exp(x):
-    """exp: vectorisable polynomial in float64 (< 1 ulp), ``jnp.exp`` otherwise."""
-    x = jnp.asarray(x)
-    return _exp64(x) if x.dtype == jnp.float64 else jnp.exp(x)
-
+from .fastmath import fast_log
 
 def _safe_positive(a):
     """(mask, a with the non-positive entries replaced by 1) for NaN-free gradients."""

@@ -109,7 +109,7 @@ def _ulps(ours, reference):
 
 
 def test_vectorised_log_within_one_ulp_of_libm():
-    from fmomr_jax.predefined_time import fast_log
+    from fmomr_jax.fastmath import fast_log
 
     rng = np.random.default_rng(0)
     x = np.concatenate([np.exp(rng.uniform(-700, 700, 200_000)), rng.uniform(0.5, 2.0, 200_000),
