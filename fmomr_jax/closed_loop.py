@@ -162,12 +162,15 @@ def initial_state(params: Params) -> LoopState:
     )
 
 
-def _rk4(f, y, t, h, substeps):
-    """Classical RK4 over [t, t + h] in ``substeps`` equal steps (input held)."""
+def _rk4(f, y, t, h, substeps, first=None):
+    """Classical RK4 over [t, t + h] in ``substeps`` equal steps (input held).
+
+    ``first``: f(y, t), when the caller has it already (the first stage of the first substep).
+    """
     dh = h / substeps
     for i in range(substeps):
         ti = t + i * dh
-        k1 = f(y, ti)
+        k1 = first if i == 0 and first is not None else f(y, ti)
         k2 = f(jax.tree_util.tree_map(lambda a, b: a + 0.5 * dh * b, y, k1), ti + 0.5 * dh)
         k3 = f(jax.tree_util.tree_map(lambda a, b: a + 0.5 * dh * b, y, k2), ti + 0.5 * dh)
         k4 = f(jax.tree_util.tree_map(lambda a, b: a + dh * b, y, k3), ti + dh)
@@ -242,25 +245,30 @@ def _step(params: Params, derived: _Derived, settings: Settings, state: LoopStat
     else:
         fnn_weights = state.fnn_weights
 
-    # 5. Plant over the sample, torque held.
+    # 5. Plant over the sample, torque held. The heading's sine and cosine at t_k serve both
+    # the first RK4 stage and the recorded error (each _sincos_at is a kernel of its own).
     uncertainty_fn = resolve_uncertainty(settings.uncertainty)
+    y0 = (state.pose, state.wheel_speed)
+    sincos_now = _sincos_at(state.pose[2], k)
     if settings.plant == "kinematic":
         # Perfect velocity tracking: the body moves with the commanded twist.
-        def f(y, tau_):
-            return (_body_to_world(*_sincos_at(y[0][2], k), twist), jnp.zeros_like(y[1]))
+        def f(y, tau_, heading=None):
+            heading = _sincos_at(y[0][2], k) if heading is None else heading
+            return (_body_to_world(*heading, twist), jnp.zeros_like(y[1]))
 
-        pose, _ = _rk4(f, (state.pose, state.wheel_speed), t, dt, settings.substeps)
+        pose, _ = _rk4(f, y0, t, dt, settings.substeps, first=f(y0, t, sincos_now))
         wheel_speed = wheel_speed_d
     else:
-        def f(y, tau_):
+        def f(y, tau_, heading=None):
             pose_, omega_ = y
+            heading = _sincos_at(pose_[2], k) if heading is None else heading
             return (
-                _body_to_world(*_sincos_at(pose_[2], k), _matvec(derived.Jf, omega_)),
+                _body_to_world(*heading, _matvec(derived.Jf, omega_)),
                 wheel_acceleration(omega_, torque, tau_, derived.inertia_inv, params.robot.damping,
                                    uncertainty_fn),
             )
 
-        pose, wheel_speed = _rk4(f, (state.pose, state.wheel_speed), t, dt, settings.substeps)
+        pose, wheel_speed = _rk4(f, y0, t, dt, settings.substeps, first=f(y0, t, sincos_now))
 
     # 6. Divergence: flag and freeze.
     candidate = LoopState(pose, wheel_speed, fnn_weights, estimate, estimate_cov, measured_velocity,
@@ -283,7 +291,7 @@ def _step(params: Params, derived: _Derived, settings: Settings, state: LoopStat
         "t": t,
         "pose": state.pose,
         "pose_d": pose_d,
-        "error": _tracking_error(*_sincos_at(state.pose[2], k), state.pose, pose_d),
+        "error": _tracking_error(*sincos_now, state.pose, pose_d),
         "error_feedback": error_fb,
         "measured": measured,
         "estimate": estimate,
