@@ -13,7 +13,7 @@ import jax
 import jax.numpy as jnp
 
 from .closed_loop import SimulationResult, _simulate
-from .devices import local_devices, map_over_devices
+from .devices import batch_sizes, local_devices, map_over_devices
 from .params import Params, Settings, replace
 
 # Rank of each leaf in an unbatched Params (fnn_centres/fnn_width are (K, 4)).
@@ -50,10 +50,7 @@ def batch_axes(params: Params):
 
 
 def batch_size(params: Params) -> int:
-    axes = batch_axes(params)
-    sizes = {jnp.shape(leaf)[0] for leaf, ax in zip(jax.tree_util.tree_leaves(params),
-                                                      jax.tree_util.tree_leaves(axes, is_leaf=lambda x: x is None))
-             if ax == 0}
+    sizes = batch_sizes(params, batch_axes(params))
     if len(sizes) > 1:
         raise ValueError(f"batched fields disagree on the batch size: {sorted(sizes)}")
     return sizes.pop() if sizes else 1

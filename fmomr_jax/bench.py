@@ -122,13 +122,11 @@ class JaxLoop:
         from .params import replace
 
         self.params = replace(cfg.params, **{"initial.pose": jnp.asarray(poses)})
-        self.settings = settings
         key = _hashable_axes(batch_axes(self.params))
         t0 = time.perf_counter()
         lowered = _simulate_batch_keyed.lower(self.params, settings, key, devices)
         self.compiled = lowered.compile()
         self.compile_s = time.perf_counter() - t0
-        self._key = key
         self._jax = jax
 
     def run(self):

@@ -28,7 +28,7 @@ import warnings
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jax.sharding import Mesh, NamedSharding, PartitionSpec
+from jax.sharding import Mesh, PartitionSpec
 
 
 def available_cores() -> int:
@@ -68,11 +68,16 @@ def use_cpu_cores() -> int | None:
     return cores
 
 
-def _batch_size(tree, axes) -> int | None:
-    sizes = [jnp.shape(leaf)[0] for leaf, axis in zip(jax.tree_util.tree_leaves(tree),
-                                                       jax.tree_util.tree_leaves(axes, is_leaf=lambda x: x is None))
-             if axis == 0]
-    return sizes[0] if sizes else None
+def batch_sizes(tree, axes) -> set:
+    """The leading sizes of the leaves of ``tree`` that ``axes`` (an in_axes tree) marks 0."""
+    return {jnp.shape(leaf)[0] for leaf, axis in zip(jax.tree_util.tree_leaves(tree),
+                                                      jax.tree_util.tree_leaves(axes, is_leaf=lambda x: x is None))
+            if axis == 0}
+
+
+def batch_mesh(devices) -> Mesh:
+    """The 1-D mesh a batch is split over: axis ``"batch"``, one contiguous share per device."""
+    return Mesh(np.array(devices), ("batch",))
 
 
 def map_over_devices(fn, tree, axes, devices):
@@ -89,9 +94,10 @@ def map_over_devices(fn, tree, axes, devices):
 
     For one device (or no batched leaf) this is ``fn(tree)``.
     """
-    size = _batch_size(tree, axes)
-    if devices is None or len(devices) < 2 or size is None:
+    sizes = batch_sizes(tree, axes)
+    if devices is None or len(devices) < 2 or not sizes:
         return fn(tree)
+    size = max(sizes)  # one size (vmap rejects a batch that disagrees)
     padded = -(-size // len(devices)) * len(devices)
     is_leaf = lambda x: x is None  # noqa: E731 - None marks a shared leaf in an in_axes tree
 
@@ -103,7 +109,7 @@ def map_over_devices(fn, tree, axes, devices):
     tree = jax.tree_util.tree_map(pad, tree, axes, is_leaf=is_leaf)
     specs = jax.tree_util.tree_map(lambda axis: PartitionSpec("batch") if axis == 0 else PartitionSpec(), axes,
                                    is_leaf=is_leaf)
-    mesh = Mesh(np.array(devices), ("batch",))
+    mesh = batch_mesh(devices)
     # check_vma=False: the loop's scan carries start from constants (zeros), which shard_map's
     # varying-axis check would otherwise ask to be marked per device one by one.
     out = jax.shard_map(fn, mesh=mesh, in_specs=(specs,), out_specs=PartitionSpec("batch"), check_vma=False)(tree)

@@ -228,12 +228,14 @@ class BlockRunner:
 
     def __init__(self, block: int, devices=None):
         import jax
-        from jax.sharding import Mesh, NamedSharding, PartitionSpec
+        from jax.sharding import NamedSharding, PartitionSpec
+
+        from .devices import batch_mesh
 
         self.devices = list(devices) if devices is not None else jax.local_devices()
         self.block = block
         self.lanes = block * len(self.devices)
-        mesh = Mesh(np.array(self.devices), ("batch",))
+        mesh = batch_mesh(self.devices)
         self.sharded = NamedSharding(mesh, PartitionSpec("batch"))
         self.replicated = NamedSharding(mesh, PartitionSpec())
         self.compile_s = 0.0
