@@ -11,20 +11,32 @@ repeats, compile excluded) and their ratio; the ratio cancels most of the load f
 processes, the absolute numbers do not.
 """
 
+import importlib.util
 import os
 import statistics
 import sys
 import time
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-
 import jax
 import jax.numpy as jnp
 import numpy as np
-import numpy_loop as nl
 
 import fmomr_jax as fm
+
+
+def _numpy_loop():
+    """This tree's NumPy loop, by file path: the same baseline whichever checkout is imported
+    (older checkouts kept it in benchmarks/, newer ones in the package). It imports NumPy only."""
+    path = Path(__file__).resolve().parents[1] / "fmomr_jax" / "numpy_loop.py"
+    spec = importlib.util.spec_from_file_location("fmomr_numpy_loop_baseline", path)
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module
+    spec.loader.exec_module(module)
+    return module
+
+
+nl = _numpy_loop()
 from fmomr_jax.batch import _hashable_axes, _simulate_batch_keyed, batch_axes
 
 

@@ -6,7 +6,7 @@ T1FNN, exact-flow laws, RK4, float64, no injected noise):
 - JAX: compile time (ahead-of-time ``lower().compile()``, separate from the runs), the run time
   of each repeat (``block_until_ready``), run-steps per second, the compiled function's memory
   (``memory_analysis``; device peak where the backend reports one), per batch size and dtype;
-- the NumPy loop vectorised over the batch and the scalar per-run loop (``benchmarks/numpy_loop.py``),
+- the NumPy loop vectorised over the batch and the scalar per-run loop (:mod:`fmomr_jax.numpy_loop`),
   timed in the same run and interleaved with the JAX repeats, so load from other processes
   hits both alike;
 - the gradient of a scalar loss (sum of the ISE) over its forward time, at one batch size.
@@ -20,12 +20,10 @@ NumPy rows on the host.
 
 from __future__ import annotations
 
-import importlib.util
 import os
 import platform
 import resource
 import statistics
-import sys
 import time
 from pathlib import Path
 
@@ -35,15 +33,10 @@ DEFAULT_BATCHES = (1, 64, 1024, 4096, 16384)
 
 
 def load_numpy_loop():
-    """Import ``benchmarks/numpy_loop.py`` from the source tree (it is not part of the package)."""
-    path = Path(__file__).resolve().parents[1] / "benchmarks" / "numpy_loop.py"
-    if not path.exists():
-        return None
-    spec = importlib.util.spec_from_file_location("fmomr_numpy_loop", path)
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = module
-    spec.loader.exec_module(module)
-    return module
+    """The NumPy loops, :mod:`fmomr_jax.numpy_loop` (part of the package, so a wheel has them)."""
+    from . import numpy_loop
+
+    return numpy_loop
 
 
 def initial_poses(batch: int, seed: int = 0):

@@ -5,7 +5,8 @@ the price of its exp (``benchmarks/limit.py``). The exact-flow rate needs three 
 and sample; the loop takes the sine and cosine of a heading about a dozen times per sample, and
 of two wheel speeds in the uncertainty (38). These are the FreeBSD/fdlibm algorithms (e_log.c:
 < 1 ulp; k_sin.c, k_cos.c with one shared argument reduction: < 1 ulp for |theta| < 1e5 rad,
-beyond it the two-part pi/2 loses bits as libm-free reductions do), written with jnp arithmetic
+beyond it the two-part pi/2 loses bits as libm-free reductions do; beyond 2^30 rad the pair is
+(0, 1), bounded, where libm would be exact and the polynomials unbounded), written with jnp arithmetic
 and bit operations so that XLA vectorises them. float32 keeps jnp.log/jnp.sin/jnp.cos. Like XLA
 on CPU they treat subnormals as zero. Derivatives are exact (custom JVPs). Checked against
 NumPy in tests/test_bench.py.
@@ -32,6 +33,7 @@ _C = (4.16666666666666019037e-02, -1.38888888888741095749e-03, 2.480158728947672
       -2.75573143513906633035e-07, 2.08757232129817482790e-09, -1.13596475577881948265e-11)
 _INV_PIO2 = 6.36619772367581382433e-01
 _PIO2_1, _PIO2_2, _PIO2_2T = 1.57079632673412561417e00, 6.07710050630396597660e-11, 2.02226624879595063154e-21
+_REDUCTION_LIMIT = 2.0**30  # rad: beyond it (0, 1) stands in for (sin, cos), see _sincos64
 
 
 @jax.custom_jvp
@@ -81,8 +83,15 @@ def _sincos64(x):
     quadrant = n.astype(jnp.int64) & 3
     sin = jnp.where(quadrant == 0, sin_r, jnp.where(quadrant == 1, cos_r, jnp.where(quadrant == 2, -sin_r, -cos_r)))
     cos = jnp.where(quadrant == 0, cos_r, jnp.where(quadrant == 1, -sin_r, jnp.where(quadrant == 2, -cos_r, sin_r)))
+    # Within |x| <= 2^30 rad (about 1.1e9) the reduction keeps |y0| near pi/4 or below (its
+    # error grows like ulp(x)); beyond it the polynomials grow without bound (sin(1e20) came out
+    # as 1.4e29, sin(1e100) as NaN). There the pair (0, 1) stands in: bounded, so that a run
+    # which has already diverged stays finite and is flagged as diverged, as NumPy's libm sin
+    # flags it; no healthy run reaches such a heading or wheel speed. Non-finite x gives NaN.
+    in_range = jnp.abs(x) <= _REDUCTION_LIMIT
     finite = jnp.isfinite(x)
-    return jnp.where(finite, sin, jnp.nan), jnp.where(finite, cos, jnp.nan)
+    return (jnp.where(in_range, sin, jnp.where(finite, 0.0, jnp.nan)),
+            jnp.where(in_range, cos, jnp.where(finite, 1.0, jnp.nan)))
 
 
 @_sincos64.defjvp

@@ -67,9 +67,13 @@ def test_numpy_loop_equals_jax_under_limits_and_a_frozen_run():
 
 
 def test_numpy_loop_rejects_what_it_does_not_implement():
-    cfg = fm.load_config("paper")  # noise on: drawn from JAX's PRNG
+    cfg = fm.load_config("paper")  # noise on: the batched loop takes the draws, the scalar loop has no noise
     with pytest.raises(ValueError, match="settings.noise = True"):
-        nl.constants(cfg.params, cfg.settings)
+        nl.simulate_scalar(nl.constants(cfg.params, cfg.settings), np.zeros((1, 3)), 2)
+    with pytest.raises(ValueError, match="pass the noise draws"):
+        nl.simulate_batched(nl.constants(cfg.params, cfg.settings), np.zeros((1, 3)), 2)
+    with pytest.raises(ValueError, match="settings.dtype = 'float32'"):
+        nl.constants(cfg.params, cfg.settings.replace(dtype="float32"))
 
 
 def test_bench_command_runs_on_a_tiny_size(tmp_path, capsys):
@@ -139,6 +143,14 @@ def test_vectorised_sincos_within_one_ulp_of_libm_and_wrap_equals_atan2():
         big = np.abs(reference) > 1e-3
         assert _ulps(ours, reference)[big].max() <= 1.0
     assert np.all(np.isnan(np.asarray(sincos(jnp.array([np.inf, np.nan]))[0])))
+    # Up to 2^30 rad within 1e-6 of libm (the reduction's error grows like ulp(x)); beyond, (0, 1):
+    # bounded, where the polynomials gave 1.4e29 at 1e20 and NaN at 1e100.
+    mid = np.concatenate([rng.uniform(1e5, 2.0**30, 10_000), [2.0**30, -(2.0**30)]])
+    s, c = jax.jit(sincos)(jnp.asarray(mid))
+    np.testing.assert_allclose(np.asarray(s), np.sin(mid), rtol=0, atol=1e-6)
+    np.testing.assert_allclose(np.asarray(c), np.cos(mid), rtol=0, atol=1e-6)
+    s, c = jax.jit(sincos)(jnp.array([1.1e9, 1e20, -1e100, 1.7e308]))
+    assert np.array_equal(np.asarray(s), np.zeros(4)) and np.array_equal(np.asarray(c), np.ones(4))
     ds, dc = jax.jacfwd(lambda t: jnp.stack(sincos(t)))(0.7)
     np.testing.assert_allclose([ds, dc], [np.cos(0.7), -np.sin(0.7)], rtol=1e-15)
     angles = jnp.asarray(np.concatenate([rng.uniform(-50, 50, 10_000), np.linspace(-3.14, 3.14, 101)]))

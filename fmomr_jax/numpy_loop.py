@@ -1,22 +1,32 @@
-"""The paper's closed loop written in plain NumPy: the baseline the JAX loop is measured against.
+"""The closed loop written again in plain NumPy: the oracle the JAX loop is checked against,
+and the baseline it is measured against.
 
-Two implementations of exactly the loop of ``fmomr_jax.closed_loop`` (MODEL.md sections 1-8,
-metrics of section 10), for the configuration the benchmark uses (controller ``ptc``,
-``exact`` discretization, Kalman filter on, uncertainty ``paper``, reference ``circle``,
-dynamic plant, RK4, hard limits, no injected noise, float64):
+Written from MODEL.md, sharing no code with the JAX loop (it imports NumPy only), for every
+setting the JAX loop has (``tests/test_oracle.py`` compares them branch by branch):
+
+- controller ``ptc`` | ``ptc_no_fnn`` | ``smc`` | ``fpfnnsmc`` (sections 4, 5, 9);
+- discretization ``exact`` (the exact-flow rate, section 8) | ``explicit`` (phi(e)/T);
+- plant ``dynamic`` (4) with uncertainty ``paper`` | ``paper_alt`` | ``none`` (38), or
+  ``kinematic`` (the body moves with the commanded twist); RK4 with ``substeps`` substeps;
+- saturation ``hard`` (clip) | ``smooth`` (L tanh(x/L)); limits on twist, wheel speed, torque;
+- the coupling terms of (8); reference ``circle`` | ``line`` | ``figure8``;
+- Kalman filter (21)-(25) on or off; injected measurement noise, from samples the caller
+  passes (``noise``), so that both loops can be fed the same draws.
+
+Two implementations:
 
 - :func:`simulate_batched`: what a careful NumPy user writes. The batch is the minor (last)
   axis of every array (pose ``(3, B)``, wheel speeds ``(4, B)``, network weights
   ``(K, 4, B)``), each step is a handful of whole-array operations, there is no Python loop
-  over runs, and the 3x4 and 4x4 products are ``@`` on ``(4, B)`` blocks.
+  over runs, and the 3x4 and 4x4 products are ``@`` on ``(4, B)`` blocks. Every setting.
 - :func:`simulate_scalar`: the naive per-run loop, Python floats and ``math``, one run after
-  another.
+  another; the benchmark's configuration only (:data:`SCALAR_SUPPORTED`).
 
-Both return the metrics of ``fmomr_jax.metrics.finalize`` and the final state, and equal the
-JAX loop to 1e-9 relative in float64 (``tests/test_bench.py``). Sample k, in order: filter
+Both take one shared parameter set (float64) and per-run starts, and return the metrics of
+``fmomr_jax.metrics.finalize`` and the final state. Sample k, in order: measurement and filter
 (21)-(25) -> outer law (11) -> omega_d = J v (1) -> inner law (20) with the T1FNN (16)-(18)
--> adaptation (19) -> RK4 over the sample -> divergence check; metrics from the true error at
-t_k.
+-> adaptation (19) -> RK4 over the sample -> divergence check (flag and freeze); metrics
+from the true error at t_k.
 """
 
 from __future__ import annotations
@@ -28,10 +38,20 @@ import numpy as np
 
 STATUS_OK, STATUS_DIVERGED, STATUS_NONFINITE = 0, 1, 2
 
+CONTROLLERS = ("ptc", "ptc_no_fnn", "smc", "fpfnnsmc")
+NETWORK = ("ptc", "fpfnnsmc")  # controllers that add F_hat and adapt it
+PREDEFINED_TIME = ("ptc", "ptc_no_fnn")  # controllers with the predefined-time laws
+CHOICES = {"controller": CONTROLLERS, "discretization": ("exact", "explicit"), "plant": ("dynamic", "kinematic"),
+           "saturation": ("hard", "smooth"), "reference": ("circle", "line", "figure8"),
+           "uncertainty": ("paper", "paper_alt", "none"), "dtype": ("float64",)}
+SCALAR_SUPPORTED = {"controller": "ptc", "discretization": "exact", "filter": True, "noise": False,
+                    "uncertainty": "paper", "reference": "circle", "plant": "dynamic", "saturation": "hard",
+                    "coupling": False, "substeps": 1}
+
 
 @dataclass(frozen=True)
 class LoopConstants:
-    """Everything the loop needs, as NumPy float64 (one shared parameter set)."""
+    """Everything the loop needs, as NumPy float64 (one shared parameter set) and plain settings."""
 
     dt: float
     n_steps: int
@@ -45,15 +65,20 @@ class LoopConstants:
     T: np.ndarray  # (3,) outer predefined times (x, y, theta)
     m: np.ndarray  # (3,)
     sigma: np.ndarray  # (3,)
+    kp: np.ndarray  # (3,) FP baseline gains
     T_w: float
     m_w: float
     sigma_w: float
     k_d: float
     gamma_r: float
+    smc_gain: float
+    smc_boundary: float
     centres: np.ndarray  # (K, 4)
     widths: np.ndarray  # (K, 4)
     Q: np.ndarray  # (3,)
     R: np.ndarray  # (3,)
+    position_std: np.ndarray  # (3,)
+    velocity_std: np.ndarray  # (3,)
     limit_twist: np.ndarray  # (3,)
     limit_wheel_speed: np.ndarray  # (4,)
     limit_torque: np.ndarray  # (4,)
@@ -61,22 +86,30 @@ class LoopConstants:
     ref_rate: float
     divergence_position: float
     divergence_wheel_speed: float
-
-
-SUPPORTED = {"controller": "ptc", "discretization": "exact", "filter": True, "noise": False, "uncertainty": "paper",
-                 "reference": "circle", "plant": "dynamic", "saturation": "hard", "coupling": False, "substeps": 1,
-                 "dtype": "float64", "checkpoint_segments": 0}
+    # Static choices (the Settings of the JAX loop).
+    controller: str = "ptc"
+    discretization: str = "exact"
+    plant: str = "dynamic"
+    saturation: str = "hard"
+    reference: str = "circle"
+    uncertainty: str = "paper"
+    coupling: bool = False
+    filter: bool = True
+    noise: bool = False
+    substeps: int = 1
 
 
 def constants(params, settings) -> LoopConstants:
     """Read an unbatched ``fmomr_jax.Params`` and ``Settings`` into plain NumPy.
 
-    Raises ValueError naming the first setting this reference loop does not implement.
+    Raises ValueError naming the first setting this loop does not implement (a callable
+    reference or uncertainty, float32).
     """
-    for name, value in SUPPORTED.items():
-        if getattr(settings, name) != value:
-            raise ValueError(f"settings.{name} = {getattr(settings, name)!r} is not implemented by the NumPy "
-                             f"loop: allowed {value!r}")
+    for name, allowed in CHOICES.items():
+        value = getattr(settings, name)
+        if not isinstance(value, str) or value not in allowed:
+            raise ValueError(f"settings.{name} = {value!r} is not implemented by the NumPy loop: allowed "
+                             f"{', '.join(map(repr, allowed))}")
     r, c = params.robot, params.controller
     R_, lx, ly = float(r.radius), float(r.lx), float(r.ly)
     L = lx + ly
@@ -85,19 +118,29 @@ def constants(params, settings) -> LoopConstants:
     body = np.array([float(r.mass), float(r.mass), float(r.I_z)])
     M = float(r.I_w) * np.eye(4) + Jf.T @ (body[:, None] * Jf)
     f = np.asarray
+
+    def axes(name):
+        return np.array([float(getattr(c, f"{name}_{axis}")) for axis in ("x", "y", "theta")])
+
     return LoopConstants(
         dt=settings.dt, n_steps=settings.n_steps, band=settings.band, t_final=settings.t_final,
         J=J, Jf=Jf, M=M, M_inv=np.linalg.inv(M), damping=f(r.damping, float),
-        T=np.array([float(c.T_x), float(c.T_y), float(c.T_theta)]),
-        m=np.array([float(c.m_x), float(c.m_y), float(c.m_theta)]),
-        sigma=np.array([float(c.sigma_x), float(c.sigma_y), float(c.sigma_theta)]),
+        T=axes("T"), m=axes("m"), sigma=axes("sigma"), kp=axes("kp"),
         T_w=float(c.T_w), m_w=float(c.m_w), sigma_w=float(c.sigma_w), k_d=float(c.k_d), gamma_r=float(c.gamma_r),
-        centres=f(c.fnn_centres, float), widths=f(c.fnn_width, float),
+        smc_gain=float(c.smc_gain), smc_boundary=float(c.smc_boundary),
+        centres=np.atleast_2d(f(c.fnn_centres, float)), widths=np.atleast_2d(f(c.fnn_width, float)),
         Q=f(params.filter.Q, float), R=f(params.filter.R, float),
-        limit_twist=f(params.limits.twist, float), limit_wheel_speed=f(params.limits.wheel_speed, float),
-        limit_torque=f(params.limits.torque, float),
+        position_std=f(params.noise.position_std, float) * np.ones(3),
+        velocity_std=f(params.noise.velocity_std, float) * np.ones(3),
+        limit_twist=f(params.limits.twist, float) * np.ones(3),
+        limit_wheel_speed=f(params.limits.wheel_speed, float) * np.ones(4),
+        limit_torque=f(params.limits.torque, float) * np.ones(4),
         ref_radius=float(params.reference.radius), ref_rate=float(params.reference.rate),
         divergence_position=settings.divergence_position, divergence_wheel_speed=settings.divergence_wheel_speed,
+        controller=settings.controller, discretization=settings.discretization, plant=settings.plant,
+        saturation=settings.saturation, reference=settings.reference, uncertainty=settings.uncertainty,
+        coupling=bool(settings.coupling), filter=bool(settings.filter), noise=bool(settings.noise),
+        substeps=int(settings.substeps),
     )
 
 
@@ -122,6 +165,18 @@ def exact_rate(e, T, m, sigma, dt):
     return np.sign(e) * (a - u) / dt
 
 
+def explicit_rate(e, T, m, sigma, dt=None):
+    """The literal law's rate phi(e)/T of (6), phi(e) = sign(e) (sigma^2/m) |e|^(1-2m) exp(|e|^(2m)/(2 sigma^2))."""
+    a = np.abs(e)
+    positive = a > 0
+    a_safe = np.where(positive, a, 1.0)
+    value = (sigma**2 / m) * a_safe ** (1.0 - 2.0 * m) * np.exp(a_safe ** (2.0 * m) / (2.0 * sigma**2))
+    return np.where(positive, np.sign(e) * value, 0.0) / T
+
+
+RATES = {"exact": exact_rate, "explicit": explicit_rate}
+
+
 def _wrap(angle):
     return np.arctan2(np.sin(angle), np.cos(angle))
 
@@ -134,40 +189,96 @@ def _body_error(pose, pose_d):
 
 
 def _reference(t, k: LoopConstants):
-    s, c = math.sin(k.ref_rate * t), math.cos(k.ref_rate * t)
+    """(pose_d, pose_d') at time t: the circle (37), a line, or a figure eight (lemniscate of Gerono)."""
     r, w = k.ref_radius, k.ref_rate
+    if k.reference == "line":
+        return np.array([w * t, r, 0.0]), np.array([w, 0.0, 0.0])
+    s, c = math.sin(w * t), math.cos(w * t)
+    if k.reference == "figure8":
+        s2, c2 = math.sin(2 * w * t), math.cos(2 * w * t)
+        return np.array([r * s, 0.5 * r * s2, 0.0]), np.array([r * w * c, r * w * c2, 0.0])
     return np.array([r * s, r * c, 0.0]), np.array([r * w * c, -r * w * s, 0.0])
 
 
-def _uncertainty(omega, t):
-    """(38), reading 'paper': [15 sin w1, 20 cos w2 + 0.6 t, 3 w3, 2 w4]."""
+def _uncertainty(omega, t, reading="paper"):
+    """F of (38). 'paper': [15 sin w1, 20 cos w2 + 0.6 t, 3 w3, 2 w4]; 'paper_alt':
+    [15 sin w1, 20 cos w2 + 0.6 t^3, w3^2, w4]; 'none': 0."""
+    if reading == "none":
+        return np.zeros_like(omega)
+    if reading == "paper_alt":
+        return np.stack([15.0 * np.sin(omega[0]), 20.0 * np.cos(omega[1]) + 0.6 * t**3, omega[2] ** 2, omega[3]])
     return np.stack([15.0 * np.sin(omega[0]), 20.0 * np.cos(omega[1]) + 0.6 * t, 3.0 * omega[2], 2.0 * omega[3]])
 
 
-def _derivative(pose, omega, torque, t, k: LoopConstants):
-    twist = k.Jf @ omega
-    c, s = np.cos(pose[2]), np.sin(pose[2])
-    pose_dot = np.stack([c * twist[0] - s * twist[1], s * twist[0] + c * twist[1], twist[2]])
-    drive = torque - k.damping[:, None] * omega - _uncertainty(omega, t)
-    return pose_dot, k.M_inv @ drive
+def _to_world(theta, v):
+    """(X', Y', th') from a body twist (v_x, v_y, w_z), rows of (3, B)."""
+    c, s = np.cos(theta), np.sin(theta)
+    return np.stack([c * v[0] - s * v[1], s * v[0] + c * v[1], v[2]])
 
 
-def _clip(x, limit):
-    # A reasonable NumPy user skips a clip to +-inf (the default: no limits).
-    return np.clip(x, -limit[:, None], limit[:, None]) if np.any(np.isfinite(limit)) else x
+def _derivative(pose, omega, torque, t, k: LoopConstants, twist=None):
+    """Plant: pose rate, and wheel acceleration M^-1 (tau - D omega - F) of (4) (zero for the
+    kinematic plant, whose body moves with the commanded ``twist``)."""
+    if k.plant == "kinematic":
+        return _to_world(pose[2], twist), np.zeros_like(omega)
+    drive = torque - k.damping[:, None] * omega - _uncertainty(omega, t, k.uncertainty)
+    return _to_world(pose[2], k.Jf @ omega), k.M_inv @ drive
 
 
-def simulate_batched(k: LoopConstants, poses, n_steps: int | None = None):
-    """B runs from the initial poses ``(B, 3)`` (wheels at rest), all arrays ``(.., B)``.
+def _rk4(pose, omega, torque, t, k: LoopConstants, twist):
+    """Classical RK4 over one sample in ``k.substeps`` equal substeps, torque (or twist) held."""
+    h = k.dt / k.substeps
+    for i in range(k.substeps):
+        ti = t + i * h
+        k1p, k1w = _derivative(pose, omega, torque, ti, k, twist)
+        k2p, k2w = _derivative(pose + 0.5 * h * k1p, omega + 0.5 * h * k1w, torque, ti + 0.5 * h, k, twist)
+        k3p, k3w = _derivative(pose + 0.5 * h * k2p, omega + 0.5 * h * k2w, torque, ti + 0.5 * h, k, twist)
+        k4p, k4w = _derivative(pose + h * k3p, omega + h * k3w, torque, ti + h, k, twist)
+        pose = pose + (h / 6.0) * (k1p + 2 * k2p + 2 * k3p + k4p)
+        omega = omega + (h / 6.0) * (k1w + 2 * k2w + 2 * k3w + k4w)
+    return pose, omega
+
+
+def _limit(x, limit, mode="hard"):
+    """Saturate each row of ``x`` (n, B) at +-limit (n,): a clip, or L tanh(x/L) ('smooth');
+    an infinite limit is none. A reasonable NumPy user skips a clip to +-inf (the default)."""
+    if not np.any(np.isfinite(limit)):
+        return x
+    if mode == "smooth":
+        finite = np.isfinite(limit)[:, None]
+        safe = np.where(finite, limit[:, None], 1.0)
+        return np.where(finite, safe * np.tanh(x / safe), x)
+    return np.clip(x, -limit[:, None], limit[:, None])
+
+
+def simulate_batched(k: LoopConstants, poses, n_steps: int | None = None, *, wheel_speeds=None, noise=None):
+    """B runs from the initial poses ``(B, 3)``, all arrays ``(.., B)``.
+
+    Args:
+      wheel_speeds: initial wheel speeds ``(B, 4)`` (default: at rest).
+      noise: with ``k.noise``, the standard normal draws ``(B, n, 2, 3)``: row 0 of sample k
+        scales by the position std, row 1 by the velocity std (the JAX loop draws them as
+        ``jax.random.normal(fold_in(key(seed), k), (2, 3))``).
 
     Returns (metrics dict with per-axis arrays ``(B, 3)``, final state dict).
     """
+    with np.errstate(over="ignore", invalid="ignore"):  # a diverging run is flagged, not warned about
+        return _simulate_batched(k, poses, n_steps, wheel_speeds, noise)
+
+
+def _simulate_batched(k: LoopConstants, poses, n_steps, wheel_speeds, noise):
     n = k.n_steps if n_steps is None else n_steps
     dt = k.dt
     pose = np.array(poses, float).T.copy()  # (3, B)
     B = pose.shape[1]
     K = k.centres.shape[0]
-    omega = np.zeros((4, B))
+    omega = np.zeros((4, B)) if wheel_speeds is None else np.array(wheel_speeds, float).T.copy()
+    if k.noise:
+        if noise is None:
+            raise ValueError("settings.noise is on: pass the noise draws, shape (B, n, 2, 3)")
+        noise = np.asarray(noise, float)
+        if noise.shape != (B, n, 2, 3):
+            raise ValueError(f"noise has shape {noise.shape}: expected {(B, n, 2, 3)}")
     weights = np.zeros((K, 4, B))
     estimate = pose.copy()
     cov = k.R[:, None].copy()  # (3, 1): the same for every run
@@ -177,62 +288,79 @@ def simulate_batched(k: LoopConstants, poses, n_steps: int | None = None):
     T, m, sigma = k.T[:, None], k.m[:, None], k.sigma[:, None]
     centres, widths = k.centres[:, :, None], k.widths[:, :, None]
     adapt_gain = dt / k.gamma_r
+    rate = RATES[k.discretization]
+    network = k.controller in NETWORK
+    predefined_time = k.controller in PREDEFINED_TIME
 
     pose_d0, _ = _reference(0.0, k)
     e0 = _body_error(pose, pose_d0)
     acc = {"last_outside": np.full((3, B), -1, np.int64), "e_max": e0.copy(), "e_min": e0.copy(),
-               "iae": np.zeros((3, B)), "ise": np.zeros((3, B)), "itae": np.zeros((3, B)), "floor_sq": np.zeros((3, B)),
-               "floor_peak": np.zeros((3, B)), "floor_count": np.zeros(B), "peak_torque": np.zeros(B),
-               "peak_wheel_speed": np.zeros(B), "soft_outside": np.zeros((3, B))}
+           "iae": np.zeros((3, B)), "ise": np.zeros((3, B)), "itae": np.zeros((3, B)), "floor_sq": np.zeros((3, B)),
+           "floor_peak": np.zeros((3, B)), "floor_count": np.zeros(B), "peak_torque": np.zeros(B),
+           "peak_wheel_speed": np.zeros(B), "soft_outside": np.zeros((3, B))}
     floor_start = max(k.t_final - 1.0, 0.0)
     kappa = 0.1 * k.band
 
     for step in range(n):
         t = step * dt
         pose_d, pose_d_dot = _reference(t, k)
-        # 1. Filter (21)-(25); the measured world velocity uses the estimated heading.
-        measured = pose
-        twist_m = k.Jf @ omega
-        c, s = np.cos(estimate[2]), np.sin(estimate[2])
-        measured_velocity = np.stack([c * twist_m[0] - s * twist_m[1], s * twist_m[0] + c * twist_m[1], twist_m[2]])
-        if step == 0:
-            velocity, prior_cov = np.zeros_like(measured_velocity), cov
+        # 1. Measurement; the measured world velocity uses the estimated heading.
+        measured_velocity = _to_world(estimate[2], k.Jf @ omega)
+        if k.noise:
+            measured = pose + k.position_std[:, None] * noise[:, step, 0].T
+            measured_velocity = measured_velocity + k.velocity_std[:, None] * noise[:, step, 1].T
         else:
-            velocity, prior_cov = 0.5 * (measured_velocity_prev + measured_velocity), cov + dt**2 * k.Q[:, None]
-        prior = estimate + dt * velocity
-        gain = prior_cov / (prior_cov + k.R[:, None])
-        new_estimate = prior + gain * (measured - prior)
-        new_cov = (1.0 - gain) * prior_cov
-        # 2. Outer law (11) on the filtered pose, exact-flow rates.
+            measured = pose
+        if k.filter:
+            # Filter (21)-(25): the prediction uses the mean of the velocities at both ends of
+            # the sample (the kinematic plant's held twist: the velocity at the end).
+            if step == 0:
+                velocity, prior_cov = np.zeros_like(measured_velocity), cov
+            else:
+                velocity = measured_velocity if k.plant == "kinematic" else 0.5 * (
+                    measured_velocity_prev + measured_velocity)
+                prior_cov = cov + dt**2 * k.Q[:, None]
+            prior = estimate + dt * velocity
+            gain = prior_cov / (prior_cov + k.R[:, None])
+            new_estimate = prior + gain * (measured - prior)
+            new_cov = (1.0 - gain) * prior_cov
+        else:
+            new_estimate, new_cov = measured, cov
+        # 2. Outer law (11) on the fed-back pose: exact-flow or literal rates, or FP (kp e).
         error_fb = _body_error(new_estimate, pose_d)
         c, s = np.cos(new_estimate[2]), np.sin(new_estimate[2])
         feedforward = np.stack([c * pose_d_dot[0] + s * pose_d_dot[1], -s * pose_d_dot[0] + c * pose_d_dot[1],
                                 np.full(B, pose_d_dot[2])])
-        twist = _clip(exact_rate(error_fb, T, m, sigma, dt) + feedforward, k.limit_twist)
-        wheel_speed_d = _clip(k.J @ twist, k.limit_wheel_speed)
-        # 3. Inner law (20) with the T1FNN term (16)-(18).
+        feedback = rate(error_fb, T, m, sigma, dt) if predefined_time else k.kp[:, None] * error_fb
+        twist = feedback + feedforward
+        if k.coupling:  # (8): v_x + w_z e_y, v_y - w_z e_x, from d/dt Rot(th)^T = w_z [[-s, c], [-c, -s]]
+            twist = twist + np.stack([twist[2] * error_fb[1], -twist[2] * error_fb[0], np.zeros(B)])
+        twist = _limit(twist, k.limit_twist, k.saturation)
+        wheel_speed_d = _limit(k.J @ twist, k.limit_wheel_speed, k.saturation)
+        # 3. Inner law (20) with the T1FNN term (16)-(18), or the SMC baseline.
         wheel_speed_d_dot = np.zeros_like(wheel_speed_d) if step == 0 else (wheel_speed_d - wheel_speed_d_prev) / dt
         wheel_error = wheel_speed_d - omega
         log_firing = -np.sum(((omega[None] - centres) / widths) ** 2, axis=1)  # (K, B)
         firing = np.exp(log_firing - log_firing.max(axis=0))
         zeta = firing / firing.sum(axis=0)
         network_term = np.einsum("kb,kjb->jb", zeta, weights)
-        G = exact_rate(wheel_error, k.T_w, k.m_w, k.sigma_w, dt)
-        torque = k.M @ (wheel_speed_d_dot + G) + k.damping[:, None] * omega + k.k_d * wheel_error + network_term
-        torque = _clip(torque, k.limit_torque)
+        if predefined_time:
+            G = rate(wheel_error, k.T_w, k.m_w, k.sigma_w, dt)
+        else:
+            G = k.smc_gain * np.clip(wheel_error / k.smc_boundary, -1.0, 1.0)
+        torque = k.M @ (wheel_speed_d_dot + G) + k.damping[:, None] * omega + k.k_d * wheel_error
+        if network:
+            torque = torque + network_term
+        torque = _limit(torque, k.limit_torque, k.saturation)
         # 4. Adaptation (19).
-        new_weights = weights + adapt_gain * zeta[:, None, :] * wheel_error[None, :, :]
-        # 5. RK4 over the sample, torque held.
-        h = dt
-        k1p, k1w = _derivative(pose, omega, torque, t, k)
-        k2p, k2w = _derivative(pose + 0.5 * h * k1p, omega + 0.5 * h * k1w, torque, t + 0.5 * h, k)
-        k3p, k3w = _derivative(pose + 0.5 * h * k2p, omega + 0.5 * h * k2w, torque, t + 0.5 * h, k)
-        k4p, k4w = _derivative(pose + h * k3p, omega + h * k3w, torque, t + h, k)
-        new_pose = pose + (h / 6.0) * (k1p + 2 * k2p + 2 * k3p + k4p)
-        new_omega = omega + (h / 6.0) * (k1w + 2 * k2w + 2 * k3w + k4w)
+        new_weights = weights + adapt_gain * zeta[:, None, :] * wheel_error[None, :, :] if network else weights
+        # 5. RK4 over the sample, torque held (kinematic: the twist held; the wheels follow omega_d).
+        new_pose, new_omega = _rk4(pose, omega, torque, t, k, twist)
+        if k.plant == "kinematic":
+            new_omega = wheel_speed_d
         # 6. Divergence: flag and freeze.
         candidate = [new_pose, new_omega, new_weights, new_estimate, measured_velocity, wheel_speed_d]
-        finite = np.all(np.isfinite(new_cov))
+        finite = np.all(np.isfinite(new_cov), axis=0)
         for x in candidate:
             finite = finite & np.all(np.isfinite(x.reshape(-1, B)), axis=0)
         pose_d_next, _ = _reference(t + dt, k)
@@ -243,7 +371,7 @@ def simulate_batched(k: LoopConstants, poses, n_steps: int | None = None):
                                                        np.where(beyond, STATUS_DIVERGED, STATUS_OK)))
         healthy = new_status == STATUS_OK
 
-        # Metrics (fmomr_jax.metrics.accumulate) from the true error at t_k.
+        # Metrics (MODEL.md section 10) from the true error at t_k.
         error = _body_error(pose, pose_d)
         a = np.abs(error)
         in_floor = float(t >= floor_start - 0.5 * dt)
@@ -274,7 +402,8 @@ def simulate_batched(k: LoopConstants, poses, n_steps: int | None = None):
         status = new_status
 
     state = {"pose": pose.T, "wheel_speed": omega.T, "fnn_weights": np.moveaxis(weights, -1, 0), "estimate": estimate.T,
-                 "estimate_cov": np.broadcast_to(cov, (3, B)).T, "status": status}
+             "estimate_cov": np.broadcast_to(cov, (3, B)).T, "measured_velocity": measured_velocity_prev.T,
+             "wheel_speed_d_prev": wheel_speed_d_prev.T, "status": status}
     return _finalize({key: np.asarray(v).T for key, v in acc.items()}, e0.T, status, k, n), state
 
 
@@ -442,7 +571,15 @@ def _run_scalar(k: LoopConstants, pose0, n):
 
 
 def simulate_scalar(k: LoopConstants, poses, n_steps: int | None = None):
-    """The same B runs one after another with Python floats; same outputs as :func:`simulate_batched`."""
+    """The same B runs one after another with Python floats; same outputs as :func:`simulate_batched`.
+
+    Implements the benchmark's configuration only: raises ValueError naming the first setting
+    outside :data:`SCALAR_SUPPORTED`.
+    """
+    for name, value in SCALAR_SUPPORTED.items():
+        if getattr(k, name) != value:
+            raise ValueError(f"settings.{name} = {getattr(k, name)!r} is not implemented by the scalar NumPy "
+                             f"loop: allowed {value!r}")
     n = k.n_steps if n_steps is None else n_steps
     runs = [_run_scalar(k, p, n) for p in np.asarray(poses, float)]
     e0 = np.array([r[0] for r in runs])
