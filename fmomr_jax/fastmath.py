@@ -66,6 +66,14 @@ def fast_log(x):
 
 @jax.custom_jvp
 def _sincos64(x):
+    # Within |x| <= 2^30 rad (about 1.1e9) the reduction keeps |y0| near pi/4 or below (its
+    # error grows like ulp(x)); beyond it the polynomials grow without bound (sin(1e20) came out
+    # as 1.4e29, sin(1e100) as NaN). There x = 0 stands in, so the pair is (0, 1): bounded, so
+    # that a run which has already diverged stays finite and is flagged as diverged, as NumPy's
+    # libm sin flags it; no healthy run reaches such a heading or wheel speed. Non-finite x
+    # gives NaN. (The guard is on the input: the same output code as before it, bit for bit.)
+    finite = jnp.isfinite(x)
+    x = jnp.where(jnp.abs(x) <= _REDUCTION_LIMIT, x, jnp.zeros_like(x))
     n = jnp.round(x * _INV_PIO2)  # x = n pi/2 + (y0 + y1), |y0| <= pi/4
     t = x - n * _PIO2_1
     w = n * _PIO2_2
@@ -83,15 +91,7 @@ def _sincos64(x):
     quadrant = n.astype(jnp.int64) & 3
     sin = jnp.where(quadrant == 0, sin_r, jnp.where(quadrant == 1, cos_r, jnp.where(quadrant == 2, -sin_r, -cos_r)))
     cos = jnp.where(quadrant == 0, cos_r, jnp.where(quadrant == 1, -sin_r, jnp.where(quadrant == 2, -cos_r, sin_r)))
-    # Within |x| <= 2^30 rad (about 1.1e9) the reduction keeps |y0| near pi/4 or below (its
-    # error grows like ulp(x)); beyond it the polynomials grow without bound (sin(1e20) came out
-    # as 1.4e29, sin(1e100) as NaN). There the pair (0, 1) stands in: bounded, so that a run
-    # which has already diverged stays finite and is flagged as diverged, as NumPy's libm sin
-    # flags it; no healthy run reaches such a heading or wheel speed. Non-finite x gives NaN.
-    in_range = jnp.abs(x) <= _REDUCTION_LIMIT
-    finite = jnp.isfinite(x)
-    return (jnp.where(in_range, sin, jnp.where(finite, 0.0, jnp.nan)),
-            jnp.where(in_range, cos, jnp.where(finite, 1.0, jnp.nan)))
+    return jnp.where(finite, sin, jnp.nan), jnp.where(finite, cos, jnp.nan)
 
 
 @_sincos64.defjvp

@@ -42,7 +42,8 @@ STATE = ("pose", "wheel_speed", "fnn_weights", "estimate", "estimate_cov", "meas
          "wheel_speed_d_prev", "status")
 # The literal law with the paper's gains (m = sigma = 0.2) has gains up to e^12.5: sampled, it
 # amplifies rounding by orders of magnitude per sample, so two correct loops part after ~0.1 s.
-# Milder gains keep the explicit branch comparable over the whole horizon.
+# Milder gains (and a torque limit, else the literal wheel law overflows at once) keep the
+# explicit branch healthy and comparable over the whole horizon.
 MILD = ["controller.m_x=0.4", "controller.m_y=0.4", "controller.m_theta=0.4", "controller.sigma_x=0.6",
         "controller.sigma_y=0.6", "controller.sigma_theta=0.6", "controller.m_w=0.4", "controller.sigma_w=0.6"]
 
@@ -51,9 +52,9 @@ CASES = {
     "ptc-exact-filter-circle": (["settings.divergence_wheel_speed=2e4"], {"diverged", "left_and_returned"}),
     "ptc-explicit-coupling-substeps2-paper_alt": (
         ["settings.discretization=explicit", "settings.coupling=true", "settings.substeps=2",
-         "settings.uncertainty=paper_alt", *MILD], set()),
+         "settings.uncertainty=paper_alt", "limits.twist=2", "limits.torque=1e3", *MILD], set()),
     "ptc-explicit-unlimited-fails": (["settings.discretization=explicit", "settings.t_final=0.03"],
-                                     {"non-finite", "diverged"}),
+                                     {"non-finite", "diverged", "fails_at_start"}),
     "ptc_no_fnn-kinematic-smooth-line-noise": (
         ["settings.controller=ptc_no_fnn", "settings.plant=kinematic", "settings.saturation=smooth",
          "settings.reference=line", "noise.enabled=true", "limits.twist=3", "limits.wheel_speed=120"], set()),
@@ -115,6 +116,10 @@ def test_jax_loop_equals_the_numpy_loop(name):
     # Every case starts beyond +-pi and wraps the heading error.
     np.testing.assert_allclose(e0[1, 2], TWO_PI - 4.0, rtol=1e-12)
     np.testing.assert_allclose(e0[3, 2], 3.5 - TWO_PI, rtol=1e-12)
+    # No case may be vacuous: most runs must be healthy for a while (a run's peaks count only
+    # healthy steps), unless the case is there to fail at once.
+    if "fails_at_start" not in shows:
+        assert np.sum(np.asarray(metrics["peak_wheel_speed"]) > 0) >= 4, status
     if "fails_mid_run" in shows:  # healthy for a while (it has peaks), then flagged and frozen
         assert np.any((status != nl.STATUS_OK) & (np.asarray(metrics["peak_wheel_speed"]) > 0)), status
     for code, label in ((nl.STATUS_DIVERGED, "diverged"), (nl.STATUS_NONFINITE, "non-finite")):

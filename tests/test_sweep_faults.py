@@ -52,8 +52,11 @@ def reference():
 
 def test_failed_runs_are_counted_and_excluded_and_healthy_runs_exact():
     data = spec_dict(chunk=24)
-    # Start wheel speeds up to 2e6 rad/s against the 1e6 divergence threshold: a mixed batch.
-    data["sweep"]["vary"]["initial"]["wheel_speed"] = {"uniform": [0.0, 2e6]}
+    # Wheels at rest or at 2e6 rad/s against the 1e6 divergence threshold: a mixed batch, over a
+    # horizon long enough for some healthy runs to settle (else every fraction is 0 whichever
+    # runs it is taken over, and the check below could not fail).
+    data["sweep"]["vary"]["initial"]["wheel_speed"] = {"choice": [0.0, 2e6]}
+    data["settings"]["t_final"] = 0.6
     result = sweep(data, progress=False)
     table, s = result.table, result.summary
     status = table.column("status").to_numpy()
@@ -67,7 +70,10 @@ def test_failed_runs_are_counted_and_excluded_and_healthy_runs_exact():
     # Aggregates over ok runs only, counted here independently.
     col = lambda name: table.column(name).to_numpy()  # noqa: E731
     assert s["peak_torque_quantiles"]["q100"] == pytest.approx(col("peak_torque")[ok].max())
-    assert s["settled_by_T"]["x"] == pytest.approx((col("settling_time.x")[ok] <= col("bound.x")[ok]).mean())
+    for axis in fm.AXES:
+        expected = (col(f"settling_time.{axis}")[ok] <= col(f"bound.{axis}")[ok]).mean()
+        assert s["settled_by_T"][axis] == pytest.approx(expected)
+    assert 0 < s["settled_by_T"]["x"] < 1
     assert s["bound_held"] == (col("within_bound.all") & ok).sum()
     assert s["worst"]["inputs"]["run_id"] in set(col("run_id")[ok].tolist())
     assert all(f["status"] != 0 for f in s["failed_examples"])
