@@ -23,13 +23,26 @@ Predefined-Time Stable Systems", IFAC 2020 (arXiv 2001.08318).
 
 All functions here are elementwise and safe to differentiate at e = 0 (the double-``where``
 pattern keeps NaN out of the unselected branch's gradient).
+
+**The family.** h is one predefined-time function g (g(0) = 0, increasing, g < 1); the second
+half of this module works for any: :func:`exact_step` (the exact sample of the nominal system),
+:func:`exact_rate_from`, :func:`phi_from` (the literal gain by autodiff), :func:`numeric_inverse`
+(for a g given without its inverse), and the classes :class:`PaperFunction` (h, with the fast
+rate above) and :class:`ArctanFunction` ((2/pi) arctan r)^(1 - rho2)), registered by name in
+:data:`PREDEFINED_TIME_FUNCTIONS`.
 """
 
 from __future__ import annotations
 
+import dataclasses
+import math
+from typing import Any, dataclass_transform
+
+import jax
 import jax.numpy as jnp
 
 from .fastmath import fast_log
+
 
 def _safe_positive(a):
     """(mask, a with the non-positive entries replaced by 1) for NaN-free gradients."""
@@ -102,3 +115,188 @@ def exact_rate(e, T, m, sigma, dt):
 
 
 RATES = {"exact": exact_rate, "explicit": explicit_rate}
+
+
+# ---------------------------------------------------------------------------------------------
+# Predefined-time functions as a family
+# ---------------------------------------------------------------------------------------------
+#
+# A predefined-time function g on the error magnitude r = |e| >= 0 has g(0) = 0, is increasing
+# and stays below 1. The nominal law e' = -(1/T) sign(e) / g'(|e|) makes g(|e(t)|) fall at rate
+# exactly 1/T, so e reaches 0 at t* = T g(|e0|) < T: the predefined bound, whatever e0. The
+# paper's h is one such g; any other is swept, tuned and verified the same way. Sampled exactly
+# (MODEL.md section 8), one sample of the nominal system is
+#
+#     e_{k+1} = sign(e_k) g^-1( max(g(|e_k|) - Ts/T, 0) )                       (exact_step)
+#
+# and the exact-flow rate is (e_k - e_{k+1}) / Ts.
+
+
+def exact_step(g, g_inverse, e, T, dt):
+    """The nominal error one sample later, sign(e) g^-1(max(g(|e|) - Ts/T, 0)), sampled exactly.
+
+    ``g`` and ``g_inverse`` act elementwise on magnitudes (their parameters closed over). Zero
+    from sample ceil(T g(|e0|)/Ts) on; never beyond |e| (a rounding guard); safe to differentiate
+    at e = 0 and where the step lands on 0.
+    """
+    a = jnp.abs(e)
+    mask_a, a_safe = _safe_positive(a)
+    remaining = g(a_safe) - dt / T
+    moving = mask_a & (remaining > 0)
+    # Outside ``moving`` the inverse is evaluated at 1/2, a harmless point, and discarded.
+    y_safe = jnp.where(moving, remaining, jnp.full_like(remaining, 0.5))
+    u = jnp.where(moving, jnp.minimum(g_inverse(y_safe), a_safe), jnp.zeros_like(a_safe))
+    return jnp.sign(e) * u
+
+
+def exact_rate_from(g, g_inverse, e, T, dt):
+    """The exact-flow rate (e - exact_step(e)) / Ts of any predefined-time function."""
+    return (e - exact_step(g, g_inverse, e, T, dt)) / dt
+
+
+def derivative(g, a):
+    """g'(a), elementwise, by forward-mode autodiff (g acts elementwise)."""
+    return jax.jvp(g, (a,), (jnp.ones_like(a),))[1]
+
+
+def phi_from(g, e):
+    """phi(e) = sign(e) / g'(|e|), the gain of the literal law, by autodiff; 0 at e = 0 (the limit
+    for every g with g'(0) = inf, as the paper's h and the arctangent family have).
+
+    Autodiff inherits the conditioning of how g is written: h through expm1 has the derivative
+    expm1(x) + 1 in JAX, which loses digits where h is near 1 (2.8e-8 relative at |e| = 4), so
+    :class:`PaperFunction` keeps the closed form of phi.
+    """
+    a = jnp.abs(e)
+    mask, a_safe = _safe_positive(a)
+    return jnp.where(mask, jnp.sign(e) / derivative(g, a_safe), jnp.zeros_like(a))
+
+
+def numeric_inverse(g, y):
+    """g^-1(y) for y in [0, 1) by bisection over the bit patterns of the non-negative floats.
+
+    The non-negative floats are ordered as their bit patterns are, so 64 (float64; 32 for
+    float32) halvings of [0, largest float] give the smallest float r with g(r) >= y, within one
+    ulp of the true inverse, whatever the scale of g: no bracket to guess, no step to tune,
+    and no failure mode but a g that is not increasing. The gradient comes from one Newton step
+    from the result with the result held constant (the implicit function theorem):
+    dr = (dy - dg) / g'(r), exact at the solution.
+    """
+    y = jnp.asarray(y)
+    float_t = y.dtype
+    int_t = jnp.int64 if float_t == jnp.float64 else jnp.int32
+    top = jax.lax.bitcast_convert_type(jnp.asarray(jnp.finfo(float_t).max, float_t), int_t)
+    y_c = jax.lax.stop_gradient(y)
+
+    def halve(_, bounds):
+        lo, hi = bounds
+        mid = lo + (hi - lo) // 2
+        below = g(jax.lax.bitcast_convert_type(mid, float_t)) < y_c
+        return jnp.where(below, mid, lo), jnp.where(below, hi, mid)
+
+    lo = jnp.zeros(y.shape, int_t)
+    hi = jnp.full(y.shape, top, int_t)
+    _, hi = jax.lax.fori_loop(0, 8 * jnp.dtype(float_t).itemsize, halve, (lo, hi))
+    r = jax.lax.stop_gradient(jax.lax.bitcast_convert_type(hi, float_t))
+    slope = derivative(g, jnp.where(r > 0, r, jnp.ones_like(r)))
+    correction = jnp.where((r > 0) & jnp.isfinite(slope) & (slope > 0), (y - g(r)) / slope, jnp.zeros_like(r))
+    return r + (correction - jax.lax.stop_gradient(correction))
+
+
+class PredefinedTimeFunction:
+    """Base of the family: a subclass gives :meth:`g` (elementwise on magnitudes) and, if it has
+    one, :meth:`g_inverse` (else the numeric inverse is used) and a faster :meth:`exact_rate`.
+    Parameters are the dataclass fields of the subclass (traced leaves: vmapped, differentiated).
+    """
+
+    def g(self, r):
+        raise NotImplementedError
+
+    def g_inverse(self, y):
+        return numeric_inverse(self.g, y)
+
+    def exact_rate(self, e, T, dt):
+        """Exact-flow rate of the nominal law, one sample (MODEL.md section 8)."""
+        return exact_rate_from(self.g, self.g_inverse, e, T, dt)
+
+    def exact_step(self, e, T, dt):
+        return exact_step(self.g, self.g_inverse, e, T, dt)
+
+    def phi(self, e):
+        return phi_from(self.g, e)
+
+    def explicit_rate(self, e, T, dt=None):
+        """The literal law's rate phi(e)/T (``dt`` unused)."""
+        del dt
+        return self.phi(e) / T
+
+    def settling_time(self, e0, T):
+        """Nominal time to reach zero: T g(|e0|) < T."""
+        return T * self.g(jnp.abs(e0))
+
+    def band_entry_time(self, e0, band, T):
+        """Nominal time to enter |e| <= band: T (g(|e0|) - g(band)), 0 if inside."""
+        return T * jnp.maximum(self.g(jnp.abs(e0)) - self.g(jnp.asarray(band, jnp.result_type(e0))), 0.0)
+
+
+@dataclass_transform(frozen_default=True)
+def _family(cls):
+    cls = dataclasses.dataclass(frozen=True)(cls)
+    names = [f.name for f in dataclasses.fields(cls)]
+    return jax.tree_util.register_dataclass(cls, data_fields=names, meta_fields=[])
+
+
+@_family
+class PaperFunction(PredefinedTimeFunction):
+    """The paper's h(a) = 1 - exp(-a^(2m) / (2 sigma^2)) of (10), 0 < m < 1/2, sigma > 0, with
+    its closed-form inverse and the fast exact-flow rate the loop uses (:func:`exact_rate`)."""
+
+    m: Any
+    sigma: Any
+
+    def g(self, r):
+        return h(r, self.m, self.sigma)
+
+    def g_inverse(self, y):
+        return h_inverse(y, self.m, self.sigma)
+
+    def exact_rate(self, e, T, dt):
+        return exact_rate(e, T, self.m, self.sigma, dt)
+
+    def phi(self, e):
+        return phi(e, self.m, self.sigma)
+
+
+@_family
+class ArctanFunction(PredefinedTimeFunction):
+    """g(r) = ((2/pi) arctan r)^(1 - rho2), 0 < rho2 < 1 (Jimenez-Rodriguez et al. 2020,
+    arXiv 2001.08318), with g^-1(y) = tan((pi/2) y^(1/(1 - rho2))).
+
+    phi(e) = sign(e) (pi/2) (1 + r^2) ((2/pi) arctan r)^rho2 / (1 - rho2): zero at e = 0, and
+    growing like r^2 far out (the paper's h grows like exp(r^(2m))).
+    """
+
+    rho2: Any
+
+    def g(self, r):
+        return ((2.0 / math.pi) * jnp.arctan(r)) ** (1.0 - self.rho2)
+
+    def g_inverse(self, y):
+        return jnp.tan((0.5 * math.pi) * y ** (1.0 / (1.0 - self.rho2)))
+
+
+PREDEFINED_TIME_FUNCTIONS: dict[str, type] = {"paper": PaperFunction, "arctan": ArctanFunction}
+"""The registered predefined-time functions by name (:func:`register_predefined_time_function`)."""
+
+
+def register_predefined_time_function(name: str, cls: type | None = None):
+    """Register a :class:`PredefinedTimeFunction` subclass under ``name``; its dataclass fields
+    are its parameters. Called with the class it returns it; called with the name alone it
+    returns a decorator (``@register_predefined_time_function("mine")``)."""
+    if cls is None:
+        return lambda c: register_predefined_time_function(name, c)
+    if not (isinstance(cls, type) and issubclass(cls, PredefinedTimeFunction)):
+        raise TypeError(f"register_predefined_time_function({name!r}, {cls!r}): allowed a subclass of "
+                        "PredefinedTimeFunction")
+    PREDEFINED_TIME_FUNCTIONS[name] = cls
+    return cls
