@@ -23,6 +23,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import fmomr_jax as fm
+from fmomr_jax import batch as fm_batch
 
 
 def _numpy_loop():
@@ -37,7 +38,14 @@ def _numpy_loop():
 
 
 nl = _numpy_loop()
-from fmomr_jax.batch import _hashable_axes, _simulate_batch_keyed, batch_axes
+
+if hasattr(fm_batch, "simulate_batch_keyed"):  # the public names (after issue 12's first step)
+    simulate_batch_keyed, axes_key = fm_batch.simulate_batch_keyed, fm_batch.axes_key
+else:  # older checkouts
+    simulate_batch_keyed = fm_batch._simulate_batch_keyed
+
+    def axes_key(params):
+        return fm_batch._hashable_axes(fm_batch.batch_axes(params))
 
 
 def main(batch=4096, steps=300, repeats=5):
@@ -46,12 +54,12 @@ def main(batch=4096, steps=300, repeats=5):
     poses = np.column_stack([rng.uniform(-1, 1, batch), rng.uniform(0, 2, batch), rng.uniform(-0.5, 0.5, batch)])
     poses[0] = 0.0
     params = fm.replace(cfg.params, **{"initial.pose": jnp.asarray(poses)})
-    key = _hashable_axes(batch_axes(params))
+    key = axes_key(params)
     try:  # split over the local devices as simulate_batch does, where the checkout can
         from fmomr_jax.devices import local_devices
-        lowered = _simulate_batch_keyed.lower(params, cfg.settings, key, local_devices())
+        lowered = simulate_batch_keyed.lower(params, cfg.settings, key, local_devices())
     except ImportError:  # a checkout from before fmomr_jax/devices.py: one device
-        lowered = _simulate_batch_keyed.lower(params, cfg.settings, key)
+        lowered = simulate_batch_keyed.lower(params, cfg.settings, key)
     compiled = lowered.compile()
     jax.block_until_ready(compiled(params))
     constants = nl.constants(cfg.params, cfg.settings)

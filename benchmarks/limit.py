@@ -1,7 +1,7 @@
 """The closed loop's throughput limit on this machine: work per run-step times the cost of each op.
 
 1. Work per run-step, counted from the loop itself: the jaxpr of one unbatched ``lax.scan`` body
-   of ``fmomr_jax.closed_loop._simulate`` (nested calls followed), each primitive weighted by its
+   of ``fmomr_jax.closed_loop.simulate_unjitted`` (nested calls followed), each primitive weighted by its
    output size, split into transcendental calls (exp, log, sin, ...) and the rest (flops:
    add, mul, compare, select, ...). XLA's ``cost_analysis`` of the compiled batched loop is
    printed beside it (it counts after fusion, which may duplicate work).
@@ -39,8 +39,8 @@ import numpy as np
 
 jax.config.update("jax_enable_x64", True)
 
-import fmomr_jax as fm
-from fmomr_jax.closed_loop import _simulate
+import fmomr_jax as fm  # noqa: E402 (after x64 is on)
+from fmomr_jax.closed_loop import simulate_unjitted  # noqa: E402
 
 TRANSCENDENTAL = {"exp", "exp2", "log", "log1p", "expm1", "sin", "cos", "tan", "atan2", "pow", "tanh", "logistic",
                   "sqrt", "rsqrt", "erf", "atan", "asin", "acos"}
@@ -96,7 +96,7 @@ def _subs(eqn):
 def work_per_run_step(cfg):
     """Primitive counts of one scan body (one run, one sample): {primitive: elements}."""
     settings = cfg.settings.replace(t_final=10 * cfg.settings.dt)
-    closed = jax.make_jaxpr(lambda p: _simulate(p, settings))(cfg.params)
+    closed = jax.make_jaxpr(lambda p: simulate_unjitted(p, settings))(cfg.params)
     scans = [e for e in closed.jaxpr.eqns if e.primitive.name == "scan"]
     assert len(scans) == 1, "expected one lax.scan over the samples"
     counts = collections.Counter()

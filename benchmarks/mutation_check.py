@@ -24,6 +24,7 @@ missing test, not a reason to drop the mutant. See docs/testing.md.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 import re
@@ -89,7 +90,7 @@ MUTANTS = [
     M("rk4-weights", "loop", "fmomr_jax/closed_loop.py", "(dh / 6.0) * (b1 + 2 * b2 + 2 * b3 + b4)",
       "(dh / 6.0) * (b1 + 2 * b2 + b3 + 2 * b4)", ("tests/test_kinematics_dynamics.py", "tests/test_oracle.py"),
       "RK4 weights swapped"),
-    M("wrap-heading", "loop", "fmomr_jax/closed_loop.py", "_wrap(pose_d[2] - pose[2])[None]",
+    M("wrap-heading", "loop", "fmomr_jax/closed_loop.py", "wrap_angle(pose_d[2] - pose[2])[None]",
       "(pose_d[2] - pose[2])[None]", ("tests/test_branches.py", "tests/test_oracle.py"),
       "the heading error not wrapped (slipped through the suite before issue 17)"),
     M("coupling-sign", "loop", "fmomr_jax/controllers.py", "jnp.stack([w_z * error[1], -w_z * error[0], jnp.zeros_like(w_z)])",
@@ -116,8 +117,8 @@ MUTANTS = [
     M("velocity-noise-row", "loop", "fmomr_jax/closed_loop.py", "velocity_noise = params.noise.velocity_std * noise[1]",
       "velocity_noise = params.noise.velocity_std * noise[0]", ("tests/test_oracle.py",),
       "position and velocity noise drawn from the same normals"),
-    M("sincos-range-guard", "loop", "fmomr_jax/fastmath.py", "in_range = jnp.abs(x) <= _REDUCTION_LIMIT",
-      "in_range = jnp.isfinite(x)", ("tests/test_bench.py", "tests/test_oracle.py"),
+    M("sincos-range-guard", "loop", "fmomr_jax/fastmath.py",
+      "x = jnp.where(jnp.abs(x) <= _REDUCTION_LIMIT, x, jnp.zeros_like(x))", "x = jnp.asarray(x)", ("tests/test_bench.py", "tests/test_oracle.py"),
       "sin/cos unbounded beyond the argument reduction's range"),
     # --- metrics -------------------------------------------------------------------------------
     M("itae-no-t", "metrics", "fmomr_jax/metrics.py", '"itae": carry["itae"] + t * a * dt,', '"itae": carry["itae"] + a * dt,',
@@ -205,6 +206,8 @@ def run(mutants, timeout: float, baseline: bool = True, log=print) -> list[dict]
                          "(expected once): update the entry")
         if baseline:  # a test that fails anyway would count every mutant as caught
             tests = sorted({t for m in mutants for t in m.tests})
+            files = {t for t in tests if "::" not in t}
+            tests = [t for t in tests if t.split("::")[0] not in files or "::" not in t]  # no test twice
             code, seconds, out = _pytest(tree, tests, timeout)
             if code != 0:
                 sys.exit(f"mutation_check: the unmutated tests fail ({_first_failure(out) or code}); fix them first")
@@ -244,6 +247,9 @@ def main(argv=None) -> int:
     parser.add_argument("--list", action="store_true", help="list the mutants and exit")
     parser.add_argument("--json", metavar="FILE", help="also write the rows as JSON")
     parser.add_argument("--timeout", type=float, default=900.0, help="seconds per mutant (default 900)")
+    parser.add_argument("--tests", nargs="+", metavar="TEST",
+                        help="run these tests for every chosen mutant instead of each mutant's own "
+                             "(e.g. to ask whether tests/test_oracle.py alone catches the loop's mutants)")
     parser.add_argument("--no-baseline", action="store_true",
                         help="skip the first run of all the selected tests on the unmutated tree")
     args = parser.parse_args(argv)
@@ -252,6 +258,8 @@ def main(argv=None) -> int:
     if unknown:
         parser.error(f"unknown mutant {unknown[0]!r}: see --list")
     chosen = [known[i] for i in args.ids] if args.ids else MUTANTS
+    if args.tests:
+        chosen = [dataclasses.replace(m, tests=tuple(args.tests)) for m in chosen]
     if args.list:
         for m in chosen:
             print(f"{m.id:28s} {m.area:8s} {m.file}: {m.why}")

@@ -22,10 +22,9 @@ import shutil
 
 import jax
 import jax.numpy as jnp
-import numpy as np
 
 import fmomr_jax as fm
-from fmomr_jax.batch import _hashable_axes, _simulate_batch_keyed, batch_axes
+from fmomr_jax.batch import axes_key, simulate_batch_keyed
 from fmomr_jax.bench import initial_poses
 from fmomr_jax.devices import local_devices
 
@@ -51,7 +50,7 @@ def main():
     args = parser.parse_args()
     cfg = fm.load_config("nominal", sets=[f"settings.t_final={args.steps * 1e-3}"])
     params = fm.replace(cfg.params, **{"initial.pose": jnp.asarray(initial_poses(args.batch))})
-    compiled = _simulate_batch_keyed.lower(params, cfg.settings, _hashable_axes(batch_axes(params)),
+    compiled = simulate_batch_keyed.lower(params, cfg.settings, axes_key(params),
                                            local_devices()).compile()
     jax.block_until_ready(compiled(params))
     shutil.rmtree(args.dir, ignore_errors=True)

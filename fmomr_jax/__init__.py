@@ -19,7 +19,7 @@ use_cpu_cores()
 from .batch import batch_axes, simulate_batch, simulate_initial_conditions  # noqa: E402
 from .closed_loop import LoopState, SimulationResult, simulate, tracking_error  # noqa: E402
 from .config import Config, ConfigError, load_config  # noqa: E402
-from .metrics import AXES, STATUS_NAMES  # noqa: E402
+from .metrics import AXES, STATUS_NAMES, Status  # noqa: E402
 from .params import Params, Settings, replace  # noqa: E402
 
 __version__ = "0.1.0"
@@ -33,6 +33,7 @@ __all__ = [
     "STATUS_NAMES",
     "Settings",
     "SimulationResult",
+    "Status",
     "batch_axes",
     "load_config",
     "replace",

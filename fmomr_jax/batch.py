@@ -12,7 +12,7 @@ import functools
 import jax
 import jax.numpy as jnp
 
-from .closed_loop import SimulationResult, _simulate
+from .closed_loop import SimulationResult, simulate_unjitted
 from .devices import batch_sizes, local_devices, map_over_devices
 from .params import Params, Settings, replace
 
@@ -56,28 +56,37 @@ def batch_size(params: Params) -> int:
     return sizes.pop() if sizes else 1
 
 
-def _hashable_axes(axes):
-    leaves, treedef = jax.tree_util.tree_flatten(axes, is_leaf=lambda x: x is None)
-    return _AxesKey(tuple(leaves), treedef)
-
-
-class _AxesKey(tuple):
+class AxesKey(tuple):
     """A hashable stand-in for an in_axes pytree (jit needs static args hashable)."""
 
     def __new__(cls, leaves, treedef):
         obj = super().__new__(cls, (leaves, treedef))
         return obj
 
+    @classmethod
+    def of(cls, axes) -> "AxesKey":
+        leaves, treedef = jax.tree_util.tree_flatten(axes, is_leaf=lambda x: x is None)
+        return cls(tuple(leaves), treedef)
+
     def tree(self):
         leaves, treedef = self
         return jax.tree_util.tree_unflatten(treedef, list(leaves))
 
 
+def axes_key(params: Params) -> AxesKey:
+    """The static key of ``params``'s batch layout (:func:`batch_axes`), for :func:`simulate_batch_keyed`."""
+    return AxesKey.of(batch_axes(params))
+
+
 @functools.partial(jax.jit, static_argnames=("settings", "axes_key", "devices"))
-def _simulate_batch_keyed(params, settings, axes_key, devices=None):
-    """The vmapped loop; with ``devices`` (a tuple of two or more) the batch is split over them."""
+def simulate_batch_keyed(params, settings, axes_key, devices=None):
+    """The jitted batch loop behind :func:`simulate_batch`, for ahead-of-time use:
+    ``simulate_batch_keyed.lower(params, settings, axes_key(params), devices).compile()``.
+
+    With ``devices`` (a tuple of two or more) the batch is split over them.
+    """
     axes = axes_key.tree()
-    return map_over_devices(jax.vmap(lambda p: _simulate(p, settings), in_axes=(axes,)), params, axes, devices)
+    return map_over_devices(jax.vmap(lambda p: simulate_unjitted(p, settings), in_axes=(axes,)), params, axes, devices)
 
 
 def simulate_batch(params: Params, settings: Settings) -> SimulationResult:
@@ -87,9 +96,8 @@ def simulate_batch(params: Params, settings: Settings) -> SimulationResult:
     recompile. The batch is split over ``jax.local_devices()`` (one CPU device per core, see
     :mod:`fmomr_jax.devices`).
     """
-    axes = batch_axes(params)
     batch_size(params)  # shape check before compiling
-    return _simulate_batch_keyed(params, settings, _hashable_axes(axes), local_devices())
+    return simulate_batch_keyed(params, settings, axes_key(params), local_devices())
 
 
 def simulate_initial_conditions(params: Params, settings: Settings, poses, wheel_speeds=None) -> SimulationResult:

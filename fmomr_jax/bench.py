@@ -26,6 +26,7 @@ import resource
 import statistics
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -86,7 +87,7 @@ def _timed(fn):
 
 
 def _memory(compiled) -> dict:
-    out = {}
+    out: dict[str, Any]
     try:
         m = compiled.memory_analysis()
         out = {"temp_bytes": int(m.temp_size_in_bytes), "argument_bytes": int(m.argument_size_in_bytes),
@@ -111,13 +112,13 @@ class JaxLoop:
         import jax
         import jax.numpy as jnp
 
-        from .batch import _hashable_axes, _simulate_batch_keyed, batch_axes
+        from .batch import axes_key, simulate_batch_keyed
         from .params import replace
 
         self.params = replace(cfg.params, **{"initial.pose": jnp.asarray(poses)})
-        key = _hashable_axes(batch_axes(self.params))
+        key = axes_key(self.params)
         t0 = time.perf_counter()
-        lowered = _simulate_batch_keyed.lower(self.params, settings, key, devices)
+        lowered = simulate_batch_keyed.lower(self.params, settings, key, devices)
         self.compiled = lowered.compile()
         self.compile_s = time.perf_counter() - t0
         self._jax = jax
@@ -140,14 +141,14 @@ def gradient_ratio(cfg, settings, batch: int, repeats: int, devices) -> dict:
     import jax
     import jax.numpy as jnp
 
-    from .batch import _hashable_axes, _simulate_batch_keyed, batch_axes
+    from .batch import axes_key, simulate_batch_keyed
     from .params import replace
 
     params = replace(cfg.params, **{"initial.pose": jnp.asarray(initial_poses(batch))})
-    key = _hashable_axes(batch_axes(params))
+    key = axes_key(params)
 
     def loss(p):
-        return jnp.sum(_simulate_batch_keyed(p, settings, key, devices).metrics["ise"])
+        return jnp.sum(simulate_batch_keyed(p, settings, key, devices).metrics["ise"])
 
     forward = jax.jit(loss)
     backward = jax.jit(jax.grad(loss, allow_int=True))
@@ -184,13 +185,18 @@ def run_benchmark(cfg, *, batches=DEFAULT_BATCHES, steps=1000, dtypes=("float64"
     base = cfg.settings
     settings64 = base.replace(t_final=steps * base.dt, record=False)
     results = []
-    nl = load_numpy_loop() if (numpy_loop or scalar_loop) else None
+    nl = load_numpy_loop()
     constants = None
-    if nl is not None:
+    if numpy_loop or scalar_loop:
         try:
             constants = nl.constants(cfg.params, settings64)
+            if constants.noise:  # the NumPy rows time the noise-free loop (they would need JAX's draws)
+                raise ValueError("settings.noise = True is not benchmarked by the NumPy loops: allowed False")
         except ValueError as err:
             log(f"NumPy loops skipped: {err}")
+    scalar_reason = nl.scalar_unsupported(constants) if constants is not None else "no NumPy constants"
+    if scalar_loop and constants is not None and scalar_reason:
+        log(f"scalar loop skipped: {scalar_reason}")
     machine = machine_info()
     machine["split_over_devices"] = len(split)
 
@@ -228,7 +234,7 @@ def run_benchmark(cfg, *, batches=DEFAULT_BATCHES, steps=1000, dtypes=("float64"
                     f"(jax/numpy {record['speedup_vs_numpy']:.2f}x)")
             del loop
 
-    if scalar_loop and constants is not None:
+    if scalar_loop and constants is not None and not scalar_reason:
         # The per-run loop's cost is linear in the batch: time one run, interleaved with nothing.
         poses = initial_poses(1)
         times = [_timed(lambda: nl.simulate_scalar(constants, poses, steps)) for _ in range(repeats)]
@@ -261,7 +267,7 @@ def run_benchmark(cfg, *, batches=DEFAULT_BATCHES, steps=1000, dtypes=("float64"
 
 def format_table(report: dict) -> str:
     """A Markdown table of the throughputs (one row per batch and dtype)."""
-    rows = {}
+    rows: dict[tuple, dict] = {}
     for r in report["results"]:
         rows.setdefault((r["batch"], r["dtype"]), {})[r["impl"]] = r
     lines = ["| batch | dtype | JAX run-steps/s | compile s | NumPy run-steps/s | JAX / NumPy | JAX / scalar |",

@@ -23,8 +23,18 @@ def _command_module(name):
         raise
 
 
+EPILOG = """exit status: 0 done (a verdict that the bound did not hold is a result, not a failure);
+1 the job could not finish (an output that cannot be written: finished chunks are kept);
+2 bad input (one line naming the field, the value and the allowed range).
+Run 'fmomr COMMAND --help' for a command's options."""
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="fmomr", description=__doc__.splitlines()[0])
+    from . import __version__
+
+    parser = argparse.ArgumentParser(prog="fmomr", description=__doc__.splitlines()[0], epilog=EPILOG,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--version", action="version", version=f"fmomr_jax {__version__}")
     sub = parser.add_subparsers(dest="command", required=True)
     for name in COMMANDS:
         module = _command_module(name)
@@ -34,7 +44,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv=None) -> int:
-    from .config import ConfigError
+    from .errors import ConfigError
 
     parser = build_parser()
     args = parser.parse_args(argv)

@@ -19,37 +19,15 @@ from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
-import numpy as np
 from jax import lax
 
 from . import fuzzy, kalman, metrics
 from .controllers import inner_law, outer_law, saturate, uses_network
 from .dynamics import inertia_matrix, resolve_uncertainty, wheel_acceleration
 from .fastmath import max_abs, sincos
-from .kinematics import forward_jacobian, inverse_jacobian
+from .kinematics import forward_jacobian, inverse_jacobian, rotate_to_body, rotate_to_world, wrap_angle
 from .params import Params, Settings, cast
 from .reference import resolve_reference
-
-# Rotations at vector speed (performance; same math as kinematics.py). The heading's sine and
-# cosine come from fastmath.sincos: XLA's CPU float64 sin/cos are scalar calls.
-_TWO_PI_HI, _TWO_PI_LO = 6.28318530717958623200e00, 2.44929359829470635445e-16
-
-
-def _body_to_world(sin, cos, v):
-    """(X', Y', th') from the body twist (v_x, v_y, w_z) (Sec. 2.1), heading given by (sin, cos)."""
-    return jnp.stack([cos * v[0] - sin * v[1], sin * v[0] + cos * v[1], v[2]])
-
-
-def _world_to_body(sin, cos, a):
-    """Rot(th)^T (a_X, a_Y)."""
-    return jnp.stack([cos * a[0] + sin * a[1], -sin * a[0] + cos * a[1]])
-
-
-def _wrap(angle):
-    """Wrap to [-pi, pi] as angle - 2 pi round(angle / 2 pi) (2 pi in two parts): equal to
-    kinematics.wrap_angle's atan2(sin, cos) to rounding, without three transcendental calls."""
-    turns = jnp.round(angle * (1.0 / (2.0 * np.pi)))
-    return (angle - turns * _TWO_PI_HI) - turns * _TWO_PI_LO
 
 
 def _matvec(A, x):
@@ -96,9 +74,27 @@ class LoopState(NamedTuple):
 
 
 class SimulationResult(NamedTuple):
+    """What :func:`simulate` and :func:`~fmomr_jax.simulate_batch` return (a pytree)."""
+
     metrics: dict  # per-run metrics (metrics.finalize); leading batch axis when batched
     series: dict | None  # time series over samples, when settings.record
     final_state: LoopState
+
+    def to_dataframe(self, params=None):
+        """A pandas DataFrame, one row per run: the batched inputs of ``params`` (when given),
+        the metrics (``settling_time.x`` ..., as the sweep tables name them) and the status by
+        name. See :func:`fmomr_jax.report.to_dataframe`."""
+        from .report import to_dataframe
+
+        return to_dataframe(self, params)
+
+    def plot(self, ax=None):
+        """A batch: settling time against |e0| per axis, each axis's bound T marked. One run
+        recorded with ``settings.record``: its errors over time. Returns the matplotlib axes.
+        See :func:`fmomr_jax.report.plot_result`."""
+        from .report import plot_result
+
+        return plot_result(self, ax)
 
 
 class _Derived(NamedTuple):
@@ -119,8 +115,8 @@ def tracking_error(pose, pose_d):
 
 
 def _tracking_error(sin, cos, pose, pose_d):
-    e_xy = _world_to_body(sin, cos, pose_d[:2] - pose[:2])
-    return jnp.concatenate([e_xy, _wrap(pose_d[2] - pose[2])[None]])
+    e_xy = rotate_to_body(sin, cos, pose_d[:2] - pose[:2])
+    return jnp.concatenate([e_xy, wrap_angle(pose_d[2] - pose[2])[None]])
 
 
 def outer_gains(c):
@@ -198,7 +194,8 @@ def _step(params: Params, derived: _Derived, settings: Settings, state: LoopStat
         position_noise = velocity_noise = jnp.zeros(3, dtype)
     measured = state.pose + position_noise
     # Measured world velocity: wheel speeds -> twist (2) -> world frame with the estimated heading.
-    measured_velocity = _body_to_world(*_sincos_at(state.estimate[2], k), _matvec(derived.Jf, state.wheel_speed))
+    sin_est, cos_est = _sincos_at(state.estimate[2], k)
+    measured_velocity = rotate_to_world(sin_est, cos_est, _matvec(derived.Jf, state.wheel_speed))
     measured_velocity = measured_velocity + velocity_noise
     if settings.filter:
         # **Choice**: the prediction over [t_{k-1}, t_k] uses the mean of the velocities measured
@@ -220,7 +217,7 @@ def _step(params: Params, derived: _Derived, settings: Settings, state: LoopStat
     # 2. Outer loop (11).
     sin_fb, cos_fb = _sincos_at(feedback[2], k)
     error_fb = _tracking_error(sin_fb, cos_fb, feedback, pose_d)
-    feedforward = jnp.concatenate([_world_to_body(sin_fb, cos_fb, pose_d_dot[:2]), pose_d_dot[2:]])
+    feedforward = jnp.concatenate([rotate_to_body(sin_fb, cos_fb, pose_d_dot[:2]), pose_d_dot[2:]])
     twist = outer_law(error_fb, feedforward, derived.outer_gains, controller=settings.controller,
                       discretization=settings.discretization, coupling=settings.coupling, dt=dt)
     twist = saturate(twist, lim.twist, settings.saturation)
@@ -254,7 +251,7 @@ def _step(params: Params, derived: _Derived, settings: Settings, state: LoopStat
         # Perfect velocity tracking: the body moves with the commanded twist.
         def f(y, tau_, heading=None):
             heading = _sincos_at(y[0][2], k) if heading is None else heading
-            return (_body_to_world(*heading, twist), jnp.zeros_like(y[1]))
+            return (rotate_to_world(*heading, twist), jnp.zeros_like(y[1]))
 
         pose, _ = _rk4(f, y0, t, dt, settings.substeps, first=f(y0, t, sincos_now))
         wheel_speed = wheel_speed_d
@@ -263,7 +260,7 @@ def _step(params: Params, derived: _Derived, settings: Settings, state: LoopStat
             pose_, omega_ = y
             heading = _sincos_at(pose_[2], k) if heading is None else heading
             return (
-                _body_to_world(*heading, _matvec(derived.Jf, omega_)),
+                rotate_to_world(*heading, _matvec(derived.Jf, omega_)),
                 wheel_acceleration(omega_, torque, tau_, derived.inertia_inv, params.robot.damping,
                                    uncertainty_fn),
             )
@@ -291,7 +288,7 @@ def _step(params: Params, derived: _Derived, settings: Settings, state: LoopStat
         "t": t,
         "pose": state.pose,
         "pose_d": pose_d,
-        "error": _tracking_error(*sincos_now, state.pose, pose_d),
+        "error": _tracking_error(sincos_now[0], sincos_now[1], state.pose, pose_d),
         "error_feedback": error_fb,
         "measured": measured,
         "estimate": estimate,
@@ -329,9 +326,8 @@ def run_loop(params: Params, settings: Settings, *, extra=None, truncate: bool =
     pose_d0, _ = resolve_reference(settings.reference)(jnp.zeros((), dtype), params.reference.radius,
                                                        params.reference.rate)
     T, m, sigma, _ = derived.outer_gains
-    extra_init, extra_fold = extra if extra is not None else (None, None)
     carry0 = (state0, metrics.init(tracking_error(state0.pose, pose_d0), dtype),
-              extra_init(dtype) if extra is not None else None)
+              None if extra is None else extra[0](dtype))
 
     def body(carry, k):
         state, acc, extra_acc = carry
@@ -340,7 +336,7 @@ def run_loop(params: Params, settings: Settings, *, extra=None, truncate: bool =
                                  wheel_speed=sample["wheel_speed"], alive=sample["alive"],
                                  healthy=sample["healthy"], settings=settings)
         if extra is not None:
-            extra_acc = extra_fold(extra_acc, params=params, sample=sample, bound=T)
+            extra_acc = extra[1](extra_acc, params=params, sample=sample, bound=T)
         out = sample if settings.record else None
         return (new_state, acc, extra_acc), out
 
@@ -372,7 +368,8 @@ def run_loop(params: Params, settings: Settings, *, extra=None, truncate: bool =
     return result, extra_acc, series, state
 
 
-def _simulate(params: Params, settings: Settings) -> SimulationResult:
+def simulate_unjitted(params: Params, settings: Settings) -> SimulationResult:
+    """:func:`simulate` without its ``jax.jit``: to trace inside your own ``jit``, ``vmap`` or ``grad``."""
     result, _, series, state = run_loop(params, settings)
     return SimulationResult(metrics=result, series=series, final_state=state)
 
@@ -389,4 +386,4 @@ def simulate(params: Params, settings: Settings) -> SimulationResult:
       :class:`SimulationResult` with per-run metrics, the time series (if ``settings.record``)
       and the final state.
     """
-    return _simulate(params, settings)
+    return simulate_unjitted(params, settings)

@@ -11,7 +11,6 @@ line naming the field, the value and the allowed range.
 from __future__ import annotations
 
 import copy
-import difflib
 import math
 import tomllib
 from dataclasses import dataclass
@@ -22,22 +21,15 @@ import numpy as np
 
 from .controllers import CONTROLLERS
 from .dynamics import UNCERTAINTY_MODELS
+from .errors import ConfigError, did_you_mean
+from .presets import preset as load_preset
 from .reference import REFERENCES
-
-
-class ConfigError(ValueError):
-    """A config value is invalid; the message is one line naming field, value and allowed range."""
 
 
 def _name(text) -> str:
     """User text as typed, or its repr when it holds control characters (one line, always)."""
     text = str(text)
     return text if text.isprintable() else repr(text)
-
-
-def did_you_mean(name, choices) -> str:
-    close = difflib.get_close_matches(str(name), [str(c) for c in choices], n=1, cutoff=0.5)
-    return f" (did you mean {close[0]!r}?)" if close else ""
 
 
 # ---------------------------------------------------------------------------------------------
@@ -238,7 +230,7 @@ def _unknown(path, choices):
 
 def validate(data: dict) -> dict:
     """Validate a whole nested config; return a normalised deep copy. Cross-field checks too."""
-    out = {}
+    out: dict[str, dict] = {}
     for section, table in data.items():
         if section not in SCHEMA:
             raise ConfigError(f"[{_name(section)}] is not a known section: allowed {sorted(SCHEMA)}{did_you_mean(section, SCHEMA)}")
@@ -277,7 +269,7 @@ def _cross_check(cfg: dict):
     if "dt" in s and c:
         times = {k: c[k] for k in ("T_x", "T_y", "T_theta", "T_w") if k in c}
         if times:
-            shortest = min(times, key=times.get)
+            shortest = min(times, key=lambda name: times[name])
             if s["dt"] >= times[shortest]:
                 raise ConfigError(
                     f"settings.dt = {s['dt']} is out of range: allowed 0 < dt < controller.{shortest} = {times[shortest]}"
@@ -357,8 +349,6 @@ def resolve(preset: str | None = None, file_data: dict | None = None, sets=(), e
     ``extra_sections`` names top-level tables (such as ``sweep``) that are left for the
     caller and not part of the config returned.
     """
-    from .presets import preset as load_preset
-
     file_data = copy.deepcopy(file_data or {})
     for name in extra_sections:
         file_data.pop(name, None)
@@ -366,7 +356,7 @@ def resolve(preset: str | None = None, file_data: dict | None = None, sets=(), e
     if file_preset is not None and not isinstance(file_preset, str):
         raise ConfigError(f"preset = {_show(file_preset)} has the wrong type: allowed a preset name")
     base = load_preset(preset or file_preset or "paper")
-    for section, table in file_data.items():
+    for section in file_data:
         if section not in SCHEMA:
             raise ConfigError(
                 f"[{section}] is not a known section: allowed {sorted(SCHEMA)}{did_you_mean(section, list(SCHEMA) + ['preset'])}"

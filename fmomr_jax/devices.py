@@ -40,8 +40,8 @@ def available_cores() -> int:
 
 
 def _user_chose_count() -> bool:
-    return jax.config.jax_num_cpu_devices >= 0 or "xla_force_host_platform_device_count" in os.environ.get(
-        "XLA_FLAGS", "")
+    chose = jax.config.jax_num_cpu_devices >= 0  # type: ignore[attr-defined]
+    return chose or "xla_force_host_platform_device_count" in os.environ.get("XLA_FLAGS", "")
 
 
 def use_cpu_cores() -> int | None:

@@ -41,7 +41,8 @@ from typing import Any
 
 import numpy as np
 
-from .config import SCHEMA, ConfigError, did_you_mean, validate_value
+from .config import SCHEMA, validate_value
+from .errors import ConfigError, did_you_mean
 
 KINDS = ("uniform", "normal", "log_uniform", "choice", "grid", "disk")
 STATIC_KINDS = ("choice", "grid")
@@ -232,7 +233,8 @@ def reference_start(cfg_data: dict) -> tuple[float, float, float]:
     ref = resolve_reference(cfg_data["settings"]["reference"])
     r = cfg_data["reference"]
     pose, _ = ref(jnp.zeros((), jnp.float64), jnp.float64(r["radius"]), jnp.float64(r["rate"]))
-    return tuple(float(v) for v in np.asarray(pose))
+    x, y, theta = (float(v) for v in np.asarray(pose))
+    return x, y, theta
 
 
 def parse_vary(table: dict, cfg_data: dict | None = None) -> list[Distribution]:

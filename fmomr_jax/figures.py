@@ -186,11 +186,11 @@ def write_claims(judged: dict, out: Path, header: str = ""):
         lines += [header, ""]
     lines += ["| claim | where | " + " | ".join(f"{k} run" for k in judged) + " |",
               "|---|---|" + "---|" * len(judged)]
-    by_key = {}
+    by_key: dict = {}
     for kind, claims in judged.items():
         for c in claims:
             by_key.setdefault(c.key, {})[kind] = c
-    for key, per_kind in by_key.items():
+    for per_kind in by_key.values():
         first = next(iter(per_kind.values()))
         verdicts = " | ".join(_verdict(per_kind[k]) if k in per_kind else "n/a" for k in judged)
         lines.append(f"| {first.statement} | {first.section} | {verdicts} |")

@@ -7,6 +7,9 @@ Wheel order: 1 front-left, 2 front-right, 3 rear-right, 4 rear-left. Body twist
 from __future__ import annotations
 
 import jax.numpy as jnp
+import numpy as np
+
+from .fastmath import sincos
 
 
 def inverse_jacobian(radius, lx, ly):
@@ -48,23 +51,43 @@ def forward_jacobian(radius, lx, ly):
     return Jf * (radius / 4.0)
 
 
-def body_to_world(theta, body_twist):
-    """World-frame pose rate from a body twist (Sec. 2.1):
+def rotate_to_world(sin, cos, body_twist):
+    """World-frame pose rate from a body twist (Sec. 2.1), heading given by its (sin, cos):
 
     X' = cos(th) v_x - sin(th) v_y,  Y' = sin(th) v_x + cos(th) v_y,  th' = w_z.
+
+    Components along the first axis: ``body_twist`` is ``(3, ...)``.
     """
-    c, s = jnp.cos(theta), jnp.sin(theta)
-    vx, vy, wz = body_twist[..., 0], body_twist[..., 1], body_twist[..., 2]
-    return jnp.stack([c * vx - s * vy, s * vx + c * vy, wz], axis=-1)
+    v = body_twist
+    return jnp.stack([cos * v[0] - sin * v[1], sin * v[0] + cos * v[1], v[2]])
+
+
+def rotate_to_body(sin, cos, world_vector):
+    """A world-frame planar vector ``(a_X, a_Y)`` in the body frame: Rot(th)^T a."""
+    a = world_vector
+    return jnp.stack([cos * a[0] + sin * a[1], -sin * a[0] + cos * a[1]])
+
+
+def body_to_world(theta, body_twist):
+    """:func:`rotate_to_world` at heading ``theta``."""
+    return rotate_to_world(*sincos(theta), body_twist)
 
 
 def world_to_body(theta, world_vector):
-    """Rotate a world-frame planar vector ``(a_X, a_Y)`` into the body frame: Rot(th)^T a."""
-    c, s = jnp.cos(theta), jnp.sin(theta)
-    ax, ay = world_vector[..., 0], world_vector[..., 1]
-    return jnp.stack([c * ax + s * ay, -s * ax + c * ay], axis=-1)
+    """:func:`rotate_to_body` at heading ``theta``."""
+    return rotate_to_body(*sincos(theta), world_vector)
+
+
+# 2 pi in two parts: the product turns * 2 pi keeps ~1e-16 rad for hundreds of turns.
+_TWO_PI_HI, _TWO_PI_LO = 6.28318530717958623200e00, 2.44929359829470635445e-16
 
 
 def wrap_angle(angle):
-    """Wrap an angle to (-pi, pi]."""
-    return jnp.arctan2(jnp.sin(angle), jnp.cos(angle))
+    """Wrap an angle to (-pi, pi]: angle - 2 pi round(angle / 2 pi), 2 pi in two parts.
+
+    Equal to atan2(sin, cos) to rounding (tested), without its three transcendental calls (on
+    CPU each is a scalar library call in float64). An odd multiple of pi goes to +pi.
+    """
+    turns = jnp.round(angle * (1.0 / (2.0 * np.pi)))
+    wrapped = (angle - turns * _TWO_PI_HI) - turns * _TWO_PI_LO
+    return jnp.where(wrapped <= -np.pi, wrapped + 2.0 * np.pi, wrapped)

@@ -16,13 +16,34 @@ The carry costs O(1) memory per run, so a sweep keeps no time series.
 
 from __future__ import annotations
 
+import enum
+
 import jax.numpy as jnp
 
 from .fastmath import max_abs
 from .predefined_time import band_entry_time
 
-STATUS_OK, STATUS_DIVERGED, STATUS_NONFINITE = 0, 1, 2
-STATUS_NAMES = {STATUS_OK: "ok", STATUS_DIVERGED: "diverged", STATUS_NONFINITE: "non-finite"}
+
+class Status(enum.IntEnum):
+    """A run's outcome, as the loop flags it (the ``status`` metric holds its integer value).
+
+    ``OK``: healthy to the end. ``DIVERGED``: a state went beyond ``settings.divergence_*``.
+    ``NONFINITE``: a state became inf or NaN. A failed run is frozen in its last healthy state.
+    """
+
+    OK = 0
+    DIVERGED = 1
+    NONFINITE = 2
+
+    @property
+    def label(self) -> str:
+        """'ok', 'diverged' or 'non-finite', as the sweep tables and reports write it."""
+        return STATUS_NAMES[self]
+
+
+# Plain ints for traced code (JAX types an IntEnum member as a strong int64, not a weak int).
+STATUS_OK, STATUS_DIVERGED, STATUS_NONFINITE = int(Status.OK), int(Status.DIVERGED), int(Status.NONFINITE)
+STATUS_NAMES: dict[int, str] = {STATUS_OK: "ok", STATUS_DIVERGED: "diverged", STATUS_NONFINITE: "non-finite"}
 AXES = ("x", "y", "theta")
 
 
@@ -74,6 +95,28 @@ def accumulate(carry, *, k, t, error, torque, wheel_speed, alive, healthy, setti
     }
     gate = {"peak_torque": alive & healthy, "peak_wheel_speed": alive & healthy}
     return {key: jnp.where(gate.get(key, alive), new[key], carry[key]) for key in carry}
+
+
+def metric_columns(metrics: dict) -> dict:
+    """Per-run metrics ``(B, ...)`` as flat table columns: a per-axis metric ``name`` becomes
+    ``name.x``, ``name.y``, ``name.theta``; ``status`` keeps its code and gains ``status_name``;
+    ``within_bound.all`` says whether every axis settled by its T. The sweep tables and
+    :meth:`SimulationResult.to_dataframe <fmomr_jax.SimulationResult.to_dataframe>` use it."""
+    import numpy as np
+
+    cols = {}
+    for name, values in metrics.items():
+        values = np.asarray(values)
+        if values.ndim == 2:
+            for i, axis in enumerate(AXES):
+                cols[f"{name}.{axis}"] = values[:, i]
+        elif name == "status":
+            cols["status"] = values.astype(np.int8)
+            cols["status_name"] = np.array([STATUS_NAMES[int(s)] for s in values], object)
+        else:
+            cols[name] = values
+    cols["within_bound.all"] = np.all(np.asarray(metrics["within_bound"]), axis=1)
+    return cols
 
 
 def overshoot(e0, e_max, e_min):

@@ -570,16 +570,25 @@ def _run_scalar(k: LoopConstants, pose0, n):
     return e0, acc, state
 
 
+def scalar_unsupported(k: LoopConstants) -> str | None:
+    """Why :func:`simulate_scalar` cannot run ``k`` (the first setting outside
+    :data:`SCALAR_SUPPORTED`, as one line), or None."""
+    for name, value in SCALAR_SUPPORTED.items():
+        if getattr(k, name) != value:
+            return (f"settings.{name} = {getattr(k, name)!r} is not implemented by the scalar NumPy loop: "
+                    f"allowed {value!r}")
+    return None
+
+
 def simulate_scalar(k: LoopConstants, poses, n_steps: int | None = None):
     """The same B runs one after another with Python floats; same outputs as :func:`simulate_batched`.
 
     Implements the benchmark's configuration only: raises ValueError naming the first setting
     outside :data:`SCALAR_SUPPORTED`.
     """
-    for name, value in SCALAR_SUPPORTED.items():
-        if getattr(k, name) != value:
-            raise ValueError(f"settings.{name} = {getattr(k, name)!r} is not implemented by the scalar NumPy "
-                             f"loop: allowed {value!r}")
+    reason = scalar_unsupported(k)
+    if reason:
+        raise ValueError(reason)
     n = k.n_steps if n_steps is None else n_steps
     runs = [_run_scalar(k, p, n) for p in np.asarray(poses, float)]
     e0 = np.array([r[0] for r in runs])

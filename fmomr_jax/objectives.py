@@ -144,8 +144,9 @@ def default_segments(n_steps: int) -> int:
     return min(divisors, key=lambda d: (abs(d - root), d))
 
 
-def _rollout(params: Params, settings: Settings, objective: Objective, truncate: bool = False):
-    """The closed loop of :func:`fmomr_jax.simulate` with the objective's integrals in its carry."""
+def rollout_unjitted(params: Params, settings: Settings, objective: Objective, truncate: bool = False):
+    """:func:`rollout` without its ``jax.jit`` (to trace inside your own ``jit``, ``vmap`` or ``grad``):
+    the closed loop of :func:`fmomr_jax.simulate` with the objective's integrals in its carry."""
 
     def fold(acc, *, params, sample, bound):
         return accumulate_terms(acc, t=sample["t"], error=sample["error"], sample=sample, params=params,
@@ -167,7 +168,7 @@ def rollout(params: Params, settings: Settings, objective: Objective = Objective
     gradient through the loop state at each segment boundary (truncated backpropagation;
     the values are unchanged).
     """
-    return _rollout(params, settings, objective, truncate)
+    return rollout_unjitted(params, settings, objective, truncate)
 
 
 def run_loss(terms: dict, objective: Objective):
@@ -209,11 +210,11 @@ def batch_loss(params: Params, settings: Settings, objective: Objective, axes=No
     Returns ``(loss, (metrics, terms))``, metrics and terms with a leading batch axis.
     """
     if axes is None:
-        result, terms = _rollout(params, settings, objective, truncate)
+        result, terms = rollout_unjitted(params, settings, objective, truncate)
         losses = run_loss(terms, objective)[None]
         result, terms = jax.tree_util.tree_map(lambda x: x[None], (result, terms))
     else:
-        per_run = jax.vmap(lambda p: _rollout(p, settings, objective, truncate), in_axes=(axes,))
+        per_run = jax.vmap(lambda p: rollout_unjitted(p, settings, objective, truncate), in_axes=(axes,))
         result, terms = map_over_devices(per_run, params, axes, local_devices())
         losses = run_loss(terms, objective)
     return aggregate(losses, objective), (result, terms)

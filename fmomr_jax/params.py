@@ -10,12 +10,13 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass
-from typing import Any, Callable
+from typing import Any, Callable, dataclass_transform
 
 import jax
 import jax.numpy as jnp
 
 
+@dataclass_transform(frozen_default=True)
 def _pytree(cls):
     cls = dataclass(frozen=True)(cls)
     names = [f.name for f in dataclasses.fields(cls)]
@@ -174,7 +175,7 @@ def field_paths() -> list[str]:
     """All traced field paths, ``section.key``."""
     paths = []
     for section in SECTIONS:
-        cls = Params.__dataclass_fields__[section].type
+        cls = {f.name: f.type for f in dataclasses.fields(Params)}[section]
         cls = globals()[cls] if isinstance(cls, str) else cls
         paths += [f"{section}.{f.name}" for f in dataclasses.fields(cls)]
     return paths

@@ -11,8 +11,11 @@ from __future__ import annotations
 
 import copy
 import math
+from typing import Any
 
-_PAPER = {
+from .errors import ConfigError, did_you_mean
+
+_PAPER: dict[str, dict[str, Any]] = {
     "settings": {
         "dt": 1e-3,
         "t_final": 10.0,
@@ -88,8 +91,6 @@ PRESETS = {"paper": _PAPER, "nominal": _NOMINAL}
 
 def preset(name: str) -> dict:
     """A deep copy of the named preset's config dictionary."""
-    from .config import ConfigError, did_you_mean
-
     if name not in PRESETS:
         raise ConfigError(f"preset = {name!r} is unknown: allowed {sorted(PRESETS)}{did_you_mean(name, PRESETS)}")
     return copy.deepcopy(PRESETS[name])

@@ -1,4 +1,4 @@
-"""Turning a run's metrics into tables, JSON and plain Python values."""
+"""Turning a run's metrics into tables, JSON, plain Python values, DataFrames and plots."""
 
 from __future__ import annotations
 
@@ -6,7 +6,8 @@ import math
 
 import numpy as np
 
-from .metrics import AXES, STATUS_NAMES
+from .metrics import AXES, STATUS_NAMES, metric_columns
+from .params import Params
 
 
 def _float(x):
@@ -58,3 +59,83 @@ def format_table(summary: dict) -> str:
     lines.append(f"status: {summary['status']}    peak torque: {num(summary['peak_torque'])} N m    "
                  f"peak wheel speed: {num(summary['peak_wheel_speed'])} rad/s")
     return "\n".join(lines)
+
+
+def input_columns(params: Params) -> dict:
+    """The batched fields of ``params`` as flat columns: a ``(B,)`` field keeps its path, a
+    ``(B, n)`` one becomes ``path[0]`` ... ``path[n-1]`` (the start pose: ``initial.pose.x``,
+    ``initial.pose.y``, ``initial.pose.theta``, as in the sweep tables)."""
+    import jax
+
+    from .batch import batch_axes
+    from .distributions import POSE_COLUMNS
+
+    cols = {}
+    axes = batch_axes(params)
+    for (path, leaf), (_, axis) in zip(jax.tree_util.tree_leaves_with_path(params),
+                                       jax.tree_util.tree_leaves_with_path(axes, is_leaf=lambda x: x is None)):
+        if axis is None:
+            continue
+        name = ".".join(str(getattr(p, "name", p)) for p in path)
+        values = np.asarray(leaf)
+        if values.ndim == 1:
+            cols[name] = values
+        elif name == "initial.pose":
+            cols.update({column: values[:, i] for i, column in enumerate(POSE_COLUMNS)})
+        else:
+            flat = values.reshape(values.shape[0], -1)
+            cols.update({f"{name}[{i}]": flat[:, i] for i in range(flat.shape[1])})
+    return cols
+
+
+def to_dataframe(result, params: Params | None = None):
+    """One row per run of a :class:`~fmomr_jax.SimulationResult` (an unbatched result is one
+    row): the batched inputs of ``params`` (when given), then the metrics and the status.
+    Needs pandas (``pip install pandas``)."""
+    try:
+        import pandas as pd
+    except ImportError:
+        raise ImportError("SimulationResult.to_dataframe needs pandas: pip install pandas") from None
+    import jax
+
+    metrics = {k: np.asarray(v) for k, v in result.metrics.items()}
+    if metrics["status"].ndim == 0:  # one run: a batch of one
+        metrics = jax.tree_util.tree_map(lambda x: x[None], metrics)
+    cols = {"run": np.arange(metrics["status"].shape[0])}
+    if params is not None:
+        cols.update(input_columns(params))
+    cols.update(metric_columns(metrics))
+    return pd.DataFrame(cols)
+
+
+def plot_result(result, ax=None):
+    """Settling time against |e0| per axis for a batch (bound T dashed, the first run's when T
+    varies; failed runs left out), or the three errors over time of one recorded run. Returns
+    the matplotlib axes."""
+    import matplotlib.pyplot as plt
+
+    metrics = {k: np.asarray(v) for k, v in result.metrics.items()}
+    if metrics["status"].ndim == 0:
+        if result.series is None:
+            raise ValueError("SimulationResult.plot of one run needs its time series: simulate with "
+                             "settings.record = True")
+        t, e = np.asarray(result.series["t"]), np.asarray(result.series["error"])
+        if ax is None:
+            _, ax = plt.subplots(figsize=(7, 4))
+        for i, axis in enumerate(AXES):
+            ax.plot(t, e[:, i], lw=1.2, label=f"e_{axis}")
+        ax.set_xlabel("t [s]")
+        ax.set_ylabel("tracking error [m, m, rad]")
+        ax.legend()
+        return ax
+    ok = metrics["status"] == 0
+    if ax is None:
+        _, ax = plt.subplots(figsize=(7, 4))
+    for i, axis in enumerate(AXES):
+        line, = ax.plot(np.abs(metrics["e0"][ok, i]), metrics["settling_time"][ok, i], ".", ms=3,
+                        label=f"{axis} ({int(ok.sum())} ok runs)")
+        ax.axhline(float(metrics["bound"].reshape(-1, 3)[0, i]), color=line.get_color(), ls="--", lw=1)
+    ax.set_xlabel("|e0| [m, m, rad]")
+    ax.set_ylabel("settling time [s] (dashed: T)")
+    ax.legend()
+    return ax

@@ -49,7 +49,9 @@ from typing import Any
 import numpy as np
 
 from . import distributions as D
-from .config import Config, ConfigError, did_you_mean, merge, read_toml, resolve, validate
+from .config import Config, merge, read_toml, resolve, validate
+from .errors import ConfigError, did_you_mean
+from .metrics import metric_columns
 
 SWEEP_KEYS = {
     "runs": "number of runs, an integer >= 1",
@@ -188,13 +190,13 @@ def plan(spec: SweepSpec):
         # Every grid takes part in the cartesian product, static or not: sample them together.
         values = D.sample([d for d in spec.distributions if d.static or d.kind == "grid"], spec.runs, spec.seed)
         keys = list(zip(*[values[d.path] for d in spec.static]))
-        order = {}
+        order: dict[tuple, int] = {}
         group_of = np.array([order.setdefault(k, len(order)) for k in keys], np.int64)
         groups = [dict(zip([d.path for d in spec.static], k)) for k in order]
     else:
         group_of = np.zeros(spec.runs, np.int64)
         groups = [{}]
-    chunks = []
+    chunks: list[Chunk] = []
     for g in range(len(groups)):
         members = ids[group_of == g]
         for start in range(0, members.size, spec.chunk):
@@ -255,10 +257,10 @@ class BlockRunner:
     def __call__(self, params, n: int, settings, on_block=None) -> dict[str, np.ndarray]:
         import jax
 
-        from .batch import _hashable_axes, _simulate_batch_keyed, batch_axes
+        from .batch import AxesKey, batch_axes, simulate_batch_keyed
 
         axes = batch_axes(params)
-        key = _hashable_axes(axes)
+        key = AxesKey.of(axes)
         parts = []
         for start in range(0, n, self.lanes):
             index = np.minimum(np.arange(start, start + self.lanes), n - 1)  # pad with the last real run
@@ -266,7 +268,7 @@ class BlockRunner:
             cache_key = (settings, key, self.lanes, tuple(self.devices))
             if cache_key not in _COMPILED:
                 t0 = time.perf_counter()
-                _COMPILED[cache_key] = _simulate_batch_keyed.lower(placed, settings, key, tuple(self.devices)).compile()
+                _COMPILED[cache_key] = simulate_batch_keyed.lower(placed, settings, key, tuple(self.devices)).compile()
                 self.compile_s += time.perf_counter() - t0
                 self.compilations += 1
             result = _COMPILED[cache_key](placed)
@@ -276,24 +278,6 @@ class BlockRunner:
             if on_block is not None:
                 on_block(valid)
         return {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
-
-
-def _metric_columns(metrics: dict) -> dict[str, np.ndarray]:
-    from .metrics import AXES, STATUS_NAMES
-
-    cols = {}
-    for name, values in metrics.items():
-        values = np.asarray(values)
-        if values.ndim == 2:
-            for i, axis in enumerate(AXES):
-                cols[f"{name}.{axis}"] = values[:, i]
-        elif name == "status":
-            cols["status"] = values.astype(np.int8)
-            cols["status_name"] = np.array([STATUS_NAMES[int(s)] for s in values], object)
-        else:
-            cols[name] = values
-    cols["within_bound.all"] = np.all(np.asarray(metrics["within_bound"]), axis=1)
-    return cols
 
 
 def run_chunk(spec: SweepSpec, chunk: Chunk, settings, runner: BlockRunner, on_block=None, group=None):
@@ -322,7 +306,7 @@ def run_chunk(spec: SweepSpec, chunk: Chunk, settings, runner: BlockRunner, on_b
         if values.dtype == object:  # static values: keep their own type (float, int, str, bool)
             values = np.array(values.tolist())
         cols[name] = values
-    cols.update(_metric_columns(metrics))
+    cols.update(metric_columns(metrics))
     return pa.table({k: pa.array(v) for k, v in cols.items()})
 
 

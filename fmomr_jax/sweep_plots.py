@@ -35,7 +35,7 @@ def analytic_curves(spec, e0_max: dict, points: int = 200) -> dict:
     ctrl = spec.config.data["controller"]
     band = float(spec.config.data["settings"]["band"])
     varied = {d.path for d in spec.distributions}
-    out = {}
+    out: dict[str, tuple | None] = {}
     for axis in AXES:
         names = _GAINS[axis]
         if any(f"controller.{n}" in varied for n in names):

@@ -26,7 +26,7 @@ from pathlib import Path
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from .config import ConfigError
+from .errors import ConfigError
 
 
 class OutputError(RuntimeError):

@@ -60,7 +60,7 @@ def input_columns(table) -> list[str]:
 
 
 def _run_inputs(table, row: int) -> dict:
-    out = {"run_id": int(_col(table, "run_id")[row]), "noise_seed": int(_col(table, "noise_seed")[row])}
+    out: dict = {"run_id": int(_col(table, "run_id")[row]), "noise_seed": int(_col(table, "noise_seed")[row])}
     for name in input_columns(table):
         value = _col(table, name)[row]
         out[name] = value.item() if hasattr(value, "item") else value

@@ -44,8 +44,9 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import objectives
-from .config import SCHEMA, Config, ConfigError, field_is_traced, load_config, read_toml
+from .config import SCHEMA, Config, field_is_traced, load_config, read_toml
 from .devices import local_devices, map_over_devices
+from .errors import ConfigError
 from .metrics import AXES, STATUS_NAMES
 from .params import Params, Settings, get_field, replace
 
@@ -370,7 +371,7 @@ def summarize(metrics: dict, objective_loss=None) -> dict:
     within = np.atleast_2d(m["within_bound"])
     settling = np.atleast_2d(m["settling_time"])
     status = np.atleast_1d(m["status"])
-    out = {
+    out: dict[str, Any] = {
         "runs": int(within.shape[0]),
         "within_bound_all_axes": float(within.all(axis=1).mean()),
         "status": {STATUS_NAMES[s]: int((status == s).sum()) for s in STATUS_NAMES},
@@ -481,7 +482,7 @@ def make_value_and_grad(reparam: Reparam, params: Params, settings: Settings, ob
 
     def run_loss(u, p):
         p = replace(p, **reparam.to_natural(u))
-        result, terms = objectives._rollout(p, settings, objective, truncate)
+        result, terms = objectives.rollout_unjitted(p, settings, objective, truncate)
         return objectives.run_loss(terms, objective), result
 
     per_run = jax.vmap(jax.value_and_grad(run_loss, has_aux=True), in_axes=(None, axes))
@@ -573,7 +574,7 @@ def tune(cfg: Config, spec: TuneSpec, *, train=None, held_out=None, log: Callabl
     tuned = {p: _python(v) for p, v in reparam.to_natural(best_u).items()}
     tuned_params = replace(base, **{p: jnp.asarray(v) for p, v in tuned.items()})
     start_params = replace(base, **{p: jnp.asarray(v) for p, v in start.items()})
-    report = {
+    report: dict[str, Any] = {
         "fields": {p: {"initial": start[p], "tuned": tuned[p], "constraint": reparam.constraints[p].describe()}
                    for p in spec.fields},
         "stopped": stopped,

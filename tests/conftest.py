@@ -3,7 +3,6 @@
 import os
 
 import jax
-import numpy as np
 import pytest
 
 jax.config.update("jax_enable_x64", True)

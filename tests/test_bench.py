@@ -130,7 +130,7 @@ def test_vectorised_log_within_one_ulp_of_libm():
 
 
 def test_vectorised_sincos_within_one_ulp_of_libm_and_wrap_equals_atan2():
-    from fmomr_jax.closed_loop import _wrap, sincos
+    from fmomr_jax.fastmath import sincos
     from fmomr_jax.kinematics import wrap_angle
 
     rng = np.random.default_rng(1)
@@ -154,7 +154,7 @@ def test_vectorised_sincos_within_one_ulp_of_libm_and_wrap_equals_atan2():
     ds, dc = jax.jacfwd(lambda t: jnp.stack(sincos(t)))(0.7)
     np.testing.assert_allclose([ds, dc], [np.cos(0.7), -np.sin(0.7)], rtol=1e-15)
     angles = jnp.asarray(np.concatenate([rng.uniform(-50, 50, 10_000), np.linspace(-3.14, 3.14, 101)]))
-    np.testing.assert_allclose(_wrap(angles), wrap_angle(angles), rtol=0, atol=4e-15)
+    np.testing.assert_allclose(wrap_angle(angles), np.arctan2(np.sin(angles), np.cos(angles)), rtol=0, atol=4e-15)
 
 
 def test_written_out_max_abs_equals_jnp_max_and_propagates_nan():

@@ -140,6 +140,7 @@ def test_a_failed_run_is_frozen_in_its_last_healthy_state():
     r = fm.simulate_initial_conditions(cfg.params, cfg.settings, poses, wheels)
     status, healthy = np.asarray(r.metrics["status"]), np.asarray(r.series["healthy"])
     assert status[0] == metrics.STATUS_DIVERGED and status[1] == metrics.STATUS_OK
+    assert fm.Status(int(status[0])) is fm.Status.DIVERGED and fm.Status.DIVERGED.label == "diverged"
     k = int(np.argmin(healthy[0]))
     assert k > 10 and not healthy[0, k:].any()  # healthy for a while, then never again
     series_pose, series_wheels = np.asarray(r.series["pose"][0]), np.asarray(r.series["wheel_speed"][0])

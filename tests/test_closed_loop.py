@@ -2,12 +2,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from helpers import tree_allclose
 
 import fmomr_jax as fm
 from fmomr_jax.metrics import STATUS_OK
 from fmomr_jax.predefined_time import band_entry_time
-
-from helpers import tree_allclose
 
 
 def test_paper_preset_default_start_settles_y_before_T():
@@ -179,3 +178,31 @@ def test_reference_derivatives_match_finite_differences():
         t = jnp.asarray(0.7)
         d = jax.jacfwd(lambda s: ref(s, jnp.asarray(1.3), jnp.asarray(0.8))[0])(t)
         np.testing.assert_allclose(d, ref(t, jnp.asarray(1.3), jnp.asarray(0.8))[1], rtol=1e-12, atol=1e-14, err_msg=name)
+
+
+def test_batch_results_convert_to_a_dataframe_and_plot_themselves():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    cfg = fm.load_config("nominal", sets=["settings.t_final=0.1"])
+    T_y = jnp.array([0.3, 0.5, 0.8])
+    poses = jnp.array([[0.0, 0.0, 0.0], [0.1, 0.2, 0.0], [np.nan, 0.5, 0.3]])
+    p = fm.replace(cfg.params, **{"controller.T_y": T_y, "initial.pose": poses})
+    result = fm.simulate_batch(p, cfg.settings)
+    df = result.to_dataframe(p)
+    assert len(df) == 3 and list(df["run"]) == [0, 1, 2]
+    np.testing.assert_array_equal(df["controller.T_y"], np.asarray(T_y))
+    np.testing.assert_array_equal(df["initial.pose.y"], np.asarray(poses[:, 1]))
+    np.testing.assert_array_equal(df["settling_time.y"], np.asarray(result.metrics["settling_time"])[:, 1])
+    assert list(df["status_name"]) == ["ok", "ok", "non-finite"]
+    assert [fm.Status(s) for s in df["status"]] == [fm.Status.OK, fm.Status.OK, fm.Status.NONFINITE]
+    assert list(df["within_bound.all"]) == list(np.asarray(result.metrics["within_bound"]).all(axis=1))
+    ax = result.plot()
+    assert len(ax.lines) == 6  # three axes' points and their bounds
+    assert len(ax.lines[0].get_xdata()) == 2  # the failed run is left out
+
+    one = fm.simulate(cfg.params, cfg.settings.replace(record=True))
+    assert len(one.to_dataframe()) == 1
+    assert len(one.plot().lines) == 3
+    with pytest.raises(ValueError, match="settings.record = True"):
+        fm.simulate(cfg.params, cfg.settings).plot()

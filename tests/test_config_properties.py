@@ -5,7 +5,6 @@ import contextlib
 import io
 import math
 
-import jax
 import numpy as np
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st

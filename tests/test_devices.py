@@ -13,7 +13,7 @@ from helpers import tree_allclose
 
 import fmomr_jax as fm
 from fmomr_jax import devices
-from fmomr_jax.batch import _hashable_axes, _simulate_batch_keyed, batch_axes
+from fmomr_jax.batch import axes_key, simulate_batch_keyed
 from fmomr_jax.metrics import STATUS_NONFINITE, STATUS_OK
 
 USER_CHOSE = "JAX_NUM_CPU_DEVICES" in os.environ or "xla_force_host_platform_device_count" in os.environ.get(
@@ -39,9 +39,9 @@ def test_import_made_one_cpu_device_per_core():
 @pytest.mark.parametrize("n", [4, 5])  # 5: padded to a multiple of the device count
 def test_a_split_batch_equals_one_device(n):
     cfg, params = _batch(n)
-    key = _hashable_axes(batch_axes(params))
-    split = _simulate_batch_keyed(params, cfg.settings, key, devices.local_devices())
-    one = _simulate_batch_keyed(params, cfg.settings, key, None)
+    key = axes_key(params)
+    split = simulate_batch_keyed(params, cfg.settings, key, devices.local_devices())
+    one = simulate_batch_keyed(params, cfg.settings, key, None)
     assert split.metrics["iae"].shape == (n, 3)
     assert tree_allclose(split, one, rtol=1e-12, atol=1e-15)
     status = np.asarray(split.metrics["status"])
@@ -56,11 +56,11 @@ def test_a_split_batch_equals_one_device(n):
 def test_gradient_through_the_split_equals_one_device():
     cfg, params = _batch(3, t_final=0.02, torque_limit=float("inf"))  # a saturated torque has no gradient
     params = fm.replace(params, **{"initial.pose": params.initial.pose.at[-1].set(0.2)})
-    key = _hashable_axes(batch_axes(params))
+    key = axes_key(params)
 
     def loss(T_x, where):
         p = fm.replace(params, **{"controller.T_x": T_x})
-        return jnp.sum(_simulate_batch_keyed(p, cfg.settings, key, where).metrics["ise"])
+        return jnp.sum(simulate_batch_keyed(p, cfg.settings, key, where).metrics["ise"])
 
     split = jax.grad(loss)(jnp.asarray(0.5), devices.local_devices())
     one = jax.grad(loss)(jnp.asarray(0.5), None)

@@ -1,8 +1,6 @@
-import jax
 import jax.numpy as jnp
 import numpy as np
 
-import fmomr_jax as fm
 from fmomr_jax import closed_loop
 from fmomr_jax.dynamics import inertia_matrix, inertia_pattern, resolve_uncertainty, wheel_acceleration
 from fmomr_jax.kinematics import body_to_world, forward_jacobian, inverse_jacobian, world_to_body, wrap_angle

@@ -1,6 +1,5 @@
 """Every notebook runs top to bottom in its small mode (FMOMR_SMALL=1), as CI does."""
 
-import os
 from pathlib import Path
 
 import nbformat

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
+from typing import Any
 
 from . import add_config_arguments
 
@@ -37,7 +38,8 @@ def run(args) -> int:
         out = Path(args.out)
         out.mkdir(parents=True, exist_ok=True)
         (out / "metrics.json").write_text(json.dumps(summary, indent=2))
-        np.savez_compressed(out / "rollout.npz", **{k: np.asarray(v) for k, v in result.series.items()})
+        arrays: dict[str, Any] = {k: np.asarray(v) for k, v in result.series.items()}
+        np.savez_compressed(out / "rollout.npz", **arrays)
         plot_trajectory(result.series, out / "trajectory.png")
         plot_errors(result.series, result.metrics["bound"], settings.band, out / "errors.png")
         (out / "config.toml").write_text(cfg.to_toml())
