@@ -5,7 +5,9 @@ network controller for a Mecanum-wheeled omnidirectional mobile robot (Qin et al
 float64 is the default (the controller's exponentials need it): importing the package turns on
 ``jax_enable_x64``. ``settings.dtype = "float32"`` runs the loop in single precision.
 It also asks JAX for one CPU device per core (unless you chose a count; ``JAX_NUM_CPU_DEVICES=1``
-keeps one), so that batches run on every core: :mod:`fmomr_jax.devices`.
+keeps one), so that batches run on every core: :mod:`fmomr_jax.devices`. And it turns on JAX's
+persistent compilation cache in the user's cache directory (``FMOMR_JAX_CACHE_DIR=off`` keeps it
+off; a cache the user chose for JAX is kept): :mod:`fmomr_jax.cache`.
 """
 
 import jax
@@ -15,6 +17,10 @@ jax.config.update("jax_enable_x64", True)
 from .devices import use_cpu_cores  # noqa: E402
 
 use_cpu_cores()
+
+from .cache import use_default_cache  # noqa: E402
+
+use_default_cache()  # JAX's persistent compilation cache in the user's cache directory: fmomr_jax/cache.py
 
 from .batch import batch_axes, simulate_batch, simulate_initial_conditions  # noqa: E402
 from .closed_loop import LoopState, SimulationResult, simulate, tracking_error  # noqa: E402

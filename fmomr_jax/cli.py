@@ -23,6 +23,8 @@ def _command_module(name):
         raise
 
 
+DESCRIPTION = ("Simulate, sweep, tune and benchmark the closed loop of Qin et al. (2023): a Mecanum-wheeled "
+               "robot under predefined-time fuzzy neural network control.")
 EPILOG = """exit status: 0 done (a verdict that the bound did not hold is a result, not a failure);
 1 the job could not finish (an output that cannot be written: finished chunks are kept);
 2 bad input (one line naming the field, the value and the allowed range).
@@ -32,9 +34,14 @@ Run 'fmomr COMMAND --help' for a command's options."""
 def build_parser() -> argparse.ArgumentParser:
     from . import __version__
 
-    parser = argparse.ArgumentParser(prog="fmomr", description=__doc__.splitlines()[0], epilog=EPILOG,
+    parser = argparse.ArgumentParser(prog="fmomr", description=DESCRIPTION, epilog=EPILOG,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--version", action="version", version=f"fmomr_jax {__version__}")
+    cache = parser.add_mutually_exclusive_group()
+    cache.add_argument("--cache-dir", metavar="DIR",
+                       help="keep compiled programs in DIR (default: the user cache directory, or "
+                            "$FMOMR_JAX_CACHE_DIR; a second run of the same job then skips compiling)")
+    cache.add_argument("--no-cache", action="store_true", help="do not read or write compiled programs")
     sub = parser.add_subparsers(dest="command", required=True)
     for name in COMMANDS:
         module = _command_module(name)
@@ -44,10 +51,15 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv=None) -> int:
+    from .cache import configure
     from .errors import ConfigError
 
     parser = build_parser()
     args = parser.parse_args(argv)
+    if args.no_cache:
+        configure(enabled=False)
+    elif args.cache_dir:
+        configure(args.cache_dir)
     try:
         return int(args.func(args) or 0)
     except ConfigError as err:
