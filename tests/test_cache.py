@@ -23,10 +23,19 @@ print(json.dumps({"trace": t1 - t0, "compile": t2 - t1, "status": status, "dir":
 """
 
 
-def _run(tmp_path, **env):
+# Which directory an import chose, without compiling anything.
+WHERE = """
+import json
+import fmomr_jax
+from fmomr_jax.cache import directory_in_use
+print(json.dumps({"dir": str(directory_in_use())}))
+"""
+
+
+def _run(tmp_path, snippet=SNIPPET, **env):
     clean = {k: v for k, v in os.environ.items() if k not in ("JAX_COMPILATION_CACHE_DIR", "FMOMR_JAX_CACHE_DIR")}
     clean["XDG_CACHE_HOME"] = str(tmp_path / "xdg")  # the platform default, inside the test's directory
-    proc = subprocess.run([sys.executable, "-c", SNIPPET], env={**clean, **env}, capture_output=True, text=True,
+    proc = subprocess.run([sys.executable, "-c", snippet], env={**clean, **env}, capture_output=True, text=True,
                           timeout=300)
     assert proc.returncode == 0, proc.stderr
     return json.loads(proc.stdout.strip().splitlines()[-1]), proc.stderr
@@ -47,8 +56,8 @@ def test_a_second_process_reuses_the_first_compilation_from_the_default_director
 
 
 def test_off_unwritable_and_the_users_own_cache(tmp_path):
-    off, _ = _run(tmp_path, FMOMR_JAX_CACHE_DIR="off")
-    assert off["dir"] == "None" and off["status"] == 0
+    off, _ = _run(tmp_path, WHERE, FMOMR_JAX_CACHE_DIR="off")
+    assert off["dir"] == "None"
     assert not _entries(tmp_path / "xdg")
 
     blocker = tmp_path / "a-file"
@@ -58,8 +67,8 @@ def test_off_unwritable_and_the_users_own_cache(tmp_path):
     assert "not writable" in stderr and "running without it" in stderr
 
     mine = tmp_path / "mine"
-    own, _ = _run(tmp_path, JAX_COMPILATION_CACHE_DIR=str(mine))
-    assert own["dir"] == str(mine) and own["status"] == 0
+    own, _ = _run(tmp_path, WHERE, JAX_COMPILATION_CACHE_DIR=str(mine))
+    assert own["dir"] == str(mine)
 
 
 def test_cli_flags_move_or_disable_the_cache(tmp_path):

@@ -1,7 +1,9 @@
 """The package as a user installs it: a built wheel, imported from outside the source tree.
 
 ``fmomr simulate``, ``fmomr sweep`` and ``fmomr bench`` must find everything they need (presets,
-the NumPy loops) inside the installed package, never in the checkout.
+the NumPy loops) inside the installed package, never in the checkout. A packaging check of
+about 25 s (a wheel build and three cold compilations): behind ``-m slow`` to keep the default
+suite short.
 """
 
 import os
@@ -12,6 +14,7 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
+pytestmark = pytest.mark.slow
 
 TINY_SWEEP = """preset = "nominal"
 [settings]
