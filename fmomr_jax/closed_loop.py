@@ -306,6 +306,45 @@ def _step(params: Params, derived: _Derived, settings: Settings, state: LoopStat
     return new_state, sample
 
 
+def _name_of(fn) -> str:
+    return getattr(fn, "__qualname__", None) or type(fn).__name__
+
+
+def check_user_models(params: Params, settings: Settings, dtype) -> None:
+    """A reference or uncertainty model the user passed as a callable must return what the loop
+    expects; if not, one error names the setting, the function, what it returned and what was
+    expected, at trace time (before XLA sees anything). Shapes only: nothing is computed."""
+
+    def check(setting, fn, out, expected):
+        got = [(tuple(o.shape), str(o.dtype)) for o in (out if isinstance(out, tuple) else (out,))]
+        want = [(shape, str(jnp.dtype(dtype))) for shape in expected]
+        if got != want:
+            show = lambda pairs: ", ".join(f"{d}{list(s)}" for s, d in pairs)  # noqa: E731
+            raise TypeError(f"settings.{setting} = {_name_of(fn)} returned ({show(got)}): expected "
+                            f"({show(want)})")
+
+    t = jnp.zeros((), dtype)
+    if callable(settings.reference):
+        try:
+            out = jax.eval_shape(settings.reference, t, params.reference.radius, params.reference.rate)
+        except Exception as err:  # noqa: BLE001 - the user's code: say whose it is
+            raise TypeError(f"settings.reference = {_name_of(settings.reference)} failed on (t, radius, rate): "
+                            f"{type(err).__name__}: {err}") from err
+        if not (isinstance(out, tuple) and len(out) == 2):
+            what = (f"one array {out.dtype}{list(out.shape)}" if hasattr(out, "shape")
+                    else type(out).__name__)
+            raise TypeError(f"settings.reference = {_name_of(settings.reference)} returned {what}: "
+                            f"expected (pose_d, pose_d_dot), two arrays {jnp.dtype(dtype)}[3]")
+        check("reference", settings.reference, out, [(3,), (3,)])
+    if callable(settings.uncertainty):
+        try:
+            out = jax.eval_shape(settings.uncertainty, jnp.zeros(4, dtype), t)
+        except Exception as err:  # noqa: BLE001
+            raise TypeError(f"settings.uncertainty = {_name_of(settings.uncertainty)} failed on (omega, t): "
+                            f"{type(err).__name__}: {err}") from err
+        check("uncertainty", settings.uncertainty, out, [(4,)])
+
+
 def run_loop(params: Params, settings: Settings, *, extra=None, truncate: bool = False):
     """The closed loop's scan, shared by :func:`simulate` and the tuning objectives.
 
@@ -321,6 +360,7 @@ def run_loop(params: Params, settings: Settings, *, extra=None, truncate: bool =
     """
     dtype = jnp.dtype(settings.dtype)
     params = cast(params, dtype)
+    check_user_models(params, settings, dtype)
     derived = _derive(params)
     state0 = initial_state(params)
     pose_d0, _ = resolve_reference(settings.reference)(jnp.zeros((), dtype), params.reference.radius,

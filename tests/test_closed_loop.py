@@ -206,3 +206,35 @@ def test_batch_results_convert_to_a_dataframe_and_plot_themselves():
     assert len(one.plot().lines) == 3
     with pytest.raises(ValueError, match="settings.record = True"):
         fm.simulate(cfg.params, cfg.settings).plot()
+
+
+def test_a_user_model_of_the_wrong_shape_or_dtype_is_one_clear_error_at_trace_time():
+    cfg = fm.load_config("nominal", sets=["settings.t_final=0.01"])
+
+    def three_forces(omega, t):  # F must have one entry per wheel
+        return omega[:3]
+
+    def float32_forces(omega, t):
+        return jnp.zeros(4, jnp.float32)
+
+    def reference_without_rate(t, radius, rate):
+        return jnp.stack([radius * jnp.sin(rate * t), radius * jnp.cos(rate * t), 0.0 * t])
+
+    def good_forces(omega, t):
+        return 0.5 * omega
+
+    cases = [
+        ({"uncertainty": three_forces}, r"settings.uncertainty = .*three_forces returned \(float64\[3\]\): "
+                                        r"expected \(float64\[4\]\)"),
+        ({"uncertainty": float32_forces}, r"returned \(float32\[4\]\): expected \(float64\[4\]\)"),
+        ({"reference": reference_without_rate}, r"settings.reference = .*reference_without_rate returned one array "
+                                                r"float64\[3\]: expected \(pose_d, pose_d_dot\), two arrays "
+                                                r"float64\[3\]"),
+        ({"uncertainty": lambda omega, t: omega @ jnp.ones(3)}, r"settings.uncertainty = .*<lambda> failed on "
+                                                                r"\(omega, t\): TypeError: dot_general"),
+    ]
+    for change, message in cases:
+        with pytest.raises(TypeError, match=message):
+            fm.simulate(cfg.params, cfg.settings.replace(**change))
+    m = fm.simulate(cfg.params, cfg.settings.replace(uncertainty=good_forces)).metrics  # a right one runs
+    assert int(m["status"]) == STATUS_OK
