@@ -30,14 +30,9 @@ from typing import Any
 
 import numpy as np
 
+from . import numpy_loop as nl
+
 DEFAULT_BATCHES = (1, 64, 1024, 4096, 16384)
-
-
-def load_numpy_loop():
-    """The NumPy loops, :mod:`fmomr_jax.numpy_loop` (part of the package, so a wheel has them)."""
-    from . import numpy_loop
-
-    return numpy_loop
 
 
 def initial_poses(batch: int, seed: int = 0):
@@ -185,18 +180,21 @@ def run_benchmark(cfg, *, batches=DEFAULT_BATCHES, steps=1000, dtypes=("float64"
     base = cfg.settings
     settings64 = base.replace(t_final=steps * base.dt, record=False)
     results = []
-    nl = load_numpy_loop()
-    constants = None
+    constants: Any = None  # nl.LoopConstants once built (Any: mypy cannot narrow it inside the timed lambdas)
     if numpy_loop or scalar_loop:
         try:
-            constants = nl.constants(cfg.params, settings64)
-            if constants.noise:  # the NumPy rows time the noise-free loop (they would need JAX's draws)
+            built = nl.constants(cfg.params, settings64)
+            if built.noise:  # the NumPy rows time the noise-free loop (they would need JAX's draws)
                 raise ValueError("settings.noise = True is not benchmarked by the NumPy loops: allowed False")
+            constants = built
         except ValueError as err:
             log(f"NumPy loops skipped: {err}")
-    scalar_reason = nl.scalar_unsupported(constants) if constants is not None else "no NumPy constants"
-    if scalar_loop and constants is not None and scalar_reason:
-        log(f"scalar loop skipped: {scalar_reason}")
+    run_scalar = False
+    if scalar_loop and constants is not None:
+        why = nl.scalar_unsupported(constants)
+        if why:
+            log(f"scalar loop skipped: {why}")
+        run_scalar = why is None
     machine = machine_info()
     machine["split_over_devices"] = len(split)
 
@@ -234,7 +232,7 @@ def run_benchmark(cfg, *, batches=DEFAULT_BATCHES, steps=1000, dtypes=("float64"
                     f"(jax/numpy {record['speedup_vs_numpy']:.2f}x)")
             del loop
 
-    if scalar_loop and constants is not None and not scalar_reason:
+    if run_scalar:
         # The per-run loop's cost is linear in the batch: time one run, interleaved with nothing.
         poses = initial_poses(1)
         times = [_timed(lambda: nl.simulate_scalar(constants, poses, steps)) for _ in range(repeats)]

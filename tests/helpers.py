@@ -6,6 +6,14 @@ import jax
 import numpy as np
 
 
+def assert_close_to_scale(ours, reference, what, rtol=1e-9):
+    """``ours`` equals ``reference`` to ``rtol`` relative to the reference's own scale (its
+    largest finite magnitude: a component that passes through 0 has no scale of its own)."""
+    ours, reference = np.asarray(ours, float), np.asarray(reference, float)
+    scale = np.nanmax(np.abs(reference)) if np.any(np.isfinite(reference)) else 1.0
+    np.testing.assert_allclose(ours, reference, rtol=rtol, atol=rtol * scale, equal_nan=True, err_msg=what)
+
+
 def tree_allclose(a, b, rtol=1e-12, atol=1e-12, equal_nan=True):
     leaves_a, leaves_b = jax.tree_util.tree_leaves(a), jax.tree_util.tree_leaves(b)
     assert len(leaves_a) == len(leaves_b)

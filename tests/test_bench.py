@@ -6,20 +6,14 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from helpers import assert_close_to_scale
 
 import fmomr_jax as fm
-from fmomr_jax.bench import initial_poses, load_numpy_loop
+from fmomr_jax import numpy_loop as nl
+from fmomr_jax.bench import initial_poses
 from fmomr_jax.cli import main
 
-nl = load_numpy_loop()
 STATE = ("pose", "wheel_speed", "fnn_weights", "estimate", "estimate_cov", "status")
-
-
-def _assert_close(ours, reference, what):
-    ours, reference = np.asarray(ours, float), np.asarray(reference, float)
-    # 1e-9 relative to each quantity's scale (a component that passes through 0 has no own scale)
-    scale = np.nanmax(np.abs(reference)) if np.any(np.isfinite(reference)) else 1.0
-    np.testing.assert_allclose(ours, reference, rtol=1e-9, atol=1e-9 * scale, equal_nan=True, err_msg=what)
 
 
 @pytest.fixture(scope="module")
@@ -36,9 +30,9 @@ def test_batched_numpy_loop_equals_the_jax_loop(jax_run):
     metrics, state = nl.simulate_batched(nl.constants(cfg.params, cfg.settings), poses)
     assert set(metrics) == set(result.metrics)
     for key, value in result.metrics.items():
-        _assert_close(metrics[key], value, key)
+        assert_close_to_scale(metrics[key], value, key)
     for key in STATE:
-        _assert_close(state[key], getattr(result.final_state, key), key)
+        assert_close_to_scale(state[key], getattr(result.final_state, key), key)
     assert np.all(np.asarray(result.metrics["status"]) == 0)
     assert np.all(np.asarray(result.metrics["settling_time"])[:, 1] > 0)  # a real transient was compared
 
@@ -47,9 +41,9 @@ def test_scalar_loop_equals_the_jax_loop(jax_run):
     cfg, poses, result = jax_run
     metrics, state = nl.simulate_scalar(nl.constants(cfg.params, cfg.settings), poses[:2])
     for key, value in result.metrics.items():
-        _assert_close(metrics[key], np.asarray(value)[:2], key)
+        assert_close_to_scale(metrics[key], np.asarray(value)[:2], key)
     for key in STATE:
-        _assert_close(state[key], np.asarray(getattr(result.final_state, key))[:2], key)
+        assert_close_to_scale(state[key], np.asarray(getattr(result.final_state, key))[:2], key)
 
 
 def test_numpy_loop_equals_jax_under_limits_and_a_frozen_run():
@@ -61,9 +55,9 @@ def test_numpy_loop_equals_jax_under_limits_and_a_frozen_run():
     metrics, state = nl.simulate_batched(nl.constants(cfg.params, cfg.settings), poses)
     assert list(np.asarray(result.metrics["status"])) == [0, 0, 2] == list(metrics["status"])
     for key, value in result.metrics.items():
-        _assert_close(metrics[key], value, key)
+        assert_close_to_scale(metrics[key], value, key)
     for key in STATE:
-        _assert_close(state[key], getattr(result.final_state, key), key)
+        assert_close_to_scale(state[key], getattr(result.final_state, key), key)
 
 
 def test_numpy_loop_rejects_what_it_does_not_implement():
@@ -93,6 +87,15 @@ def test_bench_command_runs_on_a_tiny_size(tmp_path, capsys):
     # The JAX batch is split over every local device, as simulate_batch splits it.
     assert report["machine"]["split_over_devices"] == jax.local_device_count() == jax64["devices"]
     assert "JAX / NumPy" in capsys.readouterr().out
+
+
+def test_bench_of_a_noisy_preset_skips_the_numpy_rows_and_says_why(capsys):
+    code = main(["bench", "--preset", "paper", "--batch", "2", "--steps", "4", "--repeats", "1", "--dtype",
+                 "float64", "--grad-batch", "0"])
+    out = capsys.readouterr().out
+    assert code == 0
+    assert "NumPy loops skipped: settings.noise = True is not benchmarked" in out
+    assert "jax    float64  batch      2" in out and "numpy  float64" not in out and "scalar float64" not in out
 
 
 def test_bench_bad_input_is_one_line(capsys):

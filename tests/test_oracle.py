@@ -14,6 +14,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from helpers import assert_close_to_scale
 
 import fmomr_jax as fm
 from fmomr_jax import numpy_loop as nl
@@ -82,13 +83,6 @@ def noise_draws(seeds, n):
     return np.stack([np.asarray(one(int(s))) for s in seeds])
 
 
-def assert_close(ours, reference, what):
-    ours, reference = np.asarray(ours, float), np.asarray(reference, float)
-    # 1e-9 relative to each quantity's scale (a component that passes through 0 has no own scale)
-    scale = np.nanmax(np.abs(reference)) if np.any(np.isfinite(reference)) else 1.0
-    np.testing.assert_allclose(ours, reference, rtol=1e-9, atol=1e-9 * scale, equal_nan=True, err_msg=what)
-
-
 def both_loops(sets, t_final=0.2):
     cfg = fm.load_config("nominal", sets=[f"settings.t_final={t_final}", *sets])
     params = fm.replace(cfg.params, **{"initial.pose": jnp.asarray(POSES), "initial.wheel_speed": jnp.asarray(WHEELS),
@@ -107,9 +101,9 @@ def test_jax_loop_equals_the_numpy_loop(name):
     assert set(metrics) == set(ours.metrics)
     np.testing.assert_array_equal(np.asarray(ours.metrics["status"]), metrics["status"])
     for key, value in ours.metrics.items():
-        assert_close(value, metrics[key], key)
+        assert_close_to_scale(value, metrics[key], key)
     for key in STATE:
-        assert_close(getattr(ours.final_state, key), state[key], key)
+        assert_close_to_scale(getattr(ours.final_state, key), state[key], key)
 
     status = np.asarray(metrics["status"])
     e0, settling = np.asarray(metrics["e0"]), np.asarray(metrics["settling_time"])
