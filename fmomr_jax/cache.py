@@ -42,10 +42,6 @@ def _jax_cache_dir() -> str | None:
     return jax.config.jax_compilation_cache_dir  # type: ignore[attr-defined]
 
 
-def _user_chose_jax_cache() -> bool:
-    return bool(os.environ.get("JAX_COMPILATION_CACHE_DIR") or _jax_cache_dir())
-
-
 def _writable(directory: Path) -> str | None:
     """None if ``directory`` exists (or was made) and takes a file; else why not."""
     try:
@@ -84,8 +80,8 @@ def configure(directory: str | os.PathLike | None = None, *, enabled: bool = Tru
 
 def use_default_cache() -> Path | None:
     """What ``import fmomr_jax`` does: the rules of the module docstring."""
-    if _user_chose_jax_cache():
-        return Path(_jax_cache_dir() or os.environ["JAX_COMPILATION_CACHE_DIR"])
+    if directory_in_use() is not None:  # the user chose a cache for JAX: keep it
+        return directory_in_use()
     chosen = os.environ.get(ENV)
     if chosen is not None and chosen.strip().lower() in OFF:
         return None

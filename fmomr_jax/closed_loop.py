@@ -315,11 +315,16 @@ def check_user_models(params: Params, settings: Settings, dtype) -> None:
     expects; if not, one error names the setting, the function, what it returned and what was
     expected, at trace time (before XLA sees anything). Shapes only: nothing is computed."""
 
+    if not (callable(settings.reference) or callable(settings.uncertainty)):
+        return
+
+    def show(pairs):
+        return ", ".join(f"{d}{list(s)}" for s, d in pairs)
+
     def check(setting, fn, out, expected):
         got = [(tuple(o.shape), str(o.dtype)) for o in (out if isinstance(out, tuple) else (out,))]
         want = [(shape, str(jnp.dtype(dtype))) for shape in expected]
         if got != want:
-            show = lambda pairs: ", ".join(f"{d}{list(s)}" for s, d in pairs)  # noqa: E731
             raise TypeError(f"settings.{setting} = {_name_of(fn)} returned ({show(got)}): expected "
                             f"({show(want)})")
 

@@ -73,13 +73,14 @@ def phi(e, m, sigma):
 
 
 def settling_time(e0, T, m, sigma):
-    """Nominal time to reach zero from e0: t* = T h(|e0|) < T."""
-    return T * h(jnp.abs(e0), m, sigma)
+    """Nominal time to reach zero from e0: t* = T h(|e0|) < T (:meth:`PaperFunction.settling_time`)."""
+    return PaperFunction(m, sigma).settling_time(e0, T)
 
 
 def band_entry_time(e0, band, T, m, sigma):
-    """Nominal time to enter |e| <= band from e0: t_b = T (h(|e0|) - h(band)), 0 if inside."""
-    return T * jnp.maximum(h(jnp.abs(e0), m, sigma) - h(jnp.asarray(band), m, sigma), 0.0)
+    """Nominal time to enter |e| <= band from e0: t_b = T (h(|e0|) - h(band)), 0 if inside
+    (:meth:`PaperFunction.band_entry_time`)."""
+    return PaperFunction(m, sigma).band_entry_time(e0, band, T)
 
 
 def explicit_rate(e, T, m, sigma, dt=None):

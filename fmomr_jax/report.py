@@ -115,13 +115,14 @@ def plot_result(result, ax=None):
     import matplotlib.pyplot as plt
 
     metrics = {k: np.asarray(v) for k, v in result.metrics.items()}
-    if metrics["status"].ndim == 0:
-        if result.series is None:
-            raise ValueError("SimulationResult.plot of one run needs its time series: simulate with "
-                             "settings.record = True")
+    one_run = metrics["status"].ndim == 0
+    if one_run and result.series is None:
+        raise ValueError("SimulationResult.plot of one run needs its time series: simulate with "
+                         "settings.record = True")
+    if ax is None:
+        _, ax = plt.subplots(figsize=(7, 4))
+    if one_run:
         t, e = np.asarray(result.series["t"]), np.asarray(result.series["error"])
-        if ax is None:
-            _, ax = plt.subplots(figsize=(7, 4))
         for i, axis in enumerate(AXES):
             ax.plot(t, e[:, i], lw=1.2, label=f"e_{axis}")
         ax.set_xlabel("t [s]")
@@ -129,8 +130,6 @@ def plot_result(result, ax=None):
         ax.legend()
         return ax
     ok = metrics["status"] == 0
-    if ax is None:
-        _, ax = plt.subplots(figsize=(7, 4))
     for i, axis in enumerate(AXES):
         line, = ax.plot(np.abs(metrics["e0"][ok, i]), metrics["settling_time"][ok, i], ".", ms=3,
                         label=f"{axis} ({int(ok.sum())} ok runs)")
