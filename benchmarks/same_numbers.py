@@ -1,11 +1,16 @@
 """Same numbers before and after a change: fingerprint the shipped presets, sweeps and tuning file.
 
+(``-S`` and a directory outside the checkout: an editable install's import hook, and the
+current directory on ``sys.path``, would otherwise import the checkout's package, not the old
+one; the line it prints names the package it fingerprinted.)
+
 Writes one ``.npz`` of metrics from whatever ``fmomr_jax`` is imported, then compares two such
 files key by key (bitwise, else the largest relative difference). Through the public API only,
 so an older checkout can be fingerprinted the same way:
 
     git archive 7e4aeb8 | tar -x -C /tmp/before
-    PYTHONPATH=/tmp/before .venv/bin/python benchmarks/same_numbers.py write /tmp/before.npz
+    cd /tmp && PYTHONPATH=/tmp/before:$REPO/.venv/lib/python3.11/site-packages \
+        $REPO/.venv/bin/python -S $REPO/benchmarks/same_numbers.py write /tmp/before.npz && cd $REPO
     .venv/bin/python benchmarks/same_numbers.py write /tmp/after.npz
     .venv/bin/python benchmarks/same_numbers.py compare /tmp/before.npz /tmp/after.npz
 

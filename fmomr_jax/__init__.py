@@ -23,28 +23,49 @@ from .cache import use_default_cache  # noqa: E402
 use_default_cache()  # JAX's persistent compilation cache in the user's cache directory: fmomr_jax/cache.py
 
 from .batch import batch_axes, simulate_batch, simulate_initial_conditions  # noqa: E402
-from .closed_loop import LoopState, SimulationResult, simulate, tracking_error  # noqa: E402
+from .closed_loop import LoopState, SimulationResult, System, make_system, simulate, step, tracking_error  # noqa: E402
+from .components import Disturbance, InnerInputs, InnerLaw, OuterLaw, component, param, static  # noqa: E402
 from .config import Config, ConfigError, load_config  # noqa: E402
+from .controllers import LoopContext, PaperInner, PaperOuter  # noqa: E402
 from .metrics import AXES, STATUS_NAMES, Status  # noqa: E402
 from .params import Params, Settings, replace  # noqa: E402
+from .predefined_time import ArctanFunction, PaperFunction, PredefinedTimeFunction  # noqa: E402
+from .registry import register  # noqa: E402
 
 __version__ = "0.1.0"
 
 __all__ = [
     "AXES",
+    "ArctanFunction",
     "Config",
     "ConfigError",
+    "Disturbance",
+    "InnerInputs",
+    "InnerLaw",
+    "LoopContext",
     "LoopState",
+    "OuterLaw",
+    "PaperFunction",
+    "PaperInner",
+    "PaperOuter",
     "Params",
+    "PredefinedTimeFunction",
     "STATUS_NAMES",
     "Settings",
     "SimulationResult",
     "Status",
+    "System",
     "batch_axes",
+    "component",
     "load_config",
+    "make_system",
+    "param",
+    "register",
     "replace",
     "simulate",
     "simulate_batch",
     "simulate_initial_conditions",
+    "static",
+    "step",
     "tracking_error",
 ]

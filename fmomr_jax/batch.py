@@ -13,8 +13,9 @@ import jax
 import jax.numpy as jnp
 
 from .closed_loop import SimulationResult, simulate_unjitted
+from .components import section_schema
 from .devices import batch_sizes, local_devices, map_over_devices
-from .params import Params, Settings, replace
+from .params import COMPONENT_SECTIONS, Params, Settings, replace
 
 # Rank of each leaf in an unbatched Params (fnn_centres/fnn_width are (K, 4)).
 _UNBATCHED_RANK = {
@@ -33,12 +34,23 @@ _UNBATCHED_RANK = {
 }
 
 
+def _ranks(params: Params) -> dict[str, int]:
+    """Unbatched rank of every field that is not a scalar, the components' from their schema."""
+    ranks = dict(_UNBATCHED_RANK)
+    for kind in COMPONENT_SECTIONS:
+        part = getattr(params, kind)
+        if part is not None:
+            ranks.update({f"{kind}.{k}": f.rank for k, f in section_schema(kind, type(part)).items()})
+    return ranks
+
+
 def batch_axes(params: Params):
     """``in_axes`` for ``vmap``: 0 on leaves with one more axis than unbatched, else None."""
+    ranks = _ranks(params)
 
     def axis(path, leaf):
         name = ".".join(str(getattr(p, "name", p)) for p in path)
-        rank = _UNBATCHED_RANK.get(name, 0)
+        rank = ranks.get(name, 0)
         ndim = jnp.ndim(leaf)
         if ndim == rank:
             return None

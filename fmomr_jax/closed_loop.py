@@ -14,19 +14,31 @@ Metrics (``metrics.py``) are folded into the carry from the true error at t_k.
 
 from __future__ import annotations
 
+import dataclasses
 import functools
-from typing import Any, NamedTuple
+from typing import Any, Callable, NamedTuple
 
 import jax
 import jax.numpy as jnp
 from jax import lax
 
 from . import fuzzy, kalman, metrics
-from .controllers import inner_law, outer_law, saturate, uses_network
+from .components import InnerInputs, describe
+from .controllers import (
+    LoopContext,
+    add_coupling,
+    axis_function,
+    band_entry_times,
+    inner_law,
+    outer_law,
+    saturate,
+    uses_network,
+)
 from .dynamics import inertia_matrix, resolve_uncertainty, wheel_acceleration
 from .fastmath import max_abs, sincos
 from .kinematics import forward_jacobian, inverse_jacobian, rotate_to_body, rotate_to_world, wrap_angle
 from .params import Params, Settings, cast
+from .predefined_time import band_entry_time
 from .reference import resolve_reference
 
 
@@ -104,7 +116,7 @@ class _Derived(NamedTuple):
     Jf: Any
     inertia: Any
     inertia_inv: Any
-    outer_gains: tuple
+    outer_gains: tuple  # (T, m, sigma, kp) of the controller; T is the outer law's bound
     key: Any
 
 
@@ -137,9 +149,30 @@ def _derive(params: Params) -> _Derived:
         Jf=forward_jacobian(r.radius, r.lx, r.ly),
         inertia=M,
         inertia_inv=jnp.linalg.inv(M),
-        outer_gains=outer_gains(params.controller),
+        outer_gains=_outer_gains(params),
         key=jax.random.key(params.noise.seed),
     )
+
+
+def settling_bound(params: Params):
+    """The settling bound T per axis that the metrics verify: the outer law's, ``Float[Array, "3"]``."""
+    return _outer_gains(params)[0]
+
+
+def _outer_gains(params: Params):
+    T, m, sigma, kp = outer_gains(params.controller)
+    if params.outer is not None:
+        T = jnp.asarray(params.outer.settling_bound(), T.dtype)  # the user law's own promise
+    return T, m, sigma, kp
+
+
+def plant_uncertainty(params: Params, settings: Settings):
+    """F(omega, t) of (4), plus the :class:`~fmomr_jax.components.Disturbance` when there is one."""
+    uncertainty = resolve_uncertainty(settings.uncertainty)
+    if params.disturbance is None:
+        return uncertainty
+    disturbance = params.disturbance
+    return lambda omega, t: uncertainty(omega, t) + disturbance.torque(omega, t)
 
 
 def initial_state(params: Params) -> LoopState:
@@ -218,8 +251,14 @@ def _step(params: Params, derived: _Derived, settings: Settings, state: LoopStat
     sin_fb, cos_fb = _sincos_at(feedback[2], k)
     error_fb = _tracking_error(sin_fb, cos_fb, feedback, pose_d)
     feedforward = jnp.concatenate([rotate_to_body(sin_fb, cos_fb, pose_d_dot[:2]), pose_d_dot[2:]])
-    twist = outer_law(error_fb, feedforward, derived.outer_gains, controller=settings.controller,
-                      discretization=settings.discretization, coupling=settings.coupling, dt=dt)
+    context = LoopContext(dt, settings.discretization, params.predefined_time)
+    if params.outer is None:
+        twist = outer_law(error_fb, feedforward, derived.outer_gains, controller=settings.controller,
+                          discretization=settings.discretization, coupling=settings.coupling, dt=dt,
+                          function=params.predefined_time)
+    else:
+        twist = params.outer.twist(error_fb, feedforward, context)
+        twist = add_coupling(twist, error_fb) if settings.coupling else twist
     twist = saturate(twist, lim.twist, settings.saturation)
     wheel_speed_d = saturate(_matvec(derived.J, twist), lim.wheel_speed, settings.saturation)
     twist, wheel_speed_d = _materialise((twist, wheel_speed_d), k)
@@ -230,9 +269,14 @@ def _step(params: Params, derived: _Derived, settings: Settings, state: LoopStat
     wheel_error = wheel_speed_d - state.wheel_speed
     zeta = fuzzy.normalised_firing(state.wheel_speed, c.fnn_centres, c.fnn_width)
     network_term = fuzzy.network_output(state.fnn_weights, zeta)
-    torque = inner_law(wheel_error, state.wheel_speed, wheel_speed_d_dot, network_term, derived.inertia,
-                       params.robot.damping, c, controller=settings.controller,
-                       discretization=settings.discretization, dt=dt)
+    if params.inner is None:
+        torque = inner_law(wheel_error, state.wheel_speed, wheel_speed_d_dot, network_term, derived.inertia,
+                           params.robot.damping, c, controller=settings.controller,
+                           discretization=settings.discretization, dt=dt, function=params.predefined_time)
+    else:
+        network_in = network_term if uses_network(settings.controller) else jnp.zeros_like(network_term)
+        torque = params.inner.torque(InnerInputs(wheel_error, state.wheel_speed, wheel_speed_d_dot, network_in,
+                                                 derived.inertia, params.robot.damping), context)
     torque = saturate(torque, lim.torque, settings.saturation)
     torque = _materialise(torque, k)
 
@@ -244,7 +288,7 @@ def _step(params: Params, derived: _Derived, settings: Settings, state: LoopStat
 
     # 5. Plant over the sample, torque held. The heading's sine and cosine at t_k serve both
     # the first RK4 stage and the recorded error (each _sincos_at is a kernel of its own).
-    uncertainty_fn = resolve_uncertainty(settings.uncertainty)
+    uncertainty_fn = plant_uncertainty(params, settings)
     y0 = (state.pose, state.wheel_speed)
     sincos_now = _sincos_at(state.pose[2], k)
     if settings.plant == "kinematic":
@@ -310,11 +354,53 @@ def _name_of(fn) -> str:
     return getattr(fn, "__qualname__", None) or type(fn).__name__
 
 
+def _shapes(out):
+    leaves = out if isinstance(out, tuple) else (out,)
+    return ", ".join(f"{o.dtype}{list(o.shape)}" if hasattr(o, "shape") else type(o).__name__ for o in leaves)
+
+
+def check_components(params: Params, settings: Settings, dtype) -> None:
+    """Each user component's outputs have the shape and dtype the loop expects; if not, one
+    TypeError names the component, the output and the expected shape, at trace time."""
+    context = LoopContext(settings.dt, settings.discretization, params.predefined_time)
+    v3, v4 = jax.ShapeDtypeStruct((3,), dtype), jax.ShapeDtypeStruct((4,), dtype)
+    scalar = jax.ShapeDtypeStruct((), dtype)
+    calls: list[tuple[str, Any, str, Callable, tuple, tuple]] = []
+    if params.outer is not None:
+        calls += [("outer", params.outer, "twist(error, feedforward, context)",
+                   lambda law, e, f: law.twist(e, f, context), (v3, v3), (3,)),
+                  ("outer", params.outer, "settling_bound()", lambda law: law.settling_bound(), (), (3,))]
+    if params.inner is not None:
+        inputs = InnerInputs(v4, v4, v4, v4, jax.ShapeDtypeStruct((4, 4), dtype), v4)
+        calls.append(("inner", params.inner, "torque(inputs, context)",
+                      lambda law, i: law.torque(i, context), (inputs,), (4,)))
+    if params.disturbance is not None:
+        calls.append(("disturbance", params.disturbance, "torque(wheel_speed, t)",
+                      lambda d, w, t: d.torque(w, t), (v4, scalar), (4,)))
+    if params.predefined_time is not None:
+        for what, fn in (("g(r)", lambda f, r: axis_function(f, 0).g(r)),
+                         ("g_inverse(y)", lambda f, r: axis_function(f, 0).g_inverse(r))):
+            calls.append(("predefined_time", params.predefined_time, what, fn, (scalar,), ()))
+    for kind, part, what, call, args, shape in calls:
+        name = f"components.{kind} = {describe(type(part))}"
+        try:
+            out = jax.eval_shape(call, part, *args)
+        except TypeError as err:
+            if str(err).startswith("components."):
+                raise
+            raise TypeError(f"{name}: {what} failed: {type(err).__name__}: {err}") from err
+        except Exception as err:  # noqa: BLE001 - the user's code: say whose it is
+            raise TypeError(f"{name}: {what} failed: {type(err).__name__}: {err}") from err
+        if not (hasattr(out, "shape") and tuple(out.shape) == shape and out.dtype == jnp.dtype(dtype)):
+            raise TypeError(f"{name}: {what} returned {_shapes(out)}: expected {jnp.dtype(dtype)}{list(shape)}")
+
+
 def check_user_models(params: Params, settings: Settings, dtype) -> None:
     """A reference or uncertainty model the user passed as a callable must return what the loop
     expects; if not, one error names the setting, the function, what it returned and what was
     expected, at trace time (before XLA sees anything). Shapes only: nothing is computed."""
 
+    check_components(params, settings, dtype)
     if not (callable(settings.reference) or callable(settings.uncertainty)):
         return
 
@@ -350,6 +436,51 @@ def check_user_models(params: Params, settings: Settings, dtype) -> None:
         check("uncertainty", settings.uncertainty, out, [(4,)])
 
 
+@functools.partial(jax.tree_util.register_dataclass, data_fields=["params", "derived"], meta_fields=["settings"])
+@dataclasses.dataclass(frozen=True)
+class System:
+    """One closed loop, ready to step: its parameters (cast to ``settings.dtype``), its static
+    settings, and the per-run constants computed once (Jacobians, inertia, gains, noise key).
+
+    A pytree: ``params`` and ``derived`` are its leaves, ``settings`` its static structure, so a
+    ``System`` passes through ``jit``, ``vmap`` and ``grad`` as one argument. Make one with
+    :func:`make_system`.
+    """
+
+    params: Params
+    settings: Settings
+    derived: Any
+
+    def initial_state(self) -> LoopState:
+        """The loop state at t = 0, to start :func:`step` from."""
+        return initial_state(self.params)
+
+
+def make_system(params: Params, settings: Settings) -> System:
+    """The :class:`System` of ``params`` under ``settings``: cast, checked (user models and
+    components, at trace time), and its constants derived."""
+    dtype = jnp.dtype(settings.dtype)
+    params = cast(params, dtype)
+    check_user_models(params, settings, dtype)
+    return System(params, settings, _derive(params))
+
+
+def step(system: System, state: LoopState, k):
+    """One sample of the closed loop, t_k = k Ts -> t_{k+1}: the public form of the scan's body.
+
+    Args:
+      system: :func:`make_system`.
+      state: :class:`LoopState` at t_k (``system.initial_state()`` for k = 0).
+      k: the sample index, an int32 scalar (the noise stream and t_k come from it).
+
+    Returns:
+      ``(state at t_{k+1}, sample)``: ``sample`` is the dict of what the loop records at t_k
+      (``settings.record``'s series: ``t``, ``pose``, ``error``, ``twist``, ``torque``, ...).
+      :func:`simulate` is ``lax.scan`` of this with the metrics folded in.
+    """
+    return _step(system.params, system.derived, system.settings, state, jnp.asarray(k, jnp.int32))
+
+
 def run_loop(params: Params, settings: Settings, *, extra=None, truncate: bool = False):
     """The closed loop's scan, shared by :func:`simulate` and the tuning objectives.
 
@@ -364,9 +495,8 @@ def run_loop(params: Params, settings: Settings, *, extra=None, truncate: bool =
       ``(metrics, extra accumulator or None, series or None, final state)``.
     """
     dtype = jnp.dtype(settings.dtype)
-    params = cast(params, dtype)
-    check_user_models(params, settings, dtype)
-    derived = _derive(params)
+    system = make_system(params, settings)
+    params, derived = system.params, system.derived
     state0 = initial_state(params)
     pose_d0, _ = resolve_reference(settings.reference)(jnp.zeros((), dtype), params.reference.radius,
                                                        params.reference.rate)
@@ -376,7 +506,7 @@ def run_loop(params: Params, settings: Settings, *, extra=None, truncate: bool =
 
     def body(carry, k):
         state, acc, extra_acc = carry
-        new_state, sample = _step(params, derived, settings, state, k)
+        new_state, sample = step(system, state, k)
         acc = metrics.accumulate(acc, k=k, t=sample["t"], error=sample["error"], torque=sample["torque"],
                                  wheel_speed=sample["wheel_speed"], alive=sample["alive"],
                                  healthy=sample["healthy"], settings=settings)
@@ -409,8 +539,27 @@ def run_loop(params: Params, settings: Settings, *, extra=None, truncate: bool =
     else:
         (state, acc, extra_acc), series = jax.lax.scan(body, carry0, steps)
 
-    result = metrics.finalize(acc, status=state.status, bound=T, m=m, sigma=sigma, settings=settings)
+    result = metrics.finalize(acc, status=state.status, bound=T, m=m, sigma=sigma, settings=settings,
+                              predicted=_predicted(params, settings, acc["e0"], T))
     return result, extra_acc, series, state
+
+
+def predicted_band_entry(params: Params, settings: Settings, e0):
+    """The laws' predicted band-entry time per axis from the error e0, ``Float[Array, "3"]``
+    (the ``predicted`` metric): the paper's t_b of (29)-(31), or the components' own."""
+    T, m, sigma, _ = _outer_gains(params)
+    out = _predicted(params, settings, e0, T)
+    return band_entry_time(e0, settings.band, T, m, sigma) if out is None else out
+
+
+def _predicted(params: Params, settings: Settings, e0, T):
+    """Band-entry times of the chosen components, or None for the paper's h (metrics.finalize)."""
+    if params.outer is not None:
+        context = LoopContext(settings.dt, settings.discretization, params.predefined_time)
+        return jnp.asarray(params.outer.band_entry_time(e0, settings.band, context), e0.dtype)
+    if params.predefined_time is not None:
+        return band_entry_times(params.predefined_time, e0, settings.band, T)
+    return None
 
 
 def simulate_unjitted(params: Params, settings: Settings) -> SimulationResult:

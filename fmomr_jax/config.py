@@ -19,11 +19,15 @@ from typing import Any
 
 import numpy as np
 
+from .components import section_schema
 from .controllers import CONTROLLERS
 from .dynamics import UNCERTAINTY_MODELS
 from .errors import ConfigError, did_you_mean
+from .fields import Field, check_value
+from .fields import show_value as _show
 from .presets import preset as load_preset
 from .reference import REFERENCES
+from .registry import KINDS, lookup
 
 
 def _name(text) -> str:
@@ -35,43 +39,6 @@ def _name(text) -> str:
 # ---------------------------------------------------------------------------------------------
 # Schema
 # ---------------------------------------------------------------------------------------------
-
-
-@dataclass(frozen=True)
-class Field:
-    """One config field. ``kind``: 'float', 'int', 'bool', 'choice', 'vector', 'rules'."""
-
-    kind: str
-    size: int = 0  # vector length (a scalar is broadcast to it)
-    low: float | None = None
-    high: float | None = None
-    low_open: bool = True
-    high_open: bool = True
-    choices: tuple = ()
-    allow_inf: bool = False
-    doc: str = ""
-
-    def range_text(self, name: str = "x") -> str:
-        if self.kind == "choice":
-            return f"one of {list(self.choices)}"
-        if self.kind == "bool":
-            return "true or false"
-        parts = []
-        if self.low is not None:
-            parts.append(f"{self.low} {'<' if self.low_open else '<='} x")
-        if self.high is not None:
-            parts.append(f"x {'<' if self.high_open else '<='} {self.high}")
-        text = " and ".join(parts) if parts else "any finite number"
-        if self.low is not None and self.high is not None:
-            text = f"{self.low} {'<' if self.low_open else '<='} x {'<' if self.high_open else '<='} {self.high}"
-        text = text.replace(" x ", f" {name} ").replace("x <", f"{name} <") if text.startswith("x") else text.replace(" x", f" {name}")
-        if self.allow_inf:
-            text += " (inf or \"none\" for no limit)"
-        if self.kind == "vector":
-            text = f"a number or a list of {self.size} numbers, each {text}"
-        if self.kind == "int":
-            text = f"an integer, {text}"
-        return text
 
 
 def _pos(**kw):
@@ -147,93 +114,83 @@ SCHEMA: dict[str, dict[str, Field]] = {
         "radius": _pos(doc="m"),
         "rate": Field("float", doc="rad/s (circle, figure8) or m/s (line)"),
     },
+    # The parts a user may bring (fmomr_jax.components): a registered name or "module:Class".
+    # Each one named adds its own section ([outer], ...) made from its fields (schema_for).
+    "components": {
+        **{kind: Field("component", doc="a registered name or an import path \"module:Class\"") for kind in KINDS},
+        "search_path": Field("paths", doc="directories to import components from (the config file's own is added)"),
+    },
 }
 
 # Keys accepted in a file but not kept in the resolved config (aliases folded in).
 _ALIASES = {("noise", "position_covariance"): "position_std", ("noise", "velocity_covariance"): "velocity_std"}
 
 
-def _fail(path, value, field: Field, why="is out of range"):
-    raise ConfigError(f"{path} = {_show(value)} {why}: allowed {field.range_text(path.split('.')[-1])}")
-
-
-def _show(value):
-    if isinstance(value, str):
-        return repr(value)
-    if isinstance(value, float) and math.isinf(value):
-        return "inf" if value > 0 else "-inf"
-    return str(value).replace("'", '"') if not isinstance(value, bool) else str(value).lower()
-
-
-def _number(path, value, field: Field) -> float:
-    if isinstance(value, str) and field.allow_inf and value.lower() in ("none", "inf"):
-        return math.inf
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
-        _fail(path, value, field, "has the wrong type")
-    x = float(value)
-    if math.isnan(x) or (math.isinf(x) and not (field.allow_inf and x > 0)):
-        _fail(path, value, field, "is not finite")
-    if field.low is not None and (x <= field.low if field.low_open else x < field.low):
-        _fail(path, value, field)
-    if field.high is not None and (x >= field.high if field.high_open else x > field.high):
-        _fail(path, value, field)
-    return x
-
-
-def validate_value(path: str, value: Any) -> Any:
-    """Check one value against its field; return it normalised (floats, full-length lists)."""
+def validate_value(path: str, value: Any, schema=None) -> Any:
+    """Check one value against its field in ``schema`` (default :data:`SCHEMA`); return it
+    normalised (floats, full-length lists)."""
     section, _, key = path.partition(".")
-    field = SCHEMA[section][key]
-    if field.kind == "bool":
-        if not isinstance(value, bool):
-            _fail(path, value, field, "has the wrong type")
+    field = (schema or SCHEMA)[section][key]
+    if field.kind == "component":
+        if not isinstance(value, str) or not value:
+            raise ConfigError(f"{path} = {_show(value)} has the wrong type: allowed {field.doc}")
         return value
-    if field.kind == "choice":
-        if value not in field.choices:
-            raise ConfigError(
-                f"{path} = {_show(value)} is unknown: allowed {field.range_text()}{did_you_mean(value, field.choices)}"
-            )
-        return value
-    if field.kind == "int":
-        if isinstance(value, bool) or not isinstance(value, int):
-            if isinstance(value, float) and value.is_integer():
-                value = int(value)
-            else:
-                _fail(path, value, field, "has the wrong type")
-        _number(path, value, field)
-        return int(value)
-    if field.kind == "float":
-        return _number(path, value, field)
-    if field.kind == "vector":
-        if isinstance(value, (list, tuple)):
-            if len(value) != field.size:
-                _fail(path, value, field, f"has {len(value)} entries")
-            return [_number(path, v, field) for v in value]
-        return [_number(path, value, field)] * field.size
-    if field.kind == "rules":
-        arr = value if isinstance(value, (list, tuple)) else [value]
-        try:
-            a = np.asarray(arr, dtype=float)
-        except (TypeError, ValueError):
-            raise ConfigError(f"{path} = {_show(value)} has the wrong type: allowed {field.doc}") from None
-        if a.ndim > 2 or a.size == 0 or (a.ndim == 2 and a.shape[1] != 4) or not np.all(np.isfinite(a)):
-            raise ConfigError(f"{path} = {_show(value)} has the wrong shape: allowed {field.doc}, finite")
-        if field.low is not None and np.any(a <= field.low):
-            raise ConfigError(f"{path} = {_show(value)} is out of range: allowed {field.doc}, each > 0")
-        return value if isinstance(value, (list, tuple)) else float(value)
-    raise AssertionError(field.kind)
+    if field.kind == "paths":
+        if isinstance(value, str):
+            value = [value]
+        if not (isinstance(value, list) and all(isinstance(v, str) for v in value)):
+            raise ConfigError(f"{path} = {_show(value)} has the wrong type: allowed a directory or a list of them")
+        return list(value)
+    return check_value(path, value, field)
+
+
+# ---------------------------------------------------------------------------------------------
+# Components: the sections their fields make
+# ---------------------------------------------------------------------------------------------
+
+
+def component_classes(components: dict | None) -> dict[str, Any]:
+    """The class each kind named in a ``[components]`` table resolves to. The predefined-time
+    function ``"paper"`` is the controller's own h (with its m, sigma): no class, no section."""
+    components = components or {}
+    search_path = components.get("search_path", [])
+    out = {}
+    for kind in KINDS:
+        spec = components.get(kind)
+        if spec is None or (kind == "predefined_time" and spec == "paper"):
+            continue
+        out[kind] = lookup(kind, spec, search_path)
+    return out
+
+
+def schema_for(data: dict | None) -> dict[str, dict[str, Field]]:
+    """:data:`SCHEMA` plus a section for each component ``data["components"]`` names."""
+    classes = component_classes((data or {}).get("components"))
+    if not classes:
+        return SCHEMA
+    return {**SCHEMA, **{kind: section_schema(kind, cls) for kind, cls in classes.items()}}
 
 
 def _unknown(path, choices):
     raise ConfigError(f"{_name(path)} is not a known key: allowed {sorted(choices)}{did_you_mean(path.split('.')[-1], choices)}")
 
 
-def validate(data: dict) -> dict:
-    """Validate a whole nested config; return a normalised deep copy. Cross-field checks too."""
+def _unknown_section(section, schema):
+    hint = (f" (name its component first: components.{section} = \"module:Class\")" if section in KINDS
+            else did_you_mean(section, schema))
+    raise ConfigError(f"[{_name(section)}] is not a known section: allowed {sorted(schema)}{hint}")
+
+
+def validate(data: dict, schema=None) -> dict:
+    """Validate a whole nested config; return a normalised deep copy. Cross-field checks too.
+
+    ``schema``: default :func:`schema_for` the config's own ``[components]``.
+    """
+    schema = schema or schema_for(data)
     out: dict[str, dict] = {}
     for section, table in data.items():
-        if section not in SCHEMA:
-            raise ConfigError(f"[{_name(section)}] is not a known section: allowed {sorted(SCHEMA)}{did_you_mean(section, SCHEMA)}")
+        if section not in schema:
+            _unknown_section(section, schema)
         if not isinstance(table, dict):
             raise ConfigError(f"[{section}] = {_show(table)} has the wrong type: allowed a table of keys")
         out[section] = {}
@@ -241,10 +198,10 @@ def validate(data: dict) -> dict:
             if sec == section and alias in table and target in table:
                 raise ConfigError(f"{section}.{alias} and {section}.{target} are both given: allowed one of them")
         for key, value in table.items():
-            if key not in SCHEMA[section]:
-                _unknown(f"{section}.{key}", SCHEMA[section])
+            if key not in schema[section]:
+                _unknown(f"{section}.{key}", schema[section])
             path = f"{section}.{key}"
-            value = validate_value(path, value)
+            value = validate_value(path, value, schema)
             if (section, key) in _ALIASES:
                 key = _ALIASES[(section, key)]
                 value = [math.sqrt(v) for v in value]
@@ -307,8 +264,22 @@ def merge(base: dict, override: dict) -> dict:
     return out
 
 
-def parse_set(item: str) -> tuple[str, str, Any]:
-    """Parse ``SECTION.KEY=VALUE`` with VALUE in TOML syntax (a bare word is taken as a string)."""
+def check_path(path: str, schema, what: str = "") -> None:
+    """``path`` is SECTION.KEY of ``schema``; else one line naming the allowed sections or keys."""
+    section, _, key = path.partition(".")
+    if section not in schema:
+        hint = (f" (name its component first: components.{section} = \"module:Class\")" if section in KINDS
+                else did_you_mean(section, schema))
+        raise ConfigError(f"{what}{_name(path)}: [{_name(section)}] is not a known section: allowed "
+                          f"{sorted(schema)}{hint}")
+    if key not in schema[section]:
+        _unknown(path, schema[section])
+
+
+def parse_set(item: str, schema=SCHEMA) -> tuple[str, str, Any]:
+    """Parse ``SECTION.KEY=VALUE`` with VALUE in TOML syntax (a bare word is taken as a string).
+
+    ``schema``: the sections and keys allowed (None: syntax only, the caller checks the path)."""
     if "=" not in item:
         raise ConfigError(f"--set {_name(item)} is malformed: allowed SECTION.KEY=VALUE, e.g. controller.T_y=0.4")
     path, raw = item.split("=", 1)
@@ -316,17 +287,15 @@ def parse_set(item: str) -> tuple[str, str, Any]:
     section, dot, key = path.partition(".")
     if not dot or not key or "." in key:
         raise ConfigError(f"--set {_name(path)} is malformed: allowed SECTION.KEY=VALUE, e.g. controller.T_y=0.4")
-    if section not in SCHEMA:
-        raise ConfigError(f"--set {_name(path)}: [{_name(section)}] is not a known section: allowed {sorted(SCHEMA)}{did_you_mean(section, SCHEMA)}")
-    if key not in SCHEMA[section]:
-        _unknown(path, SCHEMA[section])
+    if schema is not None:
+        check_path(path, schema, what="--set ")
     try:
         value = tomllib.loads(f"v = {raw}")["v"]
     except tomllib.TOMLDecodeError:
         if raw.lower() in ("none",):
             value = "none"
-        elif raw and all(ch.isalnum() or ch in "_-" for ch in raw):
-            value = raw  # a bare word: controller=smc
+        elif raw and all(ch.isalnum() or ch in "_-.:/" for ch in raw):
+            value = raw  # a bare word: controller=smc, components.outer=mylab.laws:MyLaw
         else:
             raise ConfigError(f"--set {_name(path)}: {raw!r} is not a TOML value: allowed e.g. 0.4, [0.5, 0.3, 0.4], \"smc\"") from None
     return section, key, value
@@ -343,11 +312,46 @@ def read_toml(path) -> dict:
         raise ConfigError(f"--config {path} is not valid TOML: {err}") from None
 
 
-def resolve(preset: str | None = None, file_data: dict | None = None, sets=(), extra_sections=()) -> dict:
+def _components_table(file_data: dict, sets, base_dir) -> dict:
+    """The ``[components]`` of the file and ``--set components.*``, validated; the search path
+    made absolute against the file's directory, and that directory added to it."""
+    table = dict(file_data.get("components") or {}) if isinstance(file_data.get("components"), dict) else {}
+    for section, key, value in sets:
+        if section == "components":
+            table[key] = value
+    if not table:
+        return {}
+    table = validate({"components": table}, SCHEMA)["components"]
+    root = Path(base_dir) if base_dir is not None else Path.cwd()
+    paths = [str((root / p).resolve()) for p in table.get("search_path", [])]
+    if base_dir is not None and str(Path(base_dir).resolve()) not in paths:
+        paths.append(str(Path(base_dir).resolve()))
+    if paths:
+        table["search_path"] = paths
+    return table
+
+
+def _with_defaults(cfg: dict, schema) -> dict:
+    """Each component section completed with its class's defaults; a parameter without one
+    must be given."""
+    for kind, cls in component_classes(cfg.get("components")).items():
+        given = cfg.setdefault(kind, {})
+        for key, value in cls.defaults().items():
+            given.setdefault(key, validate_value(f"{kind}.{key}", value, schema))
+        missing = [k for k in schema[kind] if k not in given]
+        if missing:
+            raise ConfigError(f"{kind}.{missing[0]} is missing: {cfg['components'][kind]} has no default for it, "
+                              f"allowed {schema[kind][missing[0]].range_text(missing[0])}")
+    return cfg
+
+
+def resolve(preset: str | None = None, file_data: dict | None = None, sets=(), extra_sections=(),
+            base_dir=None) -> dict:
     """Preset (default 'paper', or the file's ``preset``) -> file -> ``--set``; validated.
 
     ``extra_sections`` names top-level tables (such as ``sweep``) that are left for the
-    caller and not part of the config returned.
+    caller and not part of the config returned. ``base_dir``: the config file's directory,
+    where a component named by import path may also be found.
     """
     file_data = copy.deepcopy(file_data or {})
     for name in extra_sections:
@@ -356,17 +360,22 @@ def resolve(preset: str | None = None, file_data: dict | None = None, sets=(), e
     if file_preset is not None and not isinstance(file_preset, str):
         raise ConfigError(f"preset = {_show(file_preset)} has the wrong type: allowed a preset name")
     base = load_preset(preset or file_preset or "paper")
+    sets = [parse_set(item, None) if isinstance(item, str) else tuple(item) for item in sets]
+    components = _components_table(file_data, sets, base_dir)
+    if components:
+        file_data["components"] = components
+    schema = schema_for(file_data)
     for section in file_data:
-        if section not in SCHEMA:
-            raise ConfigError(
-                f"[{section}] is not a known section: allowed {sorted(SCHEMA)}{did_you_mean(section, list(SCHEMA) + ['preset'])}"
-            )
-    overrides = validate(file_data)
-    for item in sets:
-        section, key, value = parse_set(item) if isinstance(item, str) else item
+        if section not in schema:
+            _unknown_section(section, schema)
+    overrides = validate(file_data, schema)
+    for section, key, value in sets:
+        check_path(f"{section}.{key}", schema, what="--set ")
+        if section == "components":
+            continue  # already in the table above
         overrides.setdefault(section, {})
-        overrides[section].update(validate({section: {key: value}})[section])
-    return validate(merge(base, overrides))
+        overrides[section].update(validate({section: {key: value}}, schema)[section])
+    return validate(_with_defaults(merge(base, overrides), schema), schema)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -408,6 +417,8 @@ def build_params(cfg: dict):
         limits=P.LimitParams(**{k: arr(v) for k, v in cfg["limits"].items()}),
         initial=P.InitialParams(**{k: arr(v) for k, v in cfg["initial"].items()}),
         reference=P.ReferenceParams(**{k: arr(v) for k, v in cfg["reference"].items()}),
+        **{kind: cls(**{k: arr(v) for k, v in cfg[kind].items()})
+           for kind, cls in component_classes(cfg.get("components")).items()},
     )
 
 
@@ -440,14 +451,19 @@ class Config:
 
 
 def load_config(preset: str | None = None, config: str | Path | dict | None = None, sets=(),
-                extra_sections=()) -> Config:
+                extra_sections=(), base_dir=None) -> Config:
     """Resolve and validate a config: ``preset`` -> ``config`` (a TOML path or dict) -> ``sets``.
+
+    A component named by import path is looked for on ``sys.path`` and in the config file's
+    directory (``base_dir`` for a dict). Importing it runs its code with your rights.
 
     Raises:
       ConfigError: one line naming the field, the value and the allowed range.
     """
     file_data = read_toml(config) if isinstance(config, (str, Path)) else (config or {})
-    return Config(resolve(preset, file_data, sets, extra_sections))
+    if isinstance(config, (str, Path)) and base_dir is None:
+        base_dir = Path(config).parent
+    return Config(resolve(preset, file_data, sets, extra_sections, base_dir))
 
 
 def paper_config(**sets) -> Config:
@@ -455,9 +471,15 @@ def paper_config(**sets) -> Config:
     return load_config("paper", sets=[(*k.split("."), v) for k, v in sets.items()])
 
 
-def field_is_traced(path: str) -> bool:
+INPUT_SECTIONS = frozenset(SCHEMA) | frozenset(KINDS)
+"""Every section a config (and so a sweep table's input column) can have."""
+
+
+def field_is_traced(path: str, schema=None) -> bool:
+    schema = schema or SCHEMA
     section, _, key = path.partition(".")
-    return section in SCHEMA and section != "settings" and key in SCHEMA[section] and (section, key) != ("noise", "enabled")
+    return (section in schema and section not in ("settings", "components") and key in schema[section]
+            and (section, key) != ("noise", "enabled"))
 
 
-__all__ = ["ConfigError", "Config", "load_config", "SCHEMA", "validate", "resolve", "parse_set"]
+__all__ = ["ConfigError", "Config", "load_config", "SCHEMA", "schema_for", "validate", "resolve", "parse_set"]

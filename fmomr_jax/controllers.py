@@ -18,9 +18,14 @@ Baselines (**Choice**, the paper gives neither laws nor gains):
 
 from __future__ import annotations
 
+from typing import Any, NamedTuple
+
+import jax
 import jax.numpy as jnp
 
+from .components import InnerLaw, OuterLaw, component, param
 from .predefined_time import RATES
+from .registry import register
 
 CONTROLLERS = ("ptc", "ptc_no_fnn", "smc", "fpfnnsmc")
 
@@ -47,34 +52,123 @@ def saturate(x, limit, mode: str = "hard"):
     return jnp.where(finite, safe_limit * jnp.tanh(x / safe_limit), x)
 
 
-def outer_law(error, feedforward, gains, *, controller, discretization, coupling, dt):
+def axis_function(function, i: int):
+    """Axis ``i``'s predefined-time function: its parameters are vectors over (x, y, theta, w)."""
+    return jax.tree_util.tree_map(lambda a: a[i], function)
+
+
+def band_entry_times(function, e0, band, T):
+    """t_b = T (g(|e0|) - g(band)) per axis (x, y, theta) of a predefined-time function."""
+    return jnp.stack([axis_function(function, i).band_entry_time(e0[i], band, T[i]) for i in range(3)])
+
+
+def predefined_time_rate(function, e, T, m, sigma, *, discretization, dt):
+    """phi(e)/T (or its exact-flow form) of ``function``; ``None`` is the paper's h with (m, sigma)."""
+    if function is None:
+        return RATES[discretization](e, T, m, sigma, dt)
+    if discretization == "exact":
+        return function.exact_rate(e, T, dt)
+    return function.explicit_rate(e, T, dt)
+
+
+def add_coupling(twist, error):
+    """The w_z e_y, -w_z e_x terms of (8): the body frame turns under the error."""
+    w_z = twist[2]
+    return twist + jnp.stack([w_z * error[1], -w_z * error[0], jnp.zeros_like(w_z)])
+
+
+def outer_law(error, feedforward, gains, *, controller, discretization, coupling, dt, function=None):
     """Commanded body twist (v_x, v_y, w_z) from the body-frame error and the feedforward.
 
-    ``gains`` = (T, m, sigma, kp), each ``Float[Array, "3"]`` over (x, y, theta).
+    ``gains`` = (T, m, sigma, kp), each ``Float[Array, "3"]`` over (x, y, theta); ``function``:
+    the predefined-time function g (parameters over x, y, theta, w), ``None`` for the paper's h.
     """
     T, m, sigma, kp = gains
     if uses_predefined_time(controller):
         # One axis at a time (performance): with (T, m, sigma) per axis, a batched (B, 3) rate
         # reads them at stride 3 and XLA's CPU code for it did not vectorise (13 % of the loop).
-        rate = RATES[discretization]
-        feedback = jnp.stack([rate(error[i], T[i], m[i], sigma[i], dt) for i in range(3)])
+        feedback = jnp.stack([
+            predefined_time_rate(None if function is None else axis_function(function, i), error[i], T[i], m[i],
+                                 sigma[i], discretization=discretization, dt=dt)
+            for i in range(3)])
     else:
         feedback = kp * error
     twist = feedback + feedforward
     if coupling:
-        w_z = twist[2]
-        twist = twist + jnp.stack([w_z * error[1], -w_z * error[0], jnp.zeros_like(w_z)])
+        twist = add_coupling(twist, error)
     return twist
 
 
 def inner_law(wheel_error, wheel_speed, wheel_speed_d_dot, network_term, inertia, damping, p, *,
-              controller, discretization, dt):
+              controller, discretization, dt, function=None):
     """Wheel torques tau from (20) (or the SMC baseline), before any torque limit."""
     if uses_predefined_time(controller):
-        G = RATES[discretization](wheel_error, p.T_w, p.m_w, p.sigma_w, dt)
+        G = predefined_time_rate(None if function is None else axis_function(function, 3), wheel_error, p.T_w,
+                                 p.m_w, p.sigma_w, discretization=discretization, dt=dt)
     else:
         G = p.smc_gain * jnp.clip(wheel_error / p.smc_boundary, -1.0, 1.0)
     tau = inertia @ (wheel_speed_d_dot + G) + damping * wheel_speed + p.k_d * wheel_error
     if uses_network(controller):
         tau = tau + network_term
     return tau
+
+
+# ---------------------------------------------------------------------------------------------
+# The paper's laws as components (what a user's law replaces, written the same way)
+# ---------------------------------------------------------------------------------------------
+
+
+class LoopContext(NamedTuple):
+    """What a law may need from the loop beyond its inputs: all static but ``function``."""
+
+    dt: float  # the sample time Ts
+    discretization: str  # settings.discretization: 'exact' | 'explicit'
+    function: Any  # the predefined-time function of [components], None for the paper's h
+
+
+@register("outer", "paper")
+@component
+class PaperOuter(OuterLaw):
+    """The paper's position law (11) with the predefined-time function of the loop: the same
+    computation as ``settings.controller = "ptc"``'s outer loop, gains in its own fields."""
+
+    T_x: Any = param(low=0.0, unit="s", doc="predefined time of x")
+    T_y: Any = param(low=0.0, unit="s", doc="predefined time of y")
+    T_theta: Any = param(low=0.0, unit="s", doc="predefined time of theta")
+    m_x: Any = param(low=0.0, high=0.5)
+    m_y: Any = param(low=0.0, high=0.5)
+    m_theta: Any = param(low=0.0, high=0.5)
+    sigma_x: Any = param(low=0.0)
+    sigma_y: Any = param(low=0.0)
+    sigma_theta: Any = param(low=0.0)
+
+    def twist(self, error, feedforward, context):
+        gains = (jnp.stack([self.T_x, self.T_y, self.T_theta]), jnp.stack([self.m_x, self.m_y, self.m_theta]),
+                 jnp.stack([self.sigma_x, self.sigma_y, self.sigma_theta]), None)
+        return outer_law(error, feedforward, gains, controller="ptc", discretization=context.discretization,
+                         coupling=False, dt=context.dt, function=context.function)
+
+    def band_entry_time(self, e0, band, context):
+        from .predefined_time import band_entry_time
+
+        T = self.settling_bound()
+        if context.function is not None:
+            return band_entry_times(context.function, e0, band, T)
+        return band_entry_time(e0, band, T, jnp.stack([self.m_x, self.m_y, self.m_theta]),
+                               jnp.stack([self.sigma_x, self.sigma_y, self.sigma_theta]))
+
+
+@register("inner", "paper")
+@component
+class PaperInner(InnerLaw):
+    """The paper's wheel-speed law (20), the network term added as the controller adapts it."""
+
+    T_w: Any = param(low=0.0, unit="s", doc="predefined time of the wheel speeds")
+    m_w: Any = param(low=0.0, high=0.5)
+    sigma_w: Any = param(low=0.0)
+    k_d: Any = param(low=0.0, low_open=False)
+
+    def torque(self, inputs, context):
+        return inner_law(inputs.wheel_error, inputs.wheel_speed, inputs.wheel_speed_d_dot, inputs.network_term,
+                         inputs.inertia, inputs.damping, self, controller="ptc",
+                         discretization=context.discretization, dt=context.dt, function=context.function)

@@ -68,10 +68,16 @@ def use_cpu_cores() -> int | None:
     return cores
 
 
+def axes_of_leaves(tree, axes) -> list:
+    """The axis ``axes`` (an in_axes tree, None for a shared leaf) gives each leaf of ``tree``,
+    in ``tree_leaves(tree)`` order. Structure-aware: an empty subtree of ``tree`` (an absent
+    component, None) takes no entry, where flattening ``axes`` on its own would give it one."""
+    return jax.tree_util.tree_structure(tree).flatten_up_to(axes)  # type: ignore[attr-defined]
+
+
 def batch_sizes(tree, axes) -> set:
     """The leading sizes of the leaves of ``tree`` that ``axes`` (an in_axes tree) marks 0."""
-    return {jnp.shape(leaf)[0] for leaf, axis in zip(jax.tree_util.tree_leaves(tree),
-                                                      jax.tree_util.tree_leaves(axes, is_leaf=lambda x: x is None))
+    return {jnp.shape(leaf)[0] for leaf, axis in zip(jax.tree_util.tree_leaves(tree), axes_of_leaves(tree, axes))
             if axis == 0}
 
 

@@ -41,7 +41,8 @@ from typing import Any
 
 import numpy as np
 
-from .config import SCHEMA, validate_value
+from .config import SCHEMA as _SCHEMA
+from .config import schema_for, validate_value
 from .errors import ConfigError, did_you_mean
 
 KINDS = ("uniform", "normal", "log_uniform", "choice", "grid", "disk")
@@ -126,25 +127,30 @@ def _numbers(path, spec, key, count=None) -> tuple:
     return tuple(float(v) for v in value)
 
 
-def _check_value(path: str, value, what: str):
+def _check_value(path: str, value, what: str, schema):
     """Validate one value a distribution can produce against the field's range."""
     try:
-        validate_value(path, value)
+        validate_value(path, value, schema)
     except ConfigError as err:
         raise ConfigError(f"{_where(path)}: {what} {err}") from None
 
 
-def parse_one(path: str, spec, reference_start=(0.0, 0.0, 0.0)) -> Distribution:
-    """Parse and validate one ``path = {kind = ...}`` entry of ``[sweep.vary]``."""
+def parse_one(path: str, spec, reference_start=(0.0, 0.0, 0.0), schema=None) -> Distribution:
+    """Parse and validate one ``path = {kind = ...}`` entry of ``[sweep.vary]``; ``schema``:
+    the config's (:func:`~fmomr_jax.config.schema_for`, with its components' sections)."""
+    schema = schema or _SCHEMA
     section, dot, key = path.partition(".")
-    if section not in SCHEMA or not dot:
+    if section not in schema or not dot:
         raise ConfigError(f"{_where(path)} is not a known field: allowed SECTION.KEY with SECTION in "
-                          f"{sorted(SCHEMA)}{did_you_mean(section, SCHEMA)}")
-    if key not in SCHEMA[section]:
+                          f"{sorted(schema)}{did_you_mean(section, schema)}")
+    if key not in schema[section]:
         raise ConfigError(f"{_where(path)} is not a known field: allowed keys of [{section}] are "
-                          f"{sorted(SCHEMA[section])}{did_you_mean(key, SCHEMA[section])}")
+                          f"{sorted(schema[section])}{did_you_mean(key, schema[section])}")
     if path in _FIXED:
         raise ConfigError(f"{_where(path)} cannot vary: {_FIXED[path]}")
+    if section == "components":
+        raise ConfigError(f"{_where(path)} cannot vary: a component changes the loop's structure; allowed "
+                          f"one sweep per component (set components.{key} in the file or with --set)")
     if not isinstance(spec, dict):
         raise ConfigError(f"{_where(path)} = {_show(spec)} has the wrong type: allowed an inline table such as "
                           f"{{ uniform = [low, high] }} with one of {list(KINDS)}")
@@ -160,7 +166,7 @@ def parse_one(path: str, spec, reference_start=(0.0, 0.0, 0.0)) -> Distribution:
             allowed = [kind, *_EXTRA.get(kind, ())]
             raise ConfigError(f"{_where(path)}: {extra!r} is not a key of a {kind} distribution: allowed "
                               f"{allowed}{did_you_mean(extra, allowed)}")
-    field_ = SCHEMA[section][key]
+    field_ = schema[section][key]
     if section == "settings" and kind not in STATIC_KINDS:
         raise ConfigError(f"{_where(path)}: {kind} cannot vary a static setting: allowed {list(STATIC_KINDS)} "
                           f"(runs are grouped by static value, one compilation each)")
@@ -181,7 +187,7 @@ def parse_one(path: str, spec, reference_start=(0.0, 0.0, 0.0)) -> Distribution:
             raise ConfigError(f"{_where(path)}: log_uniform = {_show(spec[kind])} is out of range: "
                               f"allowed 0 < low < high")
         for v in (low, high):
-            _check_value(path, v, f"{kind} bound")
+            _check_value(path, v, f"{kind} bound", schema)
         return Distribution(path, kind, args=(low, high), spec=dict(spec))
     if kind == "normal":
         mean, std = _numbers(path, spec, kind, 2)
@@ -194,7 +200,7 @@ def parse_one(path: str, spec, reference_start=(0.0, 0.0, 0.0)) -> Distribution:
                 raise ConfigError(f"{_where(path)}: within = {_show(spec['within'])} has low >= high: "
                                   f"allowed low < high")
             for v in within:
-                _check_value(path, v, "within bound")
+                _check_value(path, v, "within bound", schema)
         elif field_.low is not None or field_.high is not None:
             raise ConfigError(f"{_where(path)}: normal = {_show(spec[kind])} can leave the field's range: allowed "
                               f"{field_.range_text(key)}; add within = [low, high] to truncate")
@@ -204,8 +210,8 @@ def parse_one(path: str, spec, reference_start=(0.0, 0.0, 0.0)) -> Distribution:
         if not isinstance(values, (list, tuple)) or not values:
             raise ConfigError(f"{_where(path)}: {kind} = {_show(values)} has the wrong type: allowed a non-empty list")
         for v in values:
-            _check_value(path, v, f"{kind} value")
-        values = tuple(validate_value(path, v) for v in values)
+            _check_value(path, v, f"{kind} value", schema)
+        values = tuple(validate_value(path, v, schema) for v in values)
         # Vector fields take a scalar per value here (the same for every component).
         values = tuple(v[0] if isinstance(v, list) and len(set(v)) == 1 else v for v in values)
         if any(isinstance(v, list) for v in values):
@@ -254,8 +260,9 @@ def parse_vary(table: dict, cfg_data: dict | None = None) -> list[Distribution]:
     if not isinstance(table, dict):
         raise ConfigError(f"[sweep.vary] = {_show(table)} has the wrong type: allowed a table of field = distribution")
     start = reference_start(cfg_data) if cfg_data is not None else (0.0, 0.0, 0.0)
+    schema = schema_for(cfg_data)
     flat = _flatten(table)
-    return [parse_one(path, spec, start) for path, spec in flat.items()]
+    return [parse_one(path, spec, start, schema) for path, spec in flat.items()]
 
 
 # ---------------------------------------------------------------------------------------------

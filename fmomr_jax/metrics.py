@@ -125,8 +125,11 @@ def overshoot(e0, e_max, e_min):
     return jnp.where(e0 > 0, jnp.minimum(e_min, 0.0), jnp.where(e0 < 0, jnp.maximum(e_max, 0.0), extreme))
 
 
-def finalize(carry, *, status, bound, m, sigma, settings):
-    """Per-run metrics from the carry. ``bound``, ``m``, ``sigma``: ``Float[Array, "3"]``."""
+def finalize(carry, *, status, bound, m, sigma, settings, predicted=None):
+    """Per-run metrics from the carry. ``bound``, ``m``, ``sigma``: ``Float[Array, "3"]``.
+
+    ``predicted``: the band-entry times of the loop's laws, ``Float[Array, "3"]``, when they are
+    not the paper's h with (m, sigma) (a user's law or predefined-time function)."""
     n = settings.n_steps
     last = carry["last_outside"]
     dtype = carry["iae"].dtype
@@ -138,7 +141,8 @@ def finalize(carry, *, status, bound, m, sigma, settings):
         "e0": carry["e0"],
         "settling_time": settling,
         "bound": bound,
-        "predicted": band_entry_time(carry["e0"], settings.band, bound, m, sigma),
+        "predicted": (band_entry_time(carry["e0"], settings.band, bound, m, sigma) if predicted is None
+                      else predicted),
         "within_bound": settling <= bound,  # NaN (never settled) compares False
         "overshoot": overshoot(carry["e0"], carry["e_max"], carry["e_min"]),
         "iae": carry["iae"],

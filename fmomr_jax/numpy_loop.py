@@ -10,6 +10,8 @@ setting the JAX loop has (``tests/test_oracle.py`` compares them branch by branc
   ``kinematic`` (the body moves with the commanded twist); RK4 with ``substeps`` substeps;
 - saturation ``hard`` (clip) | ``smooth`` (L tanh(x/L)); limits on twist, wheel speed, torque;
 - the coupling terms of (8); reference ``circle`` | ``line`` | ``figure8``;
+- the predefined-time function of both laws: the paper's h, or the arctangent family
+  g(r) = ((2/pi) arctan r)^(1 - rho2) (``components.predefined_time = "arctan"``);
 - Kalman filter (21)-(25) on or off; injected measurement noise, from samples the caller
   passes (``noise``), so that both loops can be fed the same draws.
 
@@ -46,7 +48,7 @@ CHOICES = {"controller": CONTROLLERS, "discretization": ("exact", "explicit"), "
            "uncertainty": ("paper", "paper_alt", "none"), "dtype": ("float64",)}
 SCALAR_SUPPORTED = {"controller": "ptc", "discretization": "exact", "filter": True, "noise": False,
                     "uncertainty": "paper", "reference": "circle", "plant": "dynamic", "saturation": "hard",
-                    "coupling": False, "substeps": 1}
+                    "coupling": False, "substeps": 1, "function": "paper"}
 
 
 @dataclass(frozen=True)
@@ -97,14 +99,24 @@ class LoopConstants:
     filter: bool = True
     noise: bool = False
     substeps: int = 1
+    function: str = "paper"  # the predefined-time g of both laws: 'paper' (h) | 'arctan'
+    rho2: np.ndarray | None = None  # (4,) over x, y, theta, w: the arctangent family's exponent
 
 
 def constants(params, settings) -> LoopConstants:
     """Read an unbatched ``fmomr_jax.Params`` and ``Settings`` into plain NumPy.
 
     Raises ValueError naming the first setting this loop does not implement (a callable
-    reference or uncertainty, float32).
+    reference or uncertainty, float32, a user's component).
     """
+    for kind in ("outer", "inner", "disturbance"):
+        if getattr(params, kind, None) is not None:
+            raise ValueError(f"components.{kind} = {type(getattr(params, kind)).__name__} is not implemented by the "
+                             f"NumPy loop: allowed none (the controller's own)")
+    function = getattr(params, "predefined_time", None)
+    if function is not None and type(function).__name__ != "ArctanFunction":
+        raise ValueError(f"components.predefined_time = {type(function).__name__} is not implemented by the NumPy "
+                         f"loop: allowed 'paper' or 'arctan'")
     for name, allowed in CHOICES.items():
         value = getattr(settings, name)
         if not isinstance(value, str) or value not in allowed:
@@ -141,6 +153,8 @@ def constants(params, settings) -> LoopConstants:
         saturation=settings.saturation, reference=settings.reference, uncertainty=settings.uncertainty,
         coupling=bool(settings.coupling), filter=bool(settings.filter), noise=bool(settings.noise),
         substeps=int(settings.substeps),
+        function="paper" if function is None else "arctan",
+        rho2=None if function is None else np.broadcast_to(np.asarray(function.rho2, float), (4,)).copy(),
     )
 
 
@@ -175,6 +189,39 @@ def explicit_rate(e, T, m, sigma, dt=None):
 
 
 RATES = {"exact": exact_rate, "explicit": explicit_rate}
+
+
+def arctan_g(a, rho2):
+    """g(r) = ((2/pi) arctan r)^(1 - rho2) on r = |e| >= 0 (Jimenez-Rodriguez et al. 2020)."""
+    return ((2.0 / np.pi) * np.arctan(a)) ** (1.0 - rho2)
+
+
+def arctan_exact_rate(e, T, rho2, dt):
+    """(e - u)/Ts with u = sign(e) g^-1(max(g(|e|) - Ts/T, 0)), g^-1(y) = tan((pi/2) y^(1/(1 - rho2)))."""
+    a = np.abs(e)
+    remaining = arctan_g(a, rho2) - dt / T
+    moving = (a > 0) & (remaining > 0)
+    u = np.where(moving, np.tan(0.5 * np.pi * np.where(moving, remaining, 0.5) ** (1.0 / (1.0 - rho2))), 0.0)
+    u = np.minimum(u, a)
+    return np.sign(e) * (a - u) / dt
+
+
+def arctan_explicit_rate(e, T, rho2, dt=None):
+    """phi(e)/T, phi(e) = sign(e) / g'(|e|) = sign(e) (pi/2)(1 + r^2) ((2/pi) arctan r)^rho2 / (1 - rho2)."""
+    a = np.abs(e)
+    phi = 0.5 * np.pi * (1.0 + a**2) * ((2.0 / np.pi) * np.arctan(a)) ** rho2 / (1.0 - rho2)
+    return np.sign(e) * phi / T
+
+
+def _rate_of(k: "LoopConstants", axis):
+    """The rate rate(e, T, m, sigma, dt) of the loop's predefined-time function, for the outer
+    axes (``axis`` = slice(0, 3)) or the wheels (3)."""
+    if k.function == "paper":
+        return RATES[k.discretization]
+    assert k.rho2 is not None
+    rho2 = k.rho2[axis][:, None] if isinstance(axis, slice) else k.rho2[axis]
+    law = arctan_exact_rate if k.discretization == "exact" else arctan_explicit_rate
+    return lambda e, T, m, sigma, dt: law(e, T, rho2, dt)
 
 
 def _wrap(angle):
@@ -288,7 +335,7 @@ def _simulate_batched(k: LoopConstants, poses, n_steps, wheel_speeds, noise):
     T, m, sigma = k.T[:, None], k.m[:, None], k.sigma[:, None]
     centres, widths = k.centres[:, :, None], k.widths[:, :, None]
     adapt_gain = dt / k.gamma_r
-    rate = RATES[k.discretization]
+    rate, wheel_rate = _rate_of(k, slice(0, 3)), _rate_of(k, 3)
     network = k.controller in NETWORK
     predefined_time = k.controller in PREDEFINED_TIME
 
@@ -345,7 +392,7 @@ def _simulate_batched(k: LoopConstants, poses, n_steps, wheel_speeds, noise):
         zeta = firing / firing.sum(axis=0)
         network_term = np.einsum("kb,kjb->jb", zeta, weights)
         if predefined_time:
-            G = rate(wheel_error, k.T_w, k.m_w, k.sigma_w, dt)
+            G = wheel_rate(wheel_error, k.T_w, k.m_w, k.sigma_w, dt)
         else:
             G = k.smc_gain * np.clip(wheel_error / k.smc_boundary, -1.0, 1.0)
         torque = k.M @ (wheel_speed_d_dot + G) + k.damping[:, None] * omega + k.k_d * wheel_error
@@ -419,7 +466,11 @@ def _finalize(acc, e0, status, k: LoopConstants, n):
         a_safe = np.where(a > 0, a, 1.0)
         return np.where(a > 0, -np.expm1(-(a_safe ** (2 * m)) / (2 * sigma**2)), 0.0)
 
-    predicted = k.T * np.maximum(h(np.abs(e0), k.m, k.sigma) - h(np.full(3, k.band), k.m, k.sigma), 0.0)
+    if k.function == "paper":
+        predicted = k.T * np.maximum(h(np.abs(e0), k.m, k.sigma) - h(np.full(3, k.band), k.m, k.sigma), 0.0)
+    else:
+        rho2 = np.asarray(k.rho2)[:3]
+        predicted = k.T * np.maximum(arctan_g(np.abs(e0), rho2) - arctan_g(k.band, rho2), 0.0)
     with np.errstate(invalid="ignore"):
         within = settling <= k.T
     count = np.maximum(acc["floor_count"], 1.0)[:, None]

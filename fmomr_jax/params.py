@@ -104,6 +104,9 @@ class ReferenceParams:
 
 @_pytree
 class Params:
+    """Every traced value of one closed loop. The last four are the components a user may
+    bring (:mod:`fmomr_jax.components`); ``None`` is the paper's part chosen by the settings."""
+
     robot: RobotParams
     controller: ControllerParams
     filter: FilterParams
@@ -111,9 +114,14 @@ class Params:
     limits: LimitParams
     initial: InitialParams
     reference: ReferenceParams
+    outer: Any = None  # an OuterLaw in place of the controller's outer loop
+    inner: Any = None  # an InnerLaw in place of the controller's inner loop
+    disturbance: Any = None  # a Disturbance added to the uncertainty F of (4)
+    predefined_time: Any = None  # a PredefinedTimeFunction for both loops, fields over (x, y, theta, w)
 
 
 SECTIONS = ("robot", "controller", "filter", "noise", "limits", "initial", "reference")
+COMPONENT_SECTIONS = ("outer", "inner", "disturbance", "predefined_time")
 
 
 @dataclass(frozen=True)

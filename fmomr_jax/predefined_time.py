@@ -34,13 +34,13 @@ rate above) and :class:`ArctanFunction` ((2/pi) arctan r)^(1 - rho2)), registere
 
 from __future__ import annotations
 
-import dataclasses
 import math
-from typing import Any, dataclass_transform
+from typing import Any, ClassVar
 
 import jax
 import jax.numpy as jnp
 
+from .components import Component, component, param
 from .fastmath import fast_log
 
 
@@ -204,11 +204,14 @@ def numeric_inverse(g, y):
     return r + (correction - jax.lax.stop_gradient(correction))
 
 
-class PredefinedTimeFunction:
+class PredefinedTimeFunction(Component):
     """Base of the family: a subclass gives :meth:`g` (elementwise on magnitudes) and, if it has
     one, :meth:`g_inverse` (else the numeric inverse is used) and a faster :meth:`exact_rate`.
-    Parameters are the dataclass fields of the subclass (traced leaves: vmapped, differentiated).
+    Parameters are the :func:`~fmomr_jax.components.param` fields of the subclass (traced leaves:
+    vmapped, differentiated); decorate it with :func:`~fmomr_jax.components.component`.
     """
+
+    kind: ClassVar[str] = "predefined_time"
 
     def g(self, r):
         raise NotImplementedError
@@ -240,20 +243,13 @@ class PredefinedTimeFunction:
         return T * jnp.maximum(self.g(jnp.abs(e0)) - self.g(jnp.asarray(band, jnp.result_type(e0))), 0.0)
 
 
-@dataclass_transform(frozen_default=True)
-def _family(cls):
-    cls = dataclasses.dataclass(frozen=True)(cls)
-    names = [f.name for f in dataclasses.fields(cls)]
-    return jax.tree_util.register_dataclass(cls, data_fields=names, meta_fields=[])
-
-
-@_family
+@component
 class PaperFunction(PredefinedTimeFunction):
     """The paper's h(a) = 1 - exp(-a^(2m) / (2 sigma^2)) of (10), 0 < m < 1/2, sigma > 0, with
     its closed-form inverse and the fast exact-flow rate the loop uses (:func:`exact_rate`)."""
 
-    m: Any
-    sigma: Any
+    m: Any = param(low=0.0, high=0.5)
+    sigma: Any = param(low=0.0)
 
     def g(self, r):
         return h(r, self.m, self.sigma)
@@ -268,7 +264,7 @@ class PaperFunction(PredefinedTimeFunction):
         return phi(e, self.m, self.sigma)
 
 
-@_family
+@component
 class ArctanFunction(PredefinedTimeFunction):
     """g(r) = ((2/pi) arctan r)^(1 - rho2), 0 < rho2 < 1 (Jimenez-Rodriguez et al. 2020,
     arXiv 2001.08318), with g^-1(y) = tan((pi/2) y^(1/(1 - rho2))).
@@ -277,7 +273,7 @@ class ArctanFunction(PredefinedTimeFunction):
     growing like r^2 far out (the paper's h grows like exp(r^(2m))).
     """
 
-    rho2: Any
+    rho2: Any = param(0.5, low=0.0, high=1.0, doc="rho2 of Jimenez-Rodriguez et al. 2020")
 
     def g(self, r):
         return ((2.0 / math.pi) * jnp.arctan(r)) ** (1.0 - self.rho2)
@@ -286,18 +282,21 @@ class ArctanFunction(PredefinedTimeFunction):
         return jnp.tan((0.5 * math.pi) * y ** (1.0 / (1.0 - self.rho2)))
 
 
-PREDEFINED_TIME_FUNCTIONS: dict[str, type] = {"paper": PaperFunction, "arctan": ArctanFunction}
-"""The registered predefined-time functions by name (:func:`register_predefined_time_function`)."""
-
-
 def register_predefined_time_function(name: str, cls: type | None = None):
-    """Register a :class:`PredefinedTimeFunction` subclass under ``name``; its dataclass fields
-    are its parameters. Called with the class it returns it; called with the name alone it
-    returns a decorator (``@register_predefined_time_function("mine")``)."""
-    if cls is None:
-        return lambda c: register_predefined_time_function(name, c)
-    if not (isinstance(cls, type) and issubclass(cls, PredefinedTimeFunction)):
-        raise TypeError(f"register_predefined_time_function({name!r}, {cls!r}): allowed a subclass of "
-                        "PredefinedTimeFunction")
-    PREDEFINED_TIME_FUNCTIONS[name] = cls
-    return cls
+    """Register a :class:`PredefinedTimeFunction` subclass under ``name`` (shorthand for
+    ``fmomr_jax.register("predefined_time", name, cls)``); usable as a decorator."""
+    from .registry import register
+
+    return register("predefined_time", name, cls)
+
+
+def _register_builtins():
+    from .registry import register, registered
+
+    register("predefined_time", "paper", PaperFunction)
+    register("predefined_time", "arctan", ArctanFunction)
+    return registered("predefined_time")
+
+
+PREDEFINED_TIME_FUNCTIONS: dict[str, type] = _register_builtins()
+"""The registered predefined-time functions by name (the registry's live dict)."""

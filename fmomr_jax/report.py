@@ -53,7 +53,8 @@ def format_table(summary: dict) -> str:
     for axis, a in summary["axes"].items():
         lines.append(
             f"{axis:<6}{num(a['e0']):>10}{num(a['settling_time']):>12}{num(a['bound']):>8}"
-            f"{num(a['predicted']):>10}{('yes' if a['within_bound'] else 'no'):>6}{num(a['overshoot']):>11}"
+            f"{('-' if a['predicted'] is None else num(a['predicted'])):>10}"  # None: the law predicts nothing
+            f"{('yes' if a['within_bound'] else 'no'):>6}{num(a['overshoot']):>11}"
             f"{num(a['iae']):>11}{num(a['ise']):>11}{num(a['itae']):>11}"
         )
     lines.append(f"status: {summary['status']}    peak torque: {num(summary['peak_torque'])} N m    "
@@ -68,12 +69,12 @@ def input_columns(params: Params) -> dict:
     import jax
 
     from .batch import batch_axes
+    from .devices import axes_of_leaves
     from .distributions import POSE_COLUMNS
 
     cols = {}
     axes = batch_axes(params)
-    for (path, leaf), (_, axis) in zip(jax.tree_util.tree_leaves_with_path(params),
-                                       jax.tree_util.tree_leaves_with_path(axes, is_leaf=lambda x: x is None)):
+    for (path, leaf), axis in zip(jax.tree_util.tree_leaves_with_path(params), axes_of_leaves(params, axes)):
         if axis is None:
             continue
         name = ".".join(str(getattr(p, "name", p)) for p in path)

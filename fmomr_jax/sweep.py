@@ -129,7 +129,8 @@ def load_sweep(sweep_file, sets=(), runs=None, chunk=None, seed=None, preset=Non
     _int("chunk", table["chunk"], 1)
     _int("block", table["block"], 1)
     data = {k: v for k, v in data.items() if k != "sweep"}
-    config = Config(resolve(preset, data, sets))
+    base_dir = Path(sweep_file).parent if isinstance(sweep_file, (str, Path)) else None
+    config = Config(resolve(preset, data, sets, base_dir=base_dir))
     config.data["settings"]["record"] = False  # sweeps keep metrics only
     dists = tuple(D.parse_vary(table.get("vary", {}), config.data))
     spec = SweepSpec(config, dists, table["runs"], table["seed"], table["chunk"], table["block"],
@@ -247,6 +248,8 @@ class BlockRunner:
         import jax
 
         def put(leaf, axis):
+            if leaf is None:  # an absent component: nothing to place
+                return None
             leaf = np.asarray(leaf)
             if axis == 0:
                 return jax.device_put(leaf[index], self.sharded)

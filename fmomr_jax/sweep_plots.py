@@ -35,6 +35,8 @@ def analytic_curves(spec, e0_max: dict, points: int = 200) -> dict:
     ctrl = spec.config.data["controller"]
     band = float(spec.config.data["settings"]["band"])
     varied = {d.path for d in spec.distributions}
+    if spec.config.data.get("components"):
+        return _component_curves(spec, e0_max, varied, points)
     out: dict[str, tuple | None] = {}
     for axis in AXES:
         names = _GAINS[axis]
@@ -45,6 +47,32 @@ def analytic_curves(spec, e0_max: dict, points: int = 200) -> dict:
         e0 = np.linspace(0.0, max(float(e0_max[axis]), 2 * band), points)
         t_b = np.asarray(band_entry_time(jnp.asarray(e0), band, T, m, sigma))
         out[axis] = (e0, t_b, T)
+    return out
+
+
+def _component_curves(spec, e0_max: dict, varied: set, points: int) -> dict:
+    """The analytic curves of a loop with components, from the laws' own prediction."""
+    import jax
+    import jax.numpy as jnp
+
+    from .closed_loop import predicted_band_entry, settling_bound
+
+    params, settings = spec.config.params, spec.config.settings
+    band = settings.band
+    moving = any(p.split(".")[0] in ("outer", "predefined_time") for p in varied)
+    top = max(max(float(v) for v in e0_max.values()), 2 * band)
+    grid = np.linspace(0.0, top, points)
+    t_b = np.asarray(jax.vmap(lambda e: predicted_band_entry(params, settings, e))(
+        jnp.repeat(jnp.asarray(grid)[:, None], 3, axis=1)))
+    T = np.asarray(settling_bound(params))
+    out: dict[str, tuple | None] = {}
+    for i, axis in enumerate(AXES):
+        gains_vary = any(f"controller.{n}" in varied for n in _GAINS[axis])
+        if moving or gains_vary or not np.all(np.isfinite(t_b[:, i])):
+            out[axis] = None
+            continue
+        keep = grid <= max(float(e0_max[axis]), 2 * band)
+        out[axis] = (grid[keep], t_b[keep, i], float(T[i]))
     return out
 
 

@@ -44,19 +44,19 @@ def _fraction(mask):
 
 def needed_columns(names) -> list[str]:
     """The columns the summary, the plots and :func:`fmomr_jax.sweep.run_config` read (to keep memory low)."""
-    from .config import SCHEMA
+    from .config import INPUT_SECTIONS
 
     metrics = ("status", "run_id", "noise_seed", "peak_torque", "peak_wheel_speed", "within_bound.all")
     per_axis = ("within_bound", "settling_time", "bound", "floor_rms", "e0")
     keep = set(metrics) | {f"{m}.{a}" for m in per_axis for a in AXES}
-    return [n for n in names if n in keep or n.split(".")[0] in SCHEMA]
+    return [n for n in names if n in keep or n.split(".")[0] in INPUT_SECTIONS]
 
 
 def input_columns(table) -> list[str]:
     """The sampled / static input columns of a results table (everything the sweep varied)."""
-    from .config import SCHEMA
+    from .config import INPUT_SECTIONS
 
-    return [n for n in table.column_names if n.split(".")[0] in SCHEMA]
+    return [n for n in table.column_names if n.split(".")[0] in INPUT_SECTIONS]
 
 
 def _run_inputs(table, row: int) -> dict:

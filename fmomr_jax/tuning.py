@@ -44,7 +44,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import objectives
-from .config import SCHEMA, Config, field_is_traced, load_config, read_toml
+from .config import SCHEMA, Config, field_is_traced, load_config, read_toml, schema_for
 from .devices import local_devices, map_over_devices
 from .errors import ConfigError
 from .metrics import AXES, STATUS_NAMES
@@ -102,13 +102,15 @@ class Constraint:
         return f"{self.low:g} < {self.path.split('.')[-1]} < {self.high:g}"
 
 
-def constraint_for(path: str, settings: Settings, bounds=None) -> Constraint:
-    """The constraint of a traced field: SCHEMA range, dt < T, then the user's [low, high]."""
-    if not field_is_traced(path):
+def constraint_for(path: str, settings: Settings, bounds=None, schema=None) -> Constraint:
+    """The constraint of a traced field: its schema range (``schema``: the config's,
+    :func:`~fmomr_jax.config.schema_for`), dt < T, then the user's [low, high]."""
+    schema = schema or SCHEMA
+    if not field_is_traced(path, schema):
         raise ConfigError(f"tune.fields: {path!r} is not a traced field: allowed SECTION.KEY outside [settings], "
                           f"e.g. controller.T_y")
     section, key = path.split(".")
-    f = SCHEMA[section][key]
+    f = schema[section][key]
     if f.kind not in ("float", "vector"):
         raise ConfigError(f"tune.fields: {path} is a {f.kind} field: allowed a number or a vector field")
     low = -math.inf if f.low is None else float(f.low)
@@ -313,9 +315,13 @@ def load_tuning_file(path, sets=()) -> tuple[Config, TuneSpec, dict]:
     table = data.get("tune")
     if not isinstance(table, dict):
         raise ConfigError(f"{path}: [tune] is missing: allowed a tuning file with a [tune] table (fields = [...])")
-    cfg = load_config(None, data, sets, extra_sections=("tune",))
+    cfg = load_config(None, data, sets, extra_sections=("tune",), base_dir=Path(path).parent)
     spec = parse_spec(table)
     overrides = {k: v for k, v in data.items() if k != "tune"}
+    if "components" in cfg.data:
+        # The resolved table: its search path is absolute, so the files written elsewhere
+        # (tuned.toml, the verification sweeps) still find a component next to this file.
+        overrides["components"] = cfg.data["components"]
     return cfg, spec, overrides
 
 
@@ -527,7 +533,8 @@ def tune(cfg: Config, spec: TuneSpec, *, train=None, held_out=None, log: Callabl
     log = log or (lambda line: None)
     settings = cfg.settings
     train_settings = training_settings(settings, spec)
-    reparam = Reparam([constraint_for(p, settings, spec.bounds.get(p)) for p in spec.fields])
+    schema = schema_for(cfg.data)
+    reparam = Reparam([constraint_for(p, settings, spec.bounds.get(p), schema) for p in spec.fields])
     base = cfg.params
     if train is None and held_out is None:
         train, held_out = draw_batches(cfg, spec)

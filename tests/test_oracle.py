@@ -71,6 +71,16 @@ CASES = {
     "ptc-smooth-noise-filter": (
         ["settings.saturation=smooth", "noise.enabled=true", "limits.twist=4", "limits.wheel_speed=150",
          "limits.torque=5e3"], set()),
+    # The arctangent predefined-time function in both loops, a different rho2 on each axis. The
+    # literal law chatters about e = 0 with amplitude (Ts/T)^(1/(1 - rho2)), where the sampled map
+    # expands rounding: rho2 = 0.9 keeps that below 1e-25, so both loops stay comparable.
+    "ptc-arctan-exact-filter": (
+        ["components.predefined_time=arctan", "predefined_time.rho2=[0.3, 0.5, 0.4, 0.6]",
+         "settings.divergence_wheel_speed=2e4"], set()),
+    "ptc_no_fnn-arctan-explicit-kinematic-coupling": (
+        ["settings.controller=ptc_no_fnn", "components.predefined_time=arctan", "predefined_time.rho2=0.9",
+         "settings.discretization=explicit", "settings.plant=kinematic", "settings.coupling=true",
+         "limits.twist=3"], set()),
 }
 
 
@@ -128,10 +138,13 @@ def test_jax_loop_equals_the_numpy_loop(name):
 def test_cases_cover_every_setting():
     """The cases take every value of every static setting the NumPy loop implements."""
     seen = {name: set() for name in (*nl.CHOICES, "coupling", "filter", "noise", "substeps")}
+    functions = set()
     for sets, _ in CASES.values():
         cfg = fm.load_config("nominal", sets=["settings.t_final=0.2", *sets])
         for name in seen:
             seen[name].add(getattr(cfg.settings, name))
+        functions.add((nl.constants(cfg.params, cfg.settings).function, cfg.settings.discretization))
+    assert functions == {(f, d) for f in ("paper", "arctan") for d in ("exact", "explicit")}
     for name, allowed in nl.CHOICES.items():
         assert seen[name] == set(allowed), name
     assert seen["coupling"] == seen["filter"] == seen["noise"] == {False, True}

@@ -1,0 +1,178 @@
+"""Components: the parts of the closed loop a user brings in a file of their own.
+
+A component is a frozen dataclass registered as a JAX pytree (the pattern of diffrax's terms
+and brax's environments, without a framework: :doc:`docs/architecture.md` says why). Its
+parameters, declared with :func:`param`, are traced leaves: vmapped over by a sweep,
+differentiated by the tuner, changed without recompiling. Its options, declared with
+:func:`static`, are part of the pytree's structure: a change compiles once more. The class
+itself is static too, so one compiled loop serves every value of a component's parameters.
+
+A parameter's range and unit are where the config's validation comes from: the section of a
+component (``[outer]`` for the outer law) is checked by the same engine as the built-in ones
+(:mod:`fmomr_jax.fields`), and its fields are valid ``--set``, ``[sweep.vary]`` and
+``[tune] fields`` paths.
+
+The kinds a user can replace (:data:`KINDS`), each a base class with the call the loop makes:
+
+- :class:`OuterLaw` (``outer``): body twist from the body-frame error, in place of (11);
+- :class:`InnerLaw` (``inner``): wheel torques, in place of (20);
+- :class:`Disturbance` (``disturbance``): an extra torque d(omega, t) on the wheels, added to
+  the uncertainty F of (4);
+- :class:`~fmomr_jax.predefined_time.PredefinedTimeFunction` (``predefined_time``): the g of
+  both predefined-time laws in place of the paper's h.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Any, ClassVar, NamedTuple, dataclass_transform
+
+import jax
+import jax.numpy as jnp
+
+from .fields import Field
+
+_FIELD = "fmomr_field"
+_STATIC = "fmomr_static"
+
+
+def param(default: Any = dataclasses.MISSING, *, low: float | None = None, high: float | None = None,
+          low_open: bool = True, high_open: bool = True, size: int = 0, unit: str = "", doc: str = ""):
+    """A traced parameter of a component, with its allowed range and unit.
+
+    ``size = n`` makes it a vector of n (a config may give one number for all); ``default``
+    a number (or a tuple of n). Without a default the config must give it.
+    """
+    spec = Field("vector" if size else "float", size=size, low=low, high=high, low_open=low_open,
+                 high_open=high_open, unit=unit, doc=doc)
+    return dataclasses.field(default=default, metadata={_FIELD: spec})
+
+
+def static(default: Any = dataclasses.MISSING, *, doc: str = ""):
+    """A static option of a component (hashable: a string, a number, a tuple): part of the
+    compiled structure, so a change compiles once more. Not settable from a config file."""
+    return dataclasses.field(default=default, metadata={_STATIC: doc})
+
+
+@dataclass_transform(frozen_default=True, field_specifiers=(param, static, dataclasses.field))
+def component(cls):
+    """Make ``cls`` a frozen dataclass and a JAX pytree: :func:`param` fields (and undecorated
+    ones) are its traced leaves, :func:`static` fields its structure."""
+    cls = dataclasses.dataclass(frozen=True)(cls)
+    fields = dataclasses.fields(cls)
+    statics = [f.name for f in fields if _STATIC in f.metadata]
+    data = [f.name for f in fields if _STATIC not in f.metadata]
+    return jax.tree_util.register_dataclass(cls, data_fields=data, meta_fields=statics)
+
+
+class Component:
+    """Base of every component: its parameters' schema and defaults, from its fields."""
+
+    kind: ClassVar[str] = ""
+
+    @classmethod
+    def schema(cls) -> dict[str, Field]:
+        """The config field of each traced parameter (a plain field: any finite number)."""
+        return {f.name: f.metadata.get(_FIELD, Field("float")) for f in dataclasses.fields(cls)  # type: ignore[arg-type]
+                if _STATIC not in f.metadata}
+
+    @classmethod
+    def defaults(cls) -> dict[str, Any]:
+        """Default of each traced parameter that has one."""
+        out = {}
+        for f in dataclasses.fields(cls):  # type: ignore[arg-type]
+            if _STATIC in f.metadata or f.default is dataclasses.MISSING:
+                continue
+            out[f.name] = list(f.default) if isinstance(f.default, tuple) else f.default
+        return out
+
+
+def section_schema(kind: str, cls) -> dict[str, Field]:
+    """The config section of a component of ``kind``: its fields. A predefined-time function
+    serves both loops, so each of its parameters is a vector over (x, y, theta, w)."""
+    fields = cls.schema()
+    if kind == "predefined_time":
+        fields = {k: dataclasses.replace(f, kind="vector", size=4, doc=(f.doc + "; over x, y, theta, w").lstrip("; "))
+                  for k, f in fields.items()}
+    return fields
+
+
+def describe(cls) -> str:
+    """``module:Class``, how an error names a component."""
+    return f"{cls.__module__}:{cls.__qualname__}"
+
+
+class OuterLaw(Component):
+    """The position loop: in place of (11).
+
+    The loop calls :meth:`twist` once per sample with the body-frame error of the filtered
+    feedback and the reference's velocity in the body frame; it then adds the coupling terms
+    (when ``settings.coupling``) and applies the twist and wheel-speed limits.
+    """
+
+    kind: ClassVar[str] = "outer"
+
+    def twist(self, error, feedforward, context):
+        """Commanded body twist (v_x, v_y, w_z), ``Float[Array, "3"]``.
+
+        Args:
+          error: body-frame error (e_x, e_y, e_theta), ``Float[Array, "3"]``.
+          feedforward: reference velocity in the body frame, ``Float[Array, "3"]``.
+          context: :class:`~fmomr_jax.controllers.LoopContext`: ``dt`` (Ts, a Python float),
+            ``discretization`` and the loop's predefined-time ``function`` (None: the paper's h).
+        """
+        raise NotImplementedError(f"{describe(type(self))} must define twist(error, feedforward, context)")
+
+    def settling_bound(self):
+        """The settling bound per axis (x, y, theta) that the metrics verify (``bound``,
+        ``within_bound``): by default the fields ``T_x``, ``T_y``, ``T_theta``; a law
+        without them returns its own (``inf``: no promise)."""
+        names = ("T_x", "T_y", "T_theta")
+        if not all(hasattr(self, n) for n in names):
+            raise TypeError(f"{describe(type(self))} has no fields T_x, T_y, T_theta: define "
+                            f"settling_bound(self) returning the bound per axis, Float[Array, \"3\"]")
+        return jnp.stack([jnp.asarray(getattr(self, n)) for n in names])
+
+    def band_entry_time(self, e0, band, context):
+        """The predicted time to enter the band from e0, per axis (``predicted``); NaN by
+        default (the law makes no prediction)."""
+        del band, context
+        return jnp.full_like(e0, math.nan)
+
+
+class InnerInputs(NamedTuple):
+    """What the loop gives an :class:`InnerLaw` each sample (all ``Float[Array, "4"]`` but M)."""
+
+    wheel_error: Any  # e_w = omega_d - omega
+    wheel_speed: Any  # omega
+    wheel_speed_d_dot: Any  # omega_d', backward difference over one sample (0 at k = 0)
+    network_term: Any  # the T1FNN's F_hat (16)-(18) when the controller adapts it, else 0
+    inertia: Any  # M of (3), Float[Array, "4 4"]
+    damping: Any  # D of (4), its diagonal
+
+
+class InnerLaw(Component):
+    """The wheel-speed loop: in place of (20). The loop applies the torque limit after it."""
+
+    kind: ClassVar[str] = "inner"
+
+    def torque(self, inputs: InnerInputs, context):
+        """Wheel torques tau, ``Float[Array, "4"]``, from :class:`InnerInputs` and the
+        :class:`~fmomr_jax.controllers.LoopContext`."""
+        raise NotImplementedError(f"{describe(type(self))} must define torque(inputs, context)")
+
+
+class Disturbance(Component):
+    """An external torque on the wheels, d(omega, t), added to the uncertainty F of (4):
+    M omega' + D omega + F(omega, t) + d(omega, t) = tau. Evaluated at every RK4 stage."""
+
+    kind: ClassVar[str] = "disturbance"
+
+    def torque(self, wheel_speed, t):
+        """d(omega, t), ``Float[Array, "4"]``."""
+        raise NotImplementedError(f"{describe(type(self))} must define torque(wheel_speed, t)")
+
+
+__all__ = ["Component", "Disturbance", "InnerInputs", "InnerLaw", "OuterLaw", "component", "describe",
+           "param", "section_schema", "static"]

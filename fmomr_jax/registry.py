@@ -1,0 +1,107 @@
+"""Components by name: :func:`register` and the lookup a config file's ``[components]`` uses.
+
+A config names a component either by its registered name (``predefined_time = "arctan"``) or
+by an import path ``"package.module:Class"`` (``outer = "mylab.laws:MyLaw"``), found on
+``sys.path`` or in the directories of ``components.search_path`` (the config file's own
+directory is added when the file is read). **An import path runs that module's code with your
+rights**, as any Python import does: name only code you trust. Only the module named is
+imported (and the packages above it, as Python does); nothing else is searched or loaded.
+"""
+
+from __future__ import annotations
+
+import importlib
+import sys
+from typing import Any
+
+from .errors import ConfigError, did_you_mean
+
+KINDS = ("outer", "inner", "disturbance", "predefined_time")
+"""The kinds of component a user can bring, each with its base class (:func:`base_class`)."""
+
+_REGISTRY: dict[str, dict[str, type]] = {kind: {} for kind in KINDS}
+
+
+def base_class(kind: str) -> type:
+    """The class every component of ``kind`` derives from."""
+    from . import components
+    from .predefined_time import PredefinedTimeFunction
+
+    bases = {"outer": components.OuterLaw, "inner": components.InnerLaw,
+             "disturbance": components.Disturbance, "predefined_time": PredefinedTimeFunction}
+    if kind not in bases:
+        raise ConfigError(f"component kind {kind!r} is unknown: allowed one of {list(KINDS)}{did_you_mean(kind, KINDS)}")
+    return bases[kind]
+
+
+def register(kind: str, name: str, factory: type | None = None):
+    """Register the component class ``factory`` (called with its parameters, it makes one)
+    under ``name``, for configs to name it: ``fmomr_jax.register("outer", "mine", MyLaw)``.
+    Called without ``factory`` it returns a decorator. Returns the class."""
+    if factory is None:
+        return lambda cls: register(kind, name, cls)
+    base = base_class(kind)
+    if not (isinstance(factory, type) and issubclass(factory, base)):
+        raise TypeError(f"register({kind!r}, {name!r}, {factory!r}): allowed a subclass of {base.__name__}")
+    if ":" in name or not name:
+        raise ValueError(f"register({kind!r}, {name!r}): a name has no ':' (that marks an import path)")
+    _REGISTRY[kind][name] = factory
+    return factory
+
+
+def registered(kind: str) -> dict[str, type]:
+    """The registry of ``kind``, name -> class (the live dict)."""
+    base_class(kind)
+    return _REGISTRY[kind]
+
+
+def _import(path: str, search_path) -> Any:
+    module_name, _, attr = path.partition(":")
+    added = [str(d) for d in search_path if str(d) not in sys.path]
+    sys.path[:0] = added  # the config's directories first, for this import only
+    try:
+        module = importlib.import_module(module_name)
+    finally:
+        for d in added:
+            sys.path.remove(d)
+    obj = module
+    for part in attr.split("."):
+        obj = getattr(obj, part)
+    return obj
+
+
+def lookup(kind: str, spec: str, search_path=()) -> type:
+    """The class a config's ``components.<kind> = spec`` names.
+
+    Raises:
+      ConfigError: unknown name, a module that is not found, a missing attribute, or a class
+        that is not a component of that kind; one line each.
+    """
+    base = base_class(kind)
+    where = f"components.{kind} = {spec!r}"
+    if not isinstance(spec, str):
+        raise ConfigError(f"{where} has the wrong type: allowed a registered name or \"module:Class\"")
+    if ":" not in spec:
+        names = _REGISTRY[kind]
+        if spec not in names:
+            raise ConfigError(f"{where} is unknown: allowed one of {sorted(names)} or an import path "
+                              f"\"module:Class\"{did_you_mean(spec, names)}")
+        return names[spec]
+    module_name, _, attr = spec.partition(":")
+    if not module_name or not attr:
+        raise ConfigError(f"{where} is malformed: allowed \"package.module:Class\"")
+    try:
+        cls = _import(spec, search_path)
+    except ModuleNotFoundError as err:
+        dirs = ", ".join(str(d) for d in search_path) or "none"
+        raise ConfigError(f"{where}: no module named {err.name!r} on sys.path or in the config's "
+                          f"directories ({dirs})") from None
+    except AttributeError:
+        raise ConfigError(f"{where}: module {module_name!r} has no {attr!r}") from None
+    if not (isinstance(cls, type) and issubclass(cls, base)):
+        raise ConfigError(f"{where} is not a component of this kind: allowed a subclass of "
+                          f"fmomr_jax.{base.__name__}")
+    return cls
+
+
+__all__ = ["KINDS", "base_class", "lookup", "register", "registered"]

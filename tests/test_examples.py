@@ -1,0 +1,66 @@
+"""The three examples of examples/ run as their docs say (issue 12 item 4), shortened: a user's
+outer law from its own file swept and tuned through its own gain names, the arctangent
+predefined-time function in both loops against the paper's h on the same starts, and a
+user's disturbance whose traced parameters a sweep varies."""
+
+import importlib.util
+import json
+from pathlib import Path
+
+import numpy as np
+import pyarrow.parquet as pq
+
+import fmomr_jax as fm
+from fmomr_jax import cli
+
+EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
+SHORT = ["--set", "settings.t_final=0.3"]
+
+
+def test_a_user_outer_law_is_swept_and_tuned_from_its_own_file(tmp_path, monkeypatch, capsys):
+    monkeypatch.chdir(tmp_path)  # outside the source tree: the law is found next to the file
+    out = tmp_path / "sweep"
+    assert cli.main(["sweep", str(EXAMPLES / "user_outer_law/sweep.toml"), "--runs", "8", *SHORT,
+                     "--out", str(out), "--no-progress"]) == 0
+    table = pq.read_table(out / "results.parquet")
+    alpha = table.column("outer.alpha_y").to_numpy()
+    assert np.all((alpha >= 0.6) & (alpha <= 1.4)) and len(set(alpha)) == 8
+    assert np.all(table.column("bound.y").to_numpy() == 0.5)  # the law's own T_y
+    assert "bound held in" in capsys.readouterr().out
+
+    tuned = tmp_path / "tuned"
+    assert cli.main(["tune", str(EXAMPLES / "user_outer_law/tune.toml"), "--steps", "2", *SHORT,
+                     "--out", str(tuned)]) == 0
+    report = json.loads((tuned / "report.json").read_text())
+    assert set(report["fields"]) == {"outer.alpha_x", "outer.alpha_y", "outer.alpha_theta", "outer.T_y"}
+    assert 0.1 < report["fields"]["outer.T_y"]["tuned"] < 0.5
+    monkeypatch.chdir(tuned)  # the written files name the law's directory: they work from anywhere
+    cfg = fm.load_config(config=tuned / "tuned.toml")
+    assert cfg.params.outer.T_y == report["fields"]["outer.T_y"]["tuned"]
+    assert cli.main(["sweep", str(tuned / "sweep_tuned.toml"), "--runs", "4", *SHORT, "--no-progress"]) == 0
+
+
+def test_the_arctangent_function_in_both_loops_against_the_paper_on_the_same_starts(capsys):
+    spec = importlib.util.spec_from_file_location("compare", EXAMPLES / "arctan/compare.py")
+    compare = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(compare)
+    assert compare.main(["--runs", "6"]) == 0
+    out = capsys.readouterr().out.splitlines()
+    assert out[0].startswith("paper h  : bound held in 6 of 6 runs")
+    assert out[1].startswith("arctan g : bound held in 6 of 6 runs")
+    assert out[2] == "same starts in both: True"
+
+
+def test_a_user_disturbance_with_traced_parameters_is_varied_by_a_sweep(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    out = tmp_path / "sweep"
+    assert cli.main(["sweep", str(EXAMPLES / "disturbance/sweep.toml"), "--runs", "6", *SHORT,
+                     "--out", str(out), "--no-progress"]) == 0
+    table = pq.read_table(out / "results.parquet")
+    amplitude = table.column("disturbance.amplitude").to_numpy()
+    assert amplitude.shape == (6,) and np.all((amplitude >= 10.0) & (amplitude <= 1e5))
+    frequency = table.column("disturbance.frequency").to_numpy()
+    assert len(set(frequency)) == 6
+    # The largest amplitude moves the loop: its error integral differs from the smallest's.
+    iae = table.column("iae.x").to_numpy()
+    assert np.all(np.isfinite(iae)) and len(set(iae)) == 6
