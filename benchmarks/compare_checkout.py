@@ -3,8 +3,13 @@
 Run it once per checkout, alternating, e.g. the core as first committed against the tree:
 
     git archive 9c879a6 | tar -x -C /tmp/orig
-    PYTHONPATH=/tmp/orig .venv/bin/python benchmarks/compare_checkout.py 4096 300
+    cd /tmp && PYTHONPATH=/tmp/orig:$REPO/.venv/lib/python3.11/site-packages \
+        $REPO/.venv/bin/python -S $REPO/benchmarks/compare_checkout.py 4096 300; cd $REPO
     .venv/bin/python benchmarks/compare_checkout.py 4096 300
+
+(``-S`` from outside the checkout: an editable install's import hook would otherwise import
+the checkout's package whatever PYTHONPATH says; the first thing printed is the package used.)
+With ``FMOMR_JAX_CACHE_DIR=off`` the compile time printed is a real compilation, not a cache hit.
 
 Each prints the package it imported, the JAX and NumPy throughputs (medians of 5 interleaved
 repeats, compile excluded) and their ratio; the ratio cancels most of the load from other
@@ -55,12 +60,15 @@ def main(batch=4096, steps=300, repeats=5):
     poses[0] = 0.0
     params = fm.replace(cfg.params, **{"initial.pose": jnp.asarray(poses)})
     key = axes_key(params)
+    t_trace = time.perf_counter()
     try:  # split over the local devices as simulate_batch does, where the checkout can
         from fmomr_jax.devices import local_devices
         lowered = simulate_batch_keyed.lower(params, cfg.settings, key, local_devices())
     except ImportError:  # a checkout from before fmomr_jax/devices.py: one device
         lowered = simulate_batch_keyed.lower(params, cfg.settings, key)
+    t_compile = time.perf_counter()
     compiled = lowered.compile()
+    t_done = time.perf_counter()
     jax.block_until_ready(compiled(params))
     constants = nl.constants(cfg.params, cfg.settings)
     jax_times, numpy_times = [], []
@@ -73,7 +81,8 @@ def main(batch=4096, steps=300, repeats=5):
         numpy_times.append(time.perf_counter() - t0)
     j, n = statistics.median(jax_times), statistics.median(numpy_times)
     print(f"{Path(fm.__file__).parent}  B={batch} steps={steps}: jax {batch * steps / j:.3g} run-steps/s, "
-          f"numpy {batch * steps / n:.3g}, jax/numpy {n / j:.2f}, load {os.getloadavg()[0]:.1f}")
+          f"numpy {batch * steps / n:.3g}, jax/numpy {n / j:.2f}, trace+lower {t_compile - t_trace:.2f} s, "
+          f"compile {t_done - t_compile:.2f} s, load {os.getloadavg()[0]:.1f}")
 
 
 if __name__ == "__main__":

@@ -126,3 +126,32 @@ def test_default_segments_is_the_divisor_nearest_the_square_root():
     assert ob.default_segments(10_000) == 100
     assert ob.default_segments(2_000) == 40
     assert ob.default_segments(7) in (1, 7)
+
+
+def test_the_late_margin_penalises_a_run_that_settles_at_095_T_only_below_a_margin_of_1():
+    """An error outside the band until 0.95 T and inside after: with late_fraction (the margin)
+    0.9 the late term is 0.05 T of soft time outside; with 1.0 only the sigmoid's tail is left."""
+    cfg = fm.load_config("nominal", sets=["settings.t_final=2.0"])
+    settings, T = cfg.settings, jnp.array([1.0, 0.5, 1.0])
+
+    def late(fraction):
+        objective = ob.Objective(late_fraction=fraction)
+        acc = ob.init_terms(jnp.float64)
+        zeros = {"healthy": jnp.asarray(True), "torque": jnp.zeros(4), "twist": jnp.zeros(3),
+                 "wheel_speed_d": jnp.zeros(4)}
+        for k in range(settings.n_steps):
+            t = k * settings.dt
+            error = jnp.where(t < 0.95 * T, 0.5, 0.0)  # settles at 0.95 T on every axis
+            acc = ob.accumulate_terms(acc, t=jnp.asarray(t), error=error, sample=zeros, params=cfg.params, bound=T,
+                                      settings=settings, objective=objective)
+        return np.asarray(acc["late"])
+
+    np.testing.assert_allclose(late(0.9), 0.05 * np.asarray(T), rtol=0.05)
+    # Margin 1: only the sigmoids' tails are left. The time sigmoid's before T integrates to
+    # w ln(1 + exp(-0.05 T / w)), w = late_width; the band sigmoid's once inside is at most
+    # s(-1 / band_softness) per second; plus one sample of the sum's rounding up.
+    o = ob.Objective()
+    tail = (o.late_width * np.log1p(np.exp(-0.05 * np.asarray(T) / o.late_width))
+            + jax.nn.sigmoid(-1.0 / o.band_softness) * settings.t_final + settings.dt * 0.01)
+    assert np.all(late(1.0) <= tail), (late(1.0), tail)
+    assert np.all(late(1.0) < 0.04 * late(0.9))

@@ -36,7 +36,7 @@ def run(args) -> int:
     for item in args.sets:  # keep --set overrides in tuned.toml too
         from ..config import parse_set
 
-        section, key, value = parse_set(item)
+        section, key, value = parse_set(item, None)  # validated by load_tuning_file
         overrides.setdefault(section, {})[key] = value
     out = Path(args.out) if args.out else Path("runs") / f"tune-{Path(args.file).stem}"
     print(f"tuning {', '.join(spec.fields)} over {spec.train_runs} runs x {cfg.settings.t_final:g} s "
