@@ -331,9 +331,10 @@ def _components_table(file_data: dict, sets, base_dir) -> dict:
     return table
 
 
-def _with_defaults(cfg: dict, schema) -> dict:
-    """Each component section completed with its class's defaults; a parameter without one
-    must be given."""
+def with_component_defaults(cfg: dict, schema=None) -> dict:
+    """Each component section completed (in place) with its class's defaults; a parameter
+    without one must be given. ``schema``: default :func:`schema_for` ``cfg``."""
+    schema = schema or schema_for(cfg)
     for kind, cls in component_classes(cfg.get("components")).items():
         given = cfg.setdefault(kind, {})
         for key, value in cls.defaults().items():
@@ -375,7 +376,7 @@ def resolve(preset: str | None = None, file_data: dict | None = None, sets=(), e
             continue  # already in the table above
         overrides.setdefault(section, {})
         overrides[section].update(validate({section: {key: value}}, schema)[section])
-    return validate(_with_defaults(merge(base, overrides), schema), schema)
+    return validate(with_component_defaults(merge(base, overrides), schema), schema)
 
 
 # ---------------------------------------------------------------------------------------------

@@ -168,6 +168,15 @@ class TuneSpec:
       train_runs, held_out_runs, seed: the batches drawn from ``vary`` (sweep distributions).
       vary: the ``[tune.vary]`` table, in the sweep's ``[sweep.vary]`` format.
       objective: :class:`~fmomr_jax.objectives.Objective`.
+      restarts: optimiser paths per round; path 0 starts at the file's gains, path j > 0 at
+        them perturbed by ``restart_spread`` (standard deviation in the unconstrained variable
+        of each field, about a relative spread for a positive field) with its own draw. Each
+        path has its own optax state; the winner is the best on the held-out runs with the
+        hard limits (share within the bound, then the lower mean IAE), not on the training loss.
+      rounds, round_runs, target: counterexample rounds. After a round, ``round_runs`` fresh
+        draws of ``vary`` (run ids beyond every earlier batch) verify the winner with the hard
+        limits; if a share ``target`` of them holds the bound, stop; else the violators join the
+        training batch and the next round starts from the winner's gains. ``rounds = 1``: none.
     """
 
     fields: tuple
@@ -187,6 +196,11 @@ class TuneSpec:
     seed: int = 0
     vary: dict = field(default_factory=dict)
     objective: objectives.Objective = objectives.Objective()
+    restarts: int = 1
+    restart_spread: float = 0.3
+    rounds: int = 1
+    round_runs: int = 256
+    target: float = 0.99
 
 
 def _spec_error(key, value, allowed):
@@ -291,7 +305,19 @@ def parse_spec(table: dict) -> TuneSpec:
         seed=_int(table, "seed", 0, 0),
         vary=vary,
         objective=_objective(table.get("objective", {})),
+        restarts=_int(table, "restarts", 1, 1),
+        restart_spread=_float(table, "restart_spread", 0.3, allow_zero=True),
+        rounds=_int(table, "rounds", 1, 1),
+        round_runs=_int(table, "round_runs", 256, 1),
+        target=_target(table),
     )
+
+
+def _target(table: dict) -> float:
+    v = table.get("target", 0.99)
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or not 0 < v <= 1:
+        _spec_error("target", v, "a share 0 < target <= 1")
+    return float(v)
 
 
 def _flat(table: dict, prefix: str = "") -> dict:
@@ -345,6 +371,17 @@ def draw_batches(cfg: Config, spec: TuneSpec):
                               f"would need one compilation per value)")
         if d.path in spec.fields:
             raise ConfigError(f"tune.vary.{d.path} is also tuned: allowed a field that is either tuned or varied")
+    draw = _drawer(cfg, spec, dists)
+    noise = bool(cfg.data["noise"]["enabled"])
+    return draw(spec.train_runs if (dists or noise) else 1, 0), draw(spec.held_out_runs, spec.train_runs)
+
+
+def _drawer(cfg: Config, spec: TuneSpec, dists=None):
+    """draw(n, offset): runs offset..offset+n-1 of ``spec.seed`` from ``[tune.vary]``, as a batch."""
+    from . import distributions
+
+    if dists is None:
+        dists = distributions.parse_vary(spec.vary, cfg.data) if spec.vary else []
     noise = bool(cfg.data["noise"]["enabled"])
 
     def draw(n, offset):
@@ -355,7 +392,14 @@ def draw_batches(cfg: Config, spec: TuneSpec):
             batch["noise.seed"] = distributions.run_seeds(spec.seed, n, offset)
         return batch if batch else None
 
-    return draw(spec.train_runs if (dists or noise) else 1, 0), draw(spec.held_out_runs, spec.train_runs)
+    return draw
+
+
+def fresh_runs(cfg: Config, spec: TuneSpec, round_index: int):
+    """The fresh draws that verify round ``round_index`` (1, 2, ...): ``spec.round_runs`` run ids
+    after the training, held-out and every earlier round's ids, so no run is drawn twice."""
+    offset = spec.train_runs + spec.held_out_runs + (round_index - 1) * spec.round_runs
+    return _drawer(cfg, spec)(spec.round_runs, offset)
 
 
 def batched_params(params: Params, batch: dict | None) -> Params:
@@ -425,6 +469,8 @@ class TuneResult:
     history: list  # rows: step, loss, grad_norm, each tuned value
     report: dict
     stopped: str  # why the loop ended
+    paths: list = field(default_factory=list)  # every path's history in the last round (the chosen one too)
+    rounds: list = field(default_factory=list)  # per round: training runs, chosen path, fresh verification
 
 
 def _python(x):
@@ -518,6 +564,10 @@ def tune(cfg: Config, spec: TuneSpec, *, train=None, held_out=None, log: Callabl
          ) -> TuneResult:
     """Tune ``spec.fields`` of ``cfg`` by gradient descent on the objective.
 
+    ``spec.restarts`` paths per round, the winner chosen on the held-out runs with the hard
+    limits; ``spec.rounds`` counterexample rounds (:class:`TuneSpec`). With one of each this is
+    one optimiser path from the file's gains.
+
     Args:
       cfg: the validated config (its settings, limits and noise are the user's).
       spec: :class:`TuneSpec`.
@@ -526,10 +576,9 @@ def tune(cfg: Config, spec: TuneSpec, *, train=None, held_out=None, log: Callabl
 
     Returns:
       :class:`TuneResult`; ``report`` holds the hard-limit metrics before and after on both
-      batches and the smooth training objective before and after.
+      batches, the smooth training objective before and after, every path's outcome and every
+      round's verification.
     """
-    import optax
-
     log = log or (lambda line: None)
     settings = cfg.settings
     train_settings = training_settings(settings, spec)
@@ -541,15 +590,123 @@ def tune(cfg: Config, spec: TuneSpec, *, train=None, held_out=None, log: Callabl
     initial = {p: np.asarray(get_field(base, p), np.float64) for p in spec.fields}
     u = reparam.to_unconstrained(initial)
     start = {p: _python(v) for p, v in reparam.to_natural(u).items()}  # nudged inside the bounds
-
-    train_params = batched_params(base, train)
-    value_and_grad = make_value_and_grad(reparam, train_params, train_settings, spec.objective, spec.run_clip_norm,
-                                         spec.truncate)
+    first_train = train
     optimizer = make_optimizer(spec)
-    opt_state = optimizer.init(u)
 
-    history, best, best_u, since_best, stopped = [], math.inf, u, 0, "steps"
     started = time.perf_counter()
+    rounds: list[dict] = []
+    for round_index in range(1, spec.rounds + 1):
+        if spec.rounds > 1:
+            log(f"round {round_index} of {spec.rounds}: {_runs(train)} training runs")
+        train_params = batched_params(base, train)
+        # One compiled gradient for every path of the round (same shapes, other values).
+        value_and_grad = make_value_and_grad(reparam, train_params, train_settings, spec.objective,
+                                             spec.run_clip_norm, spec.truncate)
+        paths = []
+        for j in range(spec.restarts):
+            u0 = u if j == 0 else perturbed_start(u, spec, round_index, j)
+            path = run_path(value_and_grad, optimizer, reparam, u0, spec, log,
+                            label="" if spec.restarts == 1 else f"path {j} ")
+            tuned_j = replace(base, **{p: jnp.asarray(v) for p, v in reparam.to_natural(path["best_u"]).items()})
+            path["verified_on"] = "held_out" if held_out else "train"
+            path["verified"] = evaluate(tuned_j, settings, held_out if held_out else train)
+            paths.append(path)
+        chosen = choose_path(paths)
+        u = paths[chosen]["best_u"]
+        info: dict[str, Any] = {"round": round_index, "train_runs": _runs(train), "chosen_path": chosen,
+                                "train": train}
+        rounds.append(info)
+        if spec.rounds == 1:
+            break
+        fresh = fresh_runs(cfg, spec, round_index)
+        tuned_params = replace(base, **{p: jnp.asarray(v) for p, v in reparam.to_natural(u).items()})
+        within = run_within_bound(tuned_params, settings, fresh)
+        info.update({"fresh_runs": int(within.size), "fresh_within_bound": float(within.mean()),
+                     "violators": int((~within).sum())})
+        log(f"round {round_index}: the winner holds the bound in {within.mean():.1%} of {within.size} fresh runs "
+            f"(target {spec.target:.1%})")
+        if within.mean() >= spec.target:
+            info["stop"] = "target reached"
+            break
+        if round_index < spec.rounds and fresh is not None:
+            info["added"] = {k: np.asarray(v)[~within] for k, v in fresh.items()}
+            train = {k: np.concatenate([np.asarray(train[k]), info["added"][k]]) for k in train} if train else None
+    elapsed = time.perf_counter() - started
+
+    path = paths[chosen]
+    history, best, stopped = path["history"], path["best"], path["stopped"]
+    tuned = {p: _python(v) for p, v in reparam.to_natural(u).items()}
+    tuned_params = replace(base, **{p: jnp.asarray(v) for p, v in tuned.items()})
+    start_params = replace(base, **{p: jnp.asarray(v) for p, v in start.items()})
+    report: dict[str, Any] = {
+        "fields": {p: {"initial": start[p], "tuned": tuned[p], "constraint": reparam.constraints[p].describe()}
+                   for p in spec.fields},
+        "stopped": stopped,
+        "steps_run": len(history) - 1,
+        "seconds": elapsed,
+        "objective": {"initial": history[0]["loss"], "best": best, "settings": {
+            "saturation": train_settings.saturation, "checkpoint_segments": train_settings.checkpoint_segments}},
+        "verification": "hard limits (settings.saturation = 'hard'), the config's t_final",
+        "before": {"train": evaluate(start_params, settings, first_train)},
+        "after": {"train": evaluate(tuned_params, settings, first_train)},
+    }
+    if held_out:
+        report["before"]["held_out"] = evaluate(start_params, settings, held_out)
+        report["after"]["held_out"] = evaluate(tuned_params, settings, held_out)
+    if spec.restarts > 1:
+        report["chosen_path"] = chosen
+        report["paths"] = [{"start": {p: _python(v) for p, v in reparam.to_natural(q["start_u"]).items()},
+                            "tuned": {p: _python(v) for p, v in reparam.to_natural(q["best_u"]).items()},
+                            "best_objective": q["best"], "stopped": q["stopped"], "steps_run": len(q["history"]) - 1,
+                            q["verified_on"]: q["verified"]} for q in paths]
+    if spec.rounds > 1:
+        report["rounds"] = [{k: v for k, v in r.items() if k not in ("added", "train")} for r in rounds]
+    return TuneResult(initial=start, tuned=tuned, history=history, report=report, stopped=stopped,
+                      paths=[q["history"] for q in paths], rounds=rounds)
+
+
+def _runs(batch) -> int:
+    return 1 if not batch else int(len(next(iter(batch.values()))))
+
+
+def perturbed_start(u: dict, spec: TuneSpec, round_index: int, path: int) -> dict:
+    """Path ``path``'s start: ``u`` plus a normal draw of std ``restart_spread`` per entry, from
+    its own stream (seed, round, path), in the unconstrained variable (so inside the bounds)."""
+    rng = np.random.default_rng([spec.seed, round_index, path])
+    return {p: jnp.asarray(np.asarray(v) + spec.restart_spread * rng.standard_normal(np.shape(v)),
+                           jnp.asarray(v).dtype) for p, v in u.items()}
+
+
+def choose_path(paths: list) -> int:
+    """The path whose tuned gains hold the bound in the largest share of the verification runs
+    (hard limits); ties go to the lower mean IAE over the axes, then to the earlier path."""
+    def key(j):
+        v = paths[j]["verified"]
+        iae = np.mean([a["iae_mean"] for a in v["axes"].values()])
+        return (-v["within_bound_all_axes"], iae if math.isfinite(iae) else math.inf, j)
+
+    return min(range(len(paths)), key=key)
+
+
+def run_within_bound(params: Params, settings: Settings, batch) -> np.ndarray:
+    """Per run: within the bound on every axis, hard limits (``Bool[ndarray, "runs"]``)."""
+    from .batch import simulate_batch
+    from .closed_loop import simulate
+
+    hard = settings.replace(saturation="hard", record=False, checkpoint_segments=0)
+    p = batched_params(params, batch)
+    result = simulate_batch(p, hard) if batch else simulate(p, hard)
+    return np.asarray(np.atleast_2d(np.asarray(result.metrics["within_bound"])).all(axis=1))
+
+
+def run_path(value_and_grad, optimizer, reparam: Reparam, u, spec: TuneSpec, log, label: str = "") -> dict:
+    """One optimiser path from ``u`` with its own optax state: steps, early stopping, the best
+    point. Returns ``{"history", "best", "best_u", "start_u", "stopped"}``."""
+    import optax
+
+    opt_state = optimizer.init(u)
+    start_u = u
+    history, best, best_u, since_best, stopped = [], math.inf, u, 0, "steps"
     for step in range(spec.steps + 1):  # the last pass only evaluates the final update
         (loss, result), grads = value_and_grad(u)
         loss = float(loss)
@@ -557,7 +714,7 @@ def tune(cfg: Config, spec: TuneSpec, *, train=None, held_out=None, log: Callabl
         values = {p: _python(v) for p, v in reparam.to_natural(u).items()}
         failed = int(np.sum(np.asarray(result["status"]) != 0))
         history.append({"step": step, "loss": loss, "grad_norm": grad_norm, **values})
-        log(f"step {step:4d}  loss {loss:.6g}  |grad| {grad_norm:.3g}  "
+        log(f"{label}step {step:4d}  loss {loss:.6g}  |grad| {grad_norm:.3g}  "
             + "  ".join(f"{p.split('.')[-1]}={_fmt(v)}" for p, v in values.items())
             + (f"  failed runs {failed}" if failed else ""))
         if not (math.isfinite(loss) and math.isfinite(grad_norm)):
@@ -576,27 +733,7 @@ def tune(cfg: Config, spec: TuneSpec, *, train=None, held_out=None, log: Callabl
         with jax.numpy_dtype_promotion("standard"):  # optax mixes its int32 step count with floats
             updates, opt_state = optimizer.update(grads, opt_state, u)
             u = optax.apply_updates(u, updates)
-    elapsed = time.perf_counter() - started
-
-    tuned = {p: _python(v) for p, v in reparam.to_natural(best_u).items()}
-    tuned_params = replace(base, **{p: jnp.asarray(v) for p, v in tuned.items()})
-    start_params = replace(base, **{p: jnp.asarray(v) for p, v in start.items()})
-    report: dict[str, Any] = {
-        "fields": {p: {"initial": start[p], "tuned": tuned[p], "constraint": reparam.constraints[p].describe()}
-                   for p in spec.fields},
-        "stopped": stopped,
-        "steps_run": len(history) - 1,
-        "seconds": elapsed,
-        "objective": {"initial": history[0]["loss"], "best": best, "settings": {
-            "saturation": train_settings.saturation, "checkpoint_segments": train_settings.checkpoint_segments}},
-        "verification": "hard limits (settings.saturation = 'hard'), the config's t_final",
-        "before": {"train": evaluate(start_params, settings, train)},
-        "after": {"train": evaluate(tuned_params, settings, train)},
-    }
-    if held_out:
-        report["before"]["held_out"] = evaluate(start_params, settings, held_out)
-        report["after"]["held_out"] = evaluate(tuned_params, settings, held_out)
-    return TuneResult(initial=start, tuned=tuned, history=history, report=report, stopped=stopped)
+    return {"history": history, "best": best, "best_u": best_u, "start_u": start_u, "stopped": stopped}
 
 
 # ---------------------------------------------------------------------------------------------
@@ -653,39 +790,59 @@ def write_outputs(result: TuneResult, overrides: dict, out_dir, source: str = ""
                                     f"#   fmomr sweep {out / name} --out {out / name.removesuffix('.toml')}\n"
                                     + tomli_w.dumps(verification_sweep(overrides, values, spec)))
             files.append(name)
-    columns = list(result.history[0])
-    with (out / "history.csv").open("w", newline="") as fh:
+    write_history(result.history, out / "history.csv")
+    if len(result.paths) > 1:  # every path of the last round; history.csv is the chosen one's
+        for j, history in enumerate(result.paths):
+            write_history(history, out / f"history_path{j}.csv")
+            files.append(f"history_path{j}.csv")
+    (out / "report.json").write_text(json.dumps(result.report, indent=2))
+    plot_loss(result.history, out / "loss.png",
+              paths=result.paths if len(result.paths) > 1 else None, chosen=result.report.get("chosen_path"))
+    return files + ["history.csv", "loss.png", "report.json"]
+
+
+def write_history(history: list, path) -> None:
+    """One row per step: step, loss, gradient norm, each value (a vector: one column per entry)."""
+    columns = list(history[0])
+    with Path(path).open("w", newline="") as fh:
         writer = csv.writer(fh)
         flat_cols = []
         for c in columns:
-            v = result.history[0][c]
+            v = history[0][c]
             flat_cols += [f"{c}[{i}]" for i in range(len(v))] if isinstance(v, list) else [c]
         writer.writerow(flat_cols)
-        for row in result.history:
+        for row in history:
             cells = []
             for c in columns:
                 v = row[c]
                 cells += v if isinstance(v, list) else [v]
             writer.writerow(cells)
-    (out / "report.json").write_text(json.dumps(result.report, indent=2))
-    plot_loss(result.history, out / "loss.png")
-    return files + ["history.csv", "loss.png", "report.json"]
 
 
-def plot_loss(history: list, path):
+def plot_loss(history: list, path, paths=None, chosen=None):
+    """Loss and gradient norm per step; with ``paths``, every path's curves, the chosen one bold."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    steps = [r["step"] for r in history]
     fig, (ax1, ax2) = plt.subplots(2, 1, figsize=(6, 5), sharex=True)
-    ax1.plot(steps, [r["loss"] for r in history], marker=".")
+    curves = list(enumerate(paths)) if paths else [(None, history)]
+    for j, h in curves:
+        steps = [r["step"] for r in h]
+        bold = j is None or j == chosen
+        label = None if j is None else f"path {j}" + (" (chosen)" if j == chosen else "")
+        ax1.plot(steps, [r["loss"] for r in h], marker="." if bold else None, lw=1.5 if bold else 0.8,
+                 alpha=1.0 if bold else 0.6, label=label, color=None if j is not None else "C0")
+        ax2.plot(steps, [r["grad_norm"] for r in h], lw=1.5 if bold else 0.8, alpha=1.0 if bold else 0.6,
+                 color="C1" if j is None else None)
+    if paths:
+        ax1.legend(fontsize="small")
+    everything = [r for _, h in curves for r in h]
     ax1.set_ylabel("loss (smooth objective)")
-    ax1.set_yscale("log" if all(r["loss"] > 0 for r in history) else "linear")
-    ax2.plot(steps, [r["grad_norm"] for r in history], marker=".", color="C1")
+    ax1.set_yscale("log" if all(r["loss"] > 0 for r in everything) else "linear")
     ax2.set_ylabel("gradient norm")
-    ax2.set_yscale("log" if all(r["grad_norm"] > 0 for r in history) else "linear")
+    ax2.set_yscale("log" if all(r["grad_norm"] > 0 for r in everything) else "linear")
     ax2.set_xlabel("step")
     ax1.set_title("Tuning")
     fig.tight_layout()

@@ -189,3 +189,79 @@ def test_bad_tuning_files_fail_with_one_line(tmp_path, capsys, change, message):
     assert cli.main(["tune", str(path), "--out", str(tmp_path / "o")]) == 2
     err = capsys.readouterr().err.strip()
     assert message in err and len(err.splitlines()) == 1, err
+
+
+def _restart_case(**kw):
+    cfg = fm.load_config("nominal", sets=["settings.t_final=0.1", "controller.T_y=0.9", "controller.sigma_y=1.5"])
+    return cfg, _small_spec(held_out_runs=3, steps=3, **kw)
+
+
+def test_restarts_keep_path_0_as_the_single_path_and_choose_on_the_held_out_runs():
+    cfg, one = _restart_case()
+    single = tuning.tune(cfg, one, log=None)
+    cfg, three = _restart_case(restarts=3, restart_spread=0.5)
+    lines = []
+    multi = tuning.tune(cfg, three, log=lines.append)
+    assert multi.paths[0] == single.history  # N = 1 is path 0, untouched by the others
+    assert single.paths == [single.history] and "paths" not in single.report
+    assert any(line.startswith("path 2 step    0") for line in lines)
+    starts = [p["start"] for p in multi.report["paths"]]
+    assert starts[0] == single.initial and starts[1] != starts[0] and starts[2] != starts[1]
+    shares = [p["held_out"]["within_bound_all_axes"] for p in multi.report["paths"]]
+    iae = [np.mean([a["iae_mean"] for a in p["held_out"]["axes"].values()]) for p in multi.report["paths"]]
+    best = min(range(3), key=lambda j: (-shares[j], iae[j], j))
+    assert multi.report["chosen_path"] == best
+    assert multi.tuned == multi.report["paths"][best]["tuned"]
+    assert multi.report["after"]["held_out"] == multi.report["paths"][best]["held_out"]
+
+
+def test_a_path_that_breaks_cannot_corrupt_another(monkeypatch):
+    cfg, spec = _restart_case(restarts=3, restart_spread=0.5)
+    clean = tuning.tune(cfg, spec, log=None)
+    original = tuning.perturbed_start
+
+    def poisoned(u, spec, round_index, path):
+        out = original(u, spec, round_index, path)
+        return {k: v * np.nan for k, v in out.items()} if path == 1 else out
+
+    monkeypatch.setattr(tuning, "perturbed_start", poisoned)
+    broken = tuning.tune(cfg, spec, log=None)
+    assert broken.report["paths"][1]["stopped"] == "non-finite loss or gradient"
+    assert broken.paths[0] == clean.paths[0] and broken.paths[2] == clean.paths[2]
+    assert broken.report["chosen_path"] != 1
+
+
+def test_counterexample_rounds_add_the_violators_and_stop_at_the_target():
+    cfg = fm.load_config("nominal", sets=["settings.t_final=0.1", "limits.torque=1e3"])
+    spec = _small_spec(steps=2, train_runs=4, held_out_runs=4, rounds=3, round_runs=8, target=1.0)
+    result = tuning.tune(cfg, spec, log=None)
+    rounds = result.rounds
+    assert [r["round"] for r in rounds] == [1, 2, 3]  # the bound never holds under this torque limit
+    for k in range(2):  # round k's violators are in round k + 1's training batch
+        added = rounds[k]["added"]["initial.pose"]
+        assert rounds[k]["violators"] == len(added) > 0
+        train_next = rounds[k + 1]["train"]["initial.pose"]
+        assert rounds[k + 1]["train_runs"] == rounds[k]["train_runs"] + len(added)
+        np.testing.assert_array_equal(train_next[-len(added):], added)
+    # Fresh draws never repeat a training or held-out run.
+    train, held_out = tuning.draw_batches(cfg, spec)
+    seen = np.concatenate([train["initial.pose"], held_out["initial.pose"]])
+    fresh = tuning.fresh_runs(cfg, spec, 1)["initial.pose"]
+    assert not np.any(np.all(np.isclose(fresh[:, None, :], seen[None, :, :]), axis=2))
+    assert result.report["rounds"][0]["fresh_runs"] == 8 and "added" not in result.report["rounds"][0]
+
+    easy = fm.load_config("nominal", sets=["settings.t_final=0.1"])
+    stop = tuning.tune(easy, _small_spec(steps=1, train_runs=4, held_out_runs=4, rounds=3, round_runs=8, target=0.25),
+                       log=None)
+    assert len(stop.rounds) == 1 and stop.rounds[0]["stop"] == "target reached"
+    assert stop.rounds[0]["fresh_within_bound"] >= 0.25
+
+
+@pytest.mark.parametrize("change, message", [
+    ({"restarts": 0}, "tune.restarts = 0 is out of range: allowed an integer >= 1"),
+    ({"target": 1.5}, "tune.target = 1.5 is out of range: allowed a share 0 < target <= 1"),
+    ({"rounds": 1.5}, "tune.rounds = 1.5 is out of range"),
+])
+def test_bad_restart_and_round_keys_fail_with_one_line(change, message):
+    with pytest.raises(fm.ConfigError, match=message.replace("(", r"\(").replace(")", r"\)")):
+        _small_spec(**change)

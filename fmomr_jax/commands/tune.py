@@ -4,7 +4,7 @@ Writes ``tuned.toml`` (an override file for ``fmomr simulate --config``), ``swee
 and ``sweep_initial.toml`` (``fmomr sweep`` files checking the tuned and the initial gains on
 fresh start conditions), ``history.csv``, ``loss.png`` and ``report.json`` (hard-limit
 metrics before and after, on the training and the held-out batch) into ``--out`` (default
-``runs/tune-<file stem>``).
+``runs/tune-<file stem>``). ``--restarts`` and ``--rounds`` override ``[tune] restarts`` and ``rounds``.
 """
 
 from __future__ import annotations
@@ -16,6 +16,10 @@ def register(sub):
     p = sub.add_parser("tune", help="tune gains by gradient descent through the closed loop (optax)")
     p.add_argument("file", metavar="FILE", help="tuning file (TOML with a [tune] table), e.g. tuning/torque_limit.toml")
     p.add_argument("--steps", type=int, default=None, help="optimiser steps at most (overrides tune.steps)")
+    p.add_argument("--restarts", type=int, default=None, metavar="N",
+                   help="optimiser paths from perturbed starts, the best on the held-out runs kept (overrides tune.restarts)")
+    p.add_argument("--rounds", type=int, default=None, metavar="K",
+                   help="counterexample rounds: fresh runs that break the bound join the training batch (overrides tune.rounds)")
     p.add_argument("--out", metavar="DIR", help="output folder (default runs/tune-<FILE stem>)")
     p.add_argument("--set", dest="sets", action="append", default=[], metavar="SECTION.KEY=VALUE",
                    help="override one config value, VALUE in TOML syntax (repeatable)")
@@ -33,6 +37,12 @@ def run(args) -> int:
         if args.steps < 1:
             raise ConfigError(f"--steps = {args.steps} is out of range: allowed an integer >= 1")
         spec = dataclasses.replace(spec, steps=args.steps)
+    for name in ("restarts", "rounds"):
+        value = getattr(args, name)
+        if value is not None:
+            if value < 1:
+                raise ConfigError(f"--{name} = {value} is out of range: allowed an integer >= 1")
+            spec = dataclasses.replace(spec, **{name: value})
     for item in args.sets:  # keep --set overrides in tuned.toml too
         from ..config import parse_set
 
@@ -40,12 +50,18 @@ def run(args) -> int:
         overrides.setdefault(section, {})[key] = value
     out = Path(args.out) if args.out else Path("runs") / f"tune-{Path(args.file).stem}"
     print(f"tuning {', '.join(spec.fields)} over {spec.train_runs} runs x {cfg.settings.t_final:g} s "
-          f"({spec.optimizer}, lr {spec.learning_rate:g}, at most {spec.steps} steps)")
+          f"({spec.optimizer}, lr {spec.learning_rate:g}, at most {spec.steps} steps"
+          + (f", {spec.restarts} paths" if spec.restarts > 1 else "")
+          + (f", up to {spec.rounds} counterexample rounds" if spec.rounds > 1 else "") + ")")
     result = tune(cfg, spec, log=lambda line: print(line, flush=True))
     files = write_outputs(result, overrides, out, source=str(args.file), spec=spec)
     report = result.report
     print(f"stopped: {result.stopped}; best objective {report['objective']['best']:.6g} "
           f"(initial {report['objective']['initial']:.6g})")
+    for j, path in enumerate(report.get("paths", [])):
+        on = "held_out" if "held_out" in path else "train"
+        print(f"   path {j}: best objective {path['best_objective']:.6g}, {on} within the bound "
+              f"{path[on]['within_bound_all_axes']:.1%}" + ("  <- chosen" if j == report["chosen_path"] else ""))
     for batch in ("train", "held_out"):
         if batch in report["after"]:
             before = report["before"][batch]["within_bound_all_axes"]

@@ -1,0 +1,447 @@
+"""An interactive explorer for notebooks: sliders on the loop's fields, plots updated on every change.
+
+    from fmomr_jax.explore import Explorer
+    Explorer("paper")            # in a notebook cell: the controls and the plots
+
+The controls come from the config's schema (``config.schema_for``), with each field's range and
+unit: the T, m and sigma of each axis and of the wheel loop, k_d, Gamma_r, the limits, the noise,
+the start pose, and the fields of any component the config names (an arctangent rho2, a user
+law's gains). Dropdowns choose the static parts: controller, predefined-time function,
+discretization, plant, filter, horizon. A free-text field takes any ``SECTION.KEY=VALUE``, checked
+with the same one-line message as ``fmomr --set``, shown in the widget.
+
+Every update shows:
+- one run, the one started from the start-pose sliders: its trajectory against the reference, and
+  its errors with T and the predicted band-entry time t_b marked;
+- a batch of starts (default 1,000, a disk around the reference start): settling time against
+  |e0| per axis, beside the analytic t_b(e0), with the share that held the bound;
+- the peak torque and wheel speed of the batch.
+
+What compiles when (tested in tests/test_explore.py):
+- A value change re-runs the compiled loops. It never compiles.
+- A static choice compiles once. JAX's jit cache keeps each compiled loop for the session, so
+  switching back costs nothing.
+- Updates are debounced (``debounce_s``). A dragged slider restarts the timer, and only the
+  last value is run. While an update runs, further changes collapse into one more update
+  after it.
+
+Needs ``ipywidgets`` (``pip install 'fmomr_jax[explore]'``). The figure is drawn with
+matplotlib's Agg backend and shown as a PNG in an ``Image`` widget. That works headless and in
+any Jupyter front end, with no extension to install.
+"""
+
+from __future__ import annotations
+
+import copy
+import io
+import math
+import threading
+import time
+from typing import Any
+
+import numpy as np
+
+from .config import Config, ConfigError, load_config, merge, parse_set, schema_for, validate, with_component_defaults
+from .controllers import CONTROLLERS
+from .metrics import AXES
+from .params import replace
+
+# Scalar fields shown as sliders, by section (vector fields: one slider sets every entry).
+_SLIDERS = {
+    "controller": ("T_x", "T_y", "T_theta", "m_x", "m_y", "m_theta", "sigma_x", "sigma_y", "sigma_theta",
+                   "T_w", "m_w", "sigma_w", "k_d", "gamma_r"),
+    "limits": ("twist", "wheel_speed", "torque"),
+    "noise": ("position_std", "velocity_std"),
+}
+_HORIZONS = (0.5, 1.0, 2.0, 5.0, 10.0)
+_NO_LIMIT = 1e6  # a limit slider at its top means no limit (inf)
+
+
+def _widgets():
+    try:
+        import ipywidgets
+    except ImportError:  # pragma: no cover - the message is the point
+        raise ImportError("fmomr_jax.explore needs ipywidgets: pip install 'fmomr_jax[explore]'") from None
+    return ipywidgets
+
+
+def _first(value):
+    return float(value[0]) if isinstance(value, (list, tuple)) else float(value)
+
+
+def _slider_range(field, value: float):
+    """(low, high, log) for a field's slider: its own range where finite, else a decade or two
+    around the preset's value; positive open-ended fields on a log scale."""
+    low = field.low if field.low is not None else None
+    high = field.high if field.high is not None else None
+    if low is not None and high is not None:
+        pad = 1e-3 * (high - low)
+        return low + (pad if field.low_open else 0.0), high - (pad if field.high_open else 0.0), False
+    if low is not None and low >= 0.0 and value > 0:
+        return max(value / 30.0, low + 1e-12), value * 30.0, True
+    span = max(abs(value), 1.0) * 3.0
+    return value - span, value + span, False
+
+
+class Explorer:
+    """The explorer of a config (``preset`` -> ``config`` -> ``sets``, as :func:`fmomr_jax.load_config`).
+
+    Args:
+      batch: starts in the batch (a disk of radius ``disk`` m around the reference start, heading
+        within +-0.5 rad, fixed by ``seed``).
+      horizon: the initial horizon t_final, s (a dropdown changes it: one compilation per value).
+      debounce_s: seconds of quiet before an update runs; 0 runs each change at once (tests).
+      dpi: of the figure.
+
+    Attributes (read by tests and users): ``controls`` (path -> widget), ``static`` (setting ->
+    dropdown), ``text`` and ``message`` (the free-text field and its message), ``image`` (the
+    figure), ``last`` (the arrays the figure shows), ``latency`` (seconds of the last update:
+    simulate, redraw, total).
+    """
+
+    def __init__(self, preset: str | None = "paper", config=None, sets=(), *, batch: int = 1000,
+                 horizon: float = 2.0, disk: float = 1.0, seed: int = 0, debounce_s: float = 0.15, dpi: int = 72):
+        self._w = _widgets()
+        self.base = load_config(preset, config, [*sets, f"settings.t_final={horizon}", "settings.record=false"])
+        self.data = copy.deepcopy(self.base.data)
+        self.batch, self.disk, self.seed, self.debounce_s, self.dpi = batch, disk, seed, debounce_s, dpi
+        self._lock = threading.Lock()
+        self._timer: threading.Timer | None = None
+        self._pending = False
+        self._busy = False
+        self.last: dict[str, Any] = {}
+        self.latency: dict[str, float] = {}
+        self.updates = 0
+        self._figure = None
+        self._build()
+        self.update()
+
+    # -- controls --------------------------------------------------------------------------
+
+    def _value_controls(self):
+        """path -> widget for every value the current config has a slider for."""
+        w = self._w
+        schema = schema_for(self.data)
+        controls = {}
+        sections = dict(_SLIDERS)
+        for kind in ("outer", "inner", "disturbance", "predefined_time"):
+            if kind in self.data:
+                sections[kind] = tuple(self.data[kind])
+        for section, keys in sections.items():
+            for key in keys:
+                field = schema[section][key]
+                if field.kind not in ("float", "vector"):
+                    continue
+                value = _first(self.data[section][key])
+                path = f"{section}.{key}"
+                unit = f" [{field.unit}]" if field.unit else ""
+                if field.allow_inf:  # limits: log slider, its top is "no limit"
+                    v = _NO_LIMIT if math.isinf(value) else value
+                    controls[path] = w.FloatLogSlider(value=v, base=10, min=0, max=math.log10(_NO_LIMIT),
+                                                      step=0.05, description=f"{path}{unit}",
+                                                      readout_format=".3g", continuous_update=True)
+                    continue
+                low, high, log = _slider_range(field, value)
+                if log:
+                    controls[path] = w.FloatLogSlider(value=value, base=10, min=math.log10(low), max=math.log10(high),
+                                                      step=0.01, description=f"{path}{unit}", readout_format=".4g")
+                else:
+                    controls[path] = w.FloatSlider(value=min(max(value, low), high), min=low, max=high,
+                                                   step=(high - low) / 500, description=f"{path}{unit}",
+                                                   readout_format=".4g")
+        pose = self.data["initial"]["pose"]
+        for i, name in enumerate(("x", "y", "theta")):
+            controls[f"initial.pose.{name}"] = w.FloatSlider(value=float(pose[i]), min=-2.0, max=2.0 if i < 2 else 3.14,
+                                                             step=0.01, description=f"start {name}",
+                                                             readout_format=".3g")
+        for widget in controls.values():
+            widget.style = {"description_width": "150px"}
+            widget.layout = w.Layout(width="420px")
+            widget.observe(self._changed, names="value")
+        return controls
+
+    def _build(self):
+        w = self._w
+        s = self.data["settings"]
+        function = (self.data.get("components") or {}).get("predefined_time", "paper")
+        self.static = {
+            "controller": w.Dropdown(options=list(CONTROLLERS), value=s["controller"], description="controller"),
+            "predefined_time": w.Dropdown(options=["paper", "arctan"], value=function, description="g (both laws)"),
+            "discretization": w.Dropdown(options=["exact", "explicit"], value=s["discretization"],
+                                         description="discretization"),
+            "plant": w.Dropdown(options=["dynamic", "kinematic"], value=s["plant"], description="plant"),
+            "filter": w.Dropdown(options=[True, False], value=s["filter"], description="Kalman filter"),
+            "t_final": w.Dropdown(options=sorted({*_HORIZONS, float(s["t_final"])}), value=float(s["t_final"]),
+                                  description="horizon [s]"),
+        }
+        for name, dropdown in self.static.items():
+            dropdown.observe(lambda change, name=name: self._static_changed(name, change["new"]), names="value")
+        self.text = w.Text(placeholder="SECTION.KEY=VALUE, e.g. controller.T_y=0.4", description="set",
+                           layout=w.Layout(width="420px"), continuous_update=False)
+        self.text.observe(lambda change: self.apply_text(change["new"]), names="value")
+        self.message = w.HTML(value="")
+        self.image = w.Image(format="png")
+        self.status = w.HTML(value="")
+        self.controls = self._value_controls()
+        self._sliders = w.VBox(list(self.controls.values()))
+        left = w.VBox([*self.static.values(), self.text, self.message, self._sliders])
+        self.widget = w.HBox([left, w.VBox([self.image, self.status])])
+
+    def _ipython_display_(self):  # pragma: no cover - shown by Jupyter
+        from IPython.display import display
+
+        display(self.widget)
+
+    # -- changes ---------------------------------------------------------------------------
+
+    def _changed(self, change):
+        self._schedule()
+
+    def _schedule(self):
+        if self.debounce_s <= 0:
+            self.update()
+            return
+        with self._lock:
+            if self._timer is not None:
+                self._timer.cancel()  # a newer value: the stale one is never run
+            self._timer = threading.Timer(self.debounce_s, self._fire)
+            self._timer.daemon = True
+            self._timer.start()
+
+    def _fire(self):
+        with self._lock:
+            self._timer = None
+            if self._busy:  # collapse into one update after the one running
+                self._pending = True
+                return
+            self._busy = True
+        try:
+            while True:
+                self.update()
+                with self._lock:
+                    if not self._pending:
+                        self._busy = False
+                        return
+                    self._pending = False
+        except Exception:
+            with self._lock:
+                self._busy = False
+            raise
+
+    def flush(self):
+        """Run a pending debounced update now (and wait for a running one)."""
+        with self._lock:
+            timer, self._timer = self._timer, None
+        if timer is not None:
+            timer.cancel()
+            self.update()
+        while self._busy:
+            time.sleep(0.01)
+
+    def _static_changed(self, name, value):
+        data = copy.deepcopy(self.data)
+        if name == "predefined_time":
+            components = dict(data.get("components") or {})
+            data.pop("predefined_time", None)
+            if value == "paper":
+                components.pop("predefined_time", None)
+            else:
+                components["predefined_time"] = value
+            if components:
+                data["components"] = components
+            else:
+                data.pop("components", None)
+        else:
+            data["settings"][name] = value
+        if not self._accept(data):
+            return
+        if name == "predefined_time":  # its fields appear or go: rebuild the sliders
+            self.controls = self._value_controls()
+            self._sliders.children = list(self.controls.values())
+        self._schedule()
+
+    def _accept(self, data) -> bool:
+        """Validate a new config; keep it, or show the one-line error and keep the old one."""
+        try:
+            self.data = validate(with_component_defaults(copy.deepcopy(data)))
+        except ConfigError as err:
+            self.message.value = f"<span style='color:#b00'>{_escape(str(err))}</span>"
+            return False
+        self.message.value = ""
+        return True
+
+    def apply_text(self, text: str) -> bool:
+        """Apply ``SECTION.KEY=VALUE`` (the free-text field); a bad one shows its message."""
+        text = text.strip()
+        if not text:
+            return False
+        try:
+            section, key, value = parse_set(text, None)
+            data = merge(self.data, {section: {key: value}})
+            load_config(None, data)  # the CLI's checks: known path, type, range, cross-field
+        except ConfigError as err:
+            self.message.value = f"<span style='color:#b00'>{_escape(str(err))}</span>"
+            return False
+        if not self._accept(data):
+            return False
+        path = f"{section}.{key}"
+        widget = self.controls.get(path)
+        if widget is not None:  # keep the slider in step, without a second update
+            widget.unobserve(self._changed, names="value")
+            try:
+                widget.value = _first(self.data[section][key]) if not math.isinf(_first(self.data[section][key])) \
+                    else widget.max
+            finally:
+                widget.observe(self._changed, names="value")
+        self._schedule()
+        return True
+
+    def values(self) -> dict:
+        """The config the controls show now (validated): sliders applied to :attr:`data`."""
+        data = copy.deepcopy(self.data)
+        pose = list(data["initial"]["pose"])
+        for path, widget in self.controls.items():
+            if path.startswith("initial.pose."):
+                pose[("x", "y", "theta").index(path.rsplit(".", 1)[1])] = float(widget.value)
+                continue
+            section, key = path.split(".")
+            value = float(widget.value)
+            if section == "limits" and value >= _NO_LIMIT * 0.999:
+                value = math.inf
+            old = data[section][key]
+            data[section][key] = [value] * len(old) if isinstance(old, list) else value
+        data["initial"]["pose"] = pose
+        return data
+
+    # -- simulation and drawing ------------------------------------------------------------
+
+    def starts(self, data) -> np.ndarray:
+        """The batch's start poses: a disk around the reference start, heading within +-0.5 rad."""
+        from .distributions import reference_start
+
+        x0, y0, th0 = reference_start(data)
+        rng = np.random.default_rng(self.seed)
+        r = self.disk * np.sqrt(rng.uniform(size=self.batch))
+        phi = rng.uniform(0, 2 * np.pi, self.batch)
+        return np.column_stack([x0 + r * np.cos(phi), y0 + r * np.sin(phi),
+                                th0 + rng.uniform(-0.5, 0.5, self.batch)])
+
+    def simulate(self, data=None):
+        """(one recorded run, the batch result, config) for ``data`` (default: the controls)."""
+        import jax.numpy as jnp
+
+        from .batch import simulate_batch
+        from .closed_loop import simulate
+
+        cfg = Config(validate(data if data is not None else self.values()))
+        params, settings = cfg.params, cfg.settings
+        one = simulate(params, settings.replace(record=True))
+        batch = simulate_batch(replace(params, **{"initial.pose": jnp.asarray(self.starts(cfg.data))}), settings)
+        return one, batch, cfg
+
+    def compilations(self) -> int:
+        """Compiled loops held in this session (one run and the batch): what a value change must not grow."""
+        from .batch import simulate_batch_keyed
+        from .closed_loop import simulate
+
+        return simulate._cache_size() + simulate_batch_keyed._cache_size()
+
+    def update(self):
+        """Simulate the controls' values and redraw (what a change runs, after the debounce)."""
+        t0 = time.perf_counter()
+        try:
+            one, batch, cfg = self.simulate()
+        except ConfigError as err:
+            self.message.value = f"<span style='color:#b00'>{_escape(str(err))}</span>"
+            return
+        import jax
+
+        jax.block_until_ready(batch.metrics)
+        t1 = time.perf_counter()
+        self._draw(one, batch, cfg)
+        t2 = time.perf_counter()
+        self.latency = {"simulate_s": t1 - t0, "draw_s": t2 - t1, "total_s": t2 - t0}
+        self.updates += 1
+        held = self.last["held"]
+        self.status.value = (f"{held} of {self.batch} runs held the bound on every axis; update "
+                             f"{self.latency['total_s'] * 1e3:.0f} ms (simulate {self.latency['simulate_s'] * 1e3:.0f}, "
+                             f"draw {self.latency['draw_s'] * 1e3:.0f})")
+
+    def _draw(self, one, batch, cfg):
+        from matplotlib.backends.backend_agg import FigureCanvasAgg
+        from matplotlib.figure import Figure
+
+        from .closed_loop import predicted_band_entry
+
+        s = one.series
+        m = {k: np.asarray(v) for k, v in batch.metrics.items()}
+        ok = m["status"] == 0
+        e0 = np.abs(m["e0"])
+        within = m["within_bound"].all(axis=1) & ok
+        bound = np.asarray(one.metrics["bound"])
+        predicted = np.asarray(one.metrics["predicted"])
+        top = max(float(e0[ok].max()) if ok.any() else 1.0, 2 * cfg.settings.band)
+        grid = np.linspace(0.0, top, 200)
+        import jax
+        import jax.numpy as jnp
+
+        curve = np.asarray(jax.vmap(lambda e: predicted_band_entry(cfg.params, cfg.settings, e))(
+            jnp.repeat(jnp.asarray(grid)[:, None], 3, axis=1)))
+        self.last = {"t": np.asarray(s["t"]), "pose": np.asarray(s["pose"]), "pose_d": np.asarray(s["pose_d"]),
+                     "error": np.asarray(s["error"]), "bound": bound, "predicted": predicted, "e0": e0,
+                     "settling_time": m["settling_time"], "status": m["status"], "held": int(within.sum()),
+                     "peak_torque": m["peak_torque"], "peak_wheel_speed": m["peak_wheel_speed"],
+                     "curve_e0": grid, "curve": curve}
+
+        fig = Figure(figsize=(11, 7.5), dpi=self.dpi)
+        FigureCanvasAgg(fig)
+        axes = fig.subplots(2, 3)
+        ax = axes[0, 0]
+        ax.plot(self.last["pose_d"][:, 0], self.last["pose_d"][:, 1], "k--", lw=1, label="reference")
+        ax.plot(self.last["pose"][:, 0], self.last["pose"][:, 1], lw=1.5, label="robot")
+        ax.set_aspect("equal", adjustable="datalim")
+        ax.set_title("one run: trajectory")
+        ax.legend(fontsize=7)
+        ax = axes[0, 1]
+        for i, axis in enumerate(AXES):
+            line, = ax.plot(self.last["t"], self.last["error"][:, i], lw=1.2, label=f"e_{axis}")
+            ax.axvline(bound[i], color=line.get_color(), ls="--", lw=0.8)
+            if np.isfinite(predicted[i]):
+                ax.axvline(predicted[i], color=line.get_color(), ls=":", lw=0.8)
+        ax.axhspan(-cfg.settings.band, cfg.settings.band, color="g", alpha=0.12)
+        ax.set_title("errors; T dashed, predicted t_b dotted")
+        ax.set_xlabel("t [s]")
+        ax.legend(fontsize=7)
+        for i, axis in enumerate(AXES):
+            ax = axes[1, i]
+            ts = m["settling_time"][:, i]
+            ax.scatter(e0[ok, i], ts[ok], s=3, alpha=0.4)
+            ax.plot(grid, curve[:, i], "g-", lw=1.2, label="t_b(e0)")
+            ax.axhline(bound[i], color="k", ls="--", lw=0.8, label=f"T = {bound[i]:.3g} s")
+            share = np.mean(m["within_bound"][:, i] & ok)
+            ax.set_title(f"{axis}: settling vs |e0|, {share:.1%} held")
+            ax.set_xlabel(f"|e0_{axis}|")
+            ax.legend(fontsize=7)
+        ax = axes[0, 2]
+        ax.scatter(np.linalg.norm(e0[:, :2], axis=1)[ok], m["peak_torque"][ok], s=3, alpha=0.4, label="torque")
+        ax.set_yscale("log")
+        ax.set_xlabel("|e0| position [m]")
+        ax.set_title(f"peaks: torque <= {np.nanmax(m['peak_torque']):.3g} N m, "
+                     f"wheel <= {np.nanmax(m['peak_wheel_speed']):.3g} rad/s", fontsize=9)
+        fig.tight_layout()
+        buffer = io.BytesIO()
+        fig.savefig(buffer, format="png")
+        self._figure = fig
+        self.image.value = buffer.getvalue()
+
+    @property
+    def figure(self):
+        """The matplotlib figure of the last update (its artists hold the plotted data)."""
+        return self._figure
+
+
+def _escape(text: str) -> str:
+    return text.replace("&", "&amp;").replace("<", "&lt;").replace(">", "&gt;")
+
+
+__all__ = ["Explorer"]
