@@ -33,6 +33,7 @@ any Jupyter front end, with no extension to install.
 from __future__ import annotations
 
 import copy
+import functools
 import io
 import math
 import threading
@@ -95,7 +96,7 @@ class Explorer:
 
     Attributes (read by tests and users): ``controls`` (path -> widget), ``static`` (setting ->
     dropdown), ``text`` and ``message`` (the free-text field and its message), ``image`` (the
-    figure), ``last`` (the arrays the figure shows), ``latency`` (seconds of the last update:
+    figure), ``error`` (the message shown, as plain text), ``last`` (the arrays the figure shows), ``latency`` (seconds of the last update:
     simulate, redraw, total).
     """
 
@@ -110,9 +111,11 @@ class Explorer:
         self._pending = False
         self._busy = False
         self.last: dict[str, Any] = {}
+        self.error = ""
         self.latency: dict[str, float] = {}
         self.updates = 0
         self._figure = None
+        self._artists: dict | None = None
         self._build()
         self.update()
 
@@ -260,14 +263,19 @@ class Explorer:
             self._sliders.children = list(self.controls.values())
         self._schedule()
 
+    def _show_error(self, text: str):
+        """The one-line message in the widget (``error`` keeps its plain text; "" when none)."""
+        self.error = text
+        self.message.value = f"<span style='color:#b00'>{_escape(text)}</span>" if text else ""
+
     def _accept(self, data) -> bool:
         """Validate a new config; keep it, or show the one-line error and keep the old one."""
         try:
             self.data = validate(with_component_defaults(copy.deepcopy(data)))
         except ConfigError as err:
-            self.message.value = f"<span style='color:#b00'>{_escape(str(err))}</span>"
+            self._show_error(str(err))
             return False
-        self.message.value = ""
+        self._show_error("")
         return True
 
     def apply_text(self, text: str) -> bool:
@@ -280,7 +288,7 @@ class Explorer:
             data = merge(self.data, {section: {key: value}})
             load_config(None, data)  # the CLI's checks: known path, type, range, cross-field
         except ConfigError as err:
-            self.message.value = f"<span style='color:#b00'>{_escape(str(err))}</span>"
+            self._show_error(str(err))
             return False
         if not self._accept(data):
             return False
@@ -344,7 +352,7 @@ class Explorer:
         from .batch import simulate_batch_keyed
         from .closed_loop import simulate
 
-        return simulate._cache_size() + simulate_batch_keyed._cache_size()
+        return simulate._cache_size() + simulate_batch_keyed._cache_size() + _curve_fn()._cache_size()  # type: ignore[attr-defined]
 
     def update(self):
         """Simulate the controls' values and redraw (what a change runs, after the debounce)."""
@@ -352,7 +360,7 @@ class Explorer:
         try:
             one, batch, cfg = self.simulate()
         except ConfigError as err:
-            self.message.value = f"<span style='color:#b00'>{_escape(str(err))}</span>"
+            self._show_error(str(err))
             return
         import jax
 
@@ -368,11 +376,6 @@ class Explorer:
                              f"draw {self.latency['draw_s'] * 1e3:.0f})")
 
     def _draw(self, one, batch, cfg):
-        from matplotlib.backends.backend_agg import FigureCanvasAgg
-        from matplotlib.figure import Figure
-
-        from .closed_loop import predicted_band_entry
-
         s = one.series
         m = {k: np.asarray(v) for k, v in batch.metrics.items()}
         ok = m["status"] == 0
@@ -380,64 +383,136 @@ class Explorer:
         within = m["within_bound"].all(axis=1) & ok
         bound = np.asarray(one.metrics["bound"])
         predicted = np.asarray(one.metrics["predicted"])
-        top = max(float(e0[ok].max()) if ok.any() else 1.0, 2 * cfg.settings.band)
+        band = cfg.settings.band
+        top = max(float(e0[ok].max()) if ok.any() else 1.0, 2 * band)
         grid = np.linspace(0.0, top, 200)
-        import jax
-        import jax.numpy as jnp
-
-        curve = np.asarray(jax.vmap(lambda e: predicted_band_entry(cfg.params, cfg.settings, e))(
-            jnp.repeat(jnp.asarray(grid)[:, None], 3, axis=1)))
+        curve = np.asarray(_curve(cfg.params, cfg.settings, grid))
         self.last = {"t": np.asarray(s["t"]), "pose": np.asarray(s["pose"]), "pose_d": np.asarray(s["pose_d"]),
                      "error": np.asarray(s["error"]), "bound": bound, "predicted": predicted, "e0": e0,
                      "settling_time": m["settling_time"], "status": m["status"], "held": int(within.sum()),
                      "peak_torque": m["peak_torque"], "peak_wheel_speed": m["peak_wheel_speed"],
                      "curve_e0": grid, "curve": curve}
+        a = self._artists or self._make_figure()
+        # Only the artists' data change: the layout is computed once (it costs more than the rest).
+        last = self.last
+        a["reference"].set_data(last["pose_d"][:, 0], last["pose_d"][:, 1])
+        a["robot"].set_data(last["pose"][:, 0], last["pose"][:, 1])
+        xy = np.concatenate([last["pose_d"][:, :2], last["pose"][:, :2]])
+        _limits(a["axes"][0, 0], xy[:, 0], xy[:, 1])
+        for i in range(3):
+            a["error"][i].set_data(last["t"], last["error"][:, i])
+            a["T"][i].set_xdata([bound[i], bound[i]])
+            a["t_b"][i].set_xdata([predicted[i], predicted[i]] if np.isfinite(predicted[i]) else [np.nan, np.nan])
+        a["band"].set_ydata([band, band])
+        a["band_low"].set_ydata([-band, -band])
+        _limits(a["axes"][0, 1], last["t"], last["error"].ravel(), low_x=0.0)
+        for i, axis in enumerate(AXES):
+            ts = m["settling_time"][:, i]
+            a["settling"][i].set_offsets(np.column_stack([e0[ok, i], ts[ok]]))
+            a["curve"][i].set_data(grid, curve[:, i])
+            a["bound"][i].set_ydata([bound[i], bound[i]])
+            ax = a["axes"][1, i]
+            finite = ts[ok][np.isfinite(ts[ok])]
+            ax.set_xlim(0.0, 1.05 * top)
+            ax.set_ylim(0.0, 1.1 * max(float(bound[i]) if np.isfinite(bound[i]) else 0.0,
+                                       float(finite.max()) if finite.size else 0.0, 1e-3))
+            ax.set_title(f"{axis}: settling vs |e0|, {np.mean(m['within_bound'][:, i] & ok):.1%} held", fontsize=9)
+        distance = np.linalg.norm(e0[:, :2], axis=1)[ok]
+        peaks = m["peak_torque"][ok]
+        a["peaks"].set_offsets(np.column_stack([distance, peaks]))
+        positive = peaks[peaks > 0]
+        _limits(a["axes"][0, 2], distance, positive if positive.size else np.ones(1), low_x=0.0, log_y=True)
+        a["axes"][0, 2].set_title(f"peaks: torque <= {np.nanmax(m['peak_torque']):.3g} N m, "
+                                  f"wheel <= {np.nanmax(m['peak_wheel_speed']):.3g} rad/s", fontsize=9)
+        buffer = io.BytesIO()
+        # Fast zlib level: the PNG is shown once; level 1 encodes ~3x faster than the default 6.
+        self._figure.savefig(buffer, format="png", pil_kwargs={"compress_level": 1})
+        self.image.value = buffer.getvalue()
+
+    def _make_figure(self):
+        from matplotlib.backends.backend_agg import FigureCanvasAgg
+        from matplotlib.figure import Figure
 
         fig = Figure(figsize=(11, 7.5), dpi=self.dpi)
         FigureCanvasAgg(fig)
         axes = fig.subplots(2, 3)
+        a: dict[str, Any] = {"axes": axes}
         ax = axes[0, 0]
-        ax.plot(self.last["pose_d"][:, 0], self.last["pose_d"][:, 1], "k--", lw=1, label="reference")
-        ax.plot(self.last["pose"][:, 0], self.last["pose"][:, 1], lw=1.5, label="robot")
-        ax.set_aspect("equal", adjustable="datalim")
-        ax.set_title("one run: trajectory")
+        a["reference"], = ax.plot([], [], "k--", lw=1, label="reference")
+        a["robot"], = ax.plot([], [], lw=1.5, label="robot")
+        ax.set_title("one run: trajectory", fontsize=9)
+        ax.set_aspect("equal", adjustable="box")
         ax.legend(fontsize=7)
         ax = axes[0, 1]
-        for i, axis in enumerate(AXES):
-            line, = ax.plot(self.last["t"], self.last["error"][:, i], lw=1.2, label=f"e_{axis}")
-            ax.axvline(bound[i], color=line.get_color(), ls="--", lw=0.8)
-            if np.isfinite(predicted[i]):
-                ax.axvline(predicted[i], color=line.get_color(), ls=":", lw=0.8)
-        ax.axhspan(-cfg.settings.band, cfg.settings.band, color="g", alpha=0.12)
-        ax.set_title("errors; T dashed, predicted t_b dotted")
+        a["error"], a["T"], a["t_b"] = [], [], []
+        for axis in AXES:
+            line, = ax.plot([], [], lw=1.2, label=f"e_{axis}")
+            a["error"].append(line)
+            a["T"].append(ax.axvline(np.nan, color=line.get_color(), ls="--", lw=0.8))
+            a["t_b"].append(ax.axvline(np.nan, color=line.get_color(), ls=":", lw=0.8))
+        a["band"] = ax.axhline(np.nan, color="g", lw=0.6)
+        a["band_low"] = ax.axhline(np.nan, color="g", lw=0.6)
+        ax.set_title("errors; T dashed, predicted t_b dotted, band green", fontsize=9)
         ax.set_xlabel("t [s]")
-        ax.legend(fontsize=7)
+        ax.legend(fontsize=7, loc="upper right")
+        a["settling"], a["curve"], a["bound"] = [], [], []
         for i, axis in enumerate(AXES):
             ax = axes[1, i]
-            ts = m["settling_time"][:, i]
-            ax.scatter(e0[ok, i], ts[ok], s=3, alpha=0.4)
-            ax.plot(grid, curve[:, i], "g-", lw=1.2, label="t_b(e0)")
-            ax.axhline(bound[i], color="k", ls="--", lw=0.8, label=f"T = {bound[i]:.3g} s")
-            share = np.mean(m["within_bound"][:, i] & ok)
-            ax.set_title(f"{axis}: settling vs |e0|, {share:.1%} held")
+            a["settling"].append(ax.scatter([], [], s=3, alpha=0.4, label="runs"))
+            a["curve"].append(ax.plot([], [], "g-", lw=1.2, label="t_b(e0)")[0])
+            a["bound"].append(ax.axhline(np.nan, color="k", ls="--", lw=0.8, label="T"))
             ax.set_xlabel(f"|e0_{axis}|")
-            ax.legend(fontsize=7)
+            ax.set_ylabel("settling time [s]")
+            ax.legend(fontsize=7, loc="upper left")
         ax = axes[0, 2]
-        ax.scatter(np.linalg.norm(e0[:, :2], axis=1)[ok], m["peak_torque"][ok], s=3, alpha=0.4, label="torque")
+        a["peaks"] = ax.scatter([], [], s=3, alpha=0.4)
         ax.set_yscale("log")
         ax.set_xlabel("|e0| position [m]")
-        ax.set_title(f"peaks: torque <= {np.nanmax(m['peak_torque']):.3g} N m, "
-                     f"wheel <= {np.nanmax(m['peak_wheel_speed']):.3g} rad/s", fontsize=9)
+        ax.set_ylabel("peak torque [N m]")
         fig.tight_layout()
-        buffer = io.BytesIO()
-        fig.savefig(buffer, format="png")
-        self._figure = fig
-        self.image.value = buffer.getvalue()
+        self._figure, self._artists = fig, a
+        return a
 
     @property
     def figure(self):
         """The matplotlib figure of the last update (its artists hold the plotted data)."""
         return self._figure
+
+
+@functools.lru_cache(maxsize=None)
+def _curve_fn():
+    import jax
+    import jax.numpy as jnp
+
+    from .closed_loop import predicted_band_entry
+
+    @functools.partial(jax.jit, static_argnames=("settings",))
+    def curve(params, settings, grid):
+        return jax.vmap(lambda e: predicted_band_entry(params, settings, e))(jnp.repeat(grid[:, None], 3, axis=1))
+
+    return curve
+
+
+def _curve(params, settings, grid):
+    """The analytic t_b(e0) per axis on ``grid`` (the same |e0| on every axis), jitted."""
+    return _curve_fn()(params, settings, grid)
+
+
+def _limits(ax, x, y, *, low_x=None, log_y=False):
+    """Axis limits from the data (``relim`` ignores scatter collections), with a margin."""
+    x, y = np.asarray(x, float), np.asarray(y, float)
+    x, y = x[np.isfinite(x)], y[np.isfinite(y)]
+    if not x.size or not y.size:
+        return
+    x0, x1 = (low_x if low_x is not None else x.min()), x.max()
+    y0, y1 = y.min(), y.max()
+    if log_y:
+        ax.set_ylim(y0 / 1.5, y1 * 1.5)
+    else:
+        pad = 0.05 * max(y1 - y0, 1e-9)
+        ax.set_ylim(y0 - pad, y1 + pad)
+    pad = 0.05 * max(x1 - x0, 1e-9)
+    ax.set_xlim(x0 - (0 if low_x is not None else pad), x1 + pad)
 
 
 def _escape(text: str) -> str:

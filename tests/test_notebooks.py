@@ -22,4 +22,5 @@ def test_notebook_runs(path, monkeypatch):
 
 def test_notebooks_exist():
     names = {p.name for p in NOTEBOOKS}
-    assert names >= {"01_paper_walkthrough.ipynb", "02_settling_bound_monte_carlo.ipynb", "03_gradient_tuning.ipynb"}
+    assert names >= {"00_explore.ipynb", "01_paper_walkthrough.ipynb", "02_settling_bound_monte_carlo.ipynb",
+                     "03_gradient_tuning.ipynb"}

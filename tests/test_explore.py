@@ -1,0 +1,83 @@
+"""The notebook explorer (issue 15), built headless and driven through its widgets."""
+
+import html
+import time
+
+import numpy as np
+import pytest
+
+import fmomr_jax as fm
+from fmomr_jax import cli
+
+pytest.importorskip("ipywidgets")
+from fmomr_jax.explore import Explorer  # noqa: E402
+
+SMALL = dict(batch=12, horizon=0.5, debounce_s=0)
+
+
+@pytest.fixture(scope="module")
+def explorer():
+    return Explorer("nominal", **SMALL)
+
+
+def test_a_slider_shows_what_simulate_gives_for_its_value_without_compiling(explorer):
+    before = explorer.compilations()
+    explorer.controls["controller.T_y"].value = 0.4
+    explorer.controls["initial.pose.x"].value = 0.3
+    assert explorer.compilations() == before  # a value change never compiles
+    cfg = fm.load_config("nominal", sets=["settings.t_final=0.5", "controller.T_y=0.4",
+                                          "initial.pose=[0.3, 0.0, 0.0]"])
+    one = fm.simulate(cfg.params, cfg.settings.replace(record=True))
+    np.testing.assert_array_equal(explorer.last["error"], np.asarray(one.series["error"]))
+    line = explorer._artists["error"][1]  # what the figure draws for e_y
+    np.testing.assert_array_equal(line.get_ydata(), np.asarray(one.series["error"])[:, 1])
+    assert explorer._artists["T"][1].get_xdata()[0] == pytest.approx(0.4)
+    starts = explorer.starts(cfg.data)
+    batch = fm.simulate_batch(fm.replace(cfg.params, **{"initial.pose": starts}), cfg.settings)
+    np.testing.assert_array_equal(explorer.last["settling_time"], np.asarray(batch.metrics["settling_time"]))
+    offsets = explorer._artists["settling"][1].get_offsets()
+    ok = np.asarray(batch.metrics["status"]) == 0
+    np.testing.assert_array_equal(np.asarray(offsets)[:, 1], np.asarray(batch.metrics["settling_time"])[ok, 1])
+    assert explorer.image.value[:4] == b"\x89PNG"
+
+
+def test_a_static_choice_compiles_once_and_switching_back_hits_the_session_cache(explorer):
+    explorer.static["discretization"].value = "exact"
+    base = explorer.compilations()
+    explorer.static["discretization"].value = "explicit"
+    after_switch = explorer.compilations()
+    assert after_switch > base
+    explorer.static["discretization"].value = "exact"
+    explorer.static["discretization"].value = "explicit"
+    assert explorer.compilations() == after_switch
+    explorer.static["discretization"].value = "exact"
+    # The predefined-time function: its fields appear as sliders, and go again.
+    explorer.static["predefined_time"].value = "arctan"
+    assert "predefined_time.rho2" in explorer.controls
+    explorer.controls["predefined_time.rho2"].value = 0.4
+    np.testing.assert_array_equal(np.asarray(explorer.values()["predefined_time"]["rho2"]), [0.4] * 4)
+    explorer.static["predefined_time"].value = "paper"
+    assert "predefined_time.rho2" not in explorer.controls
+
+
+def test_a_bad_free_text_value_shows_the_clis_line_in_the_widget(explorer, capsys):
+    assert cli.main(["simulate", "--preset", "nominal", "--set", "controller.T_y=-1"]) == 2
+    line = capsys.readouterr().err.strip().removeprefix("fmomr simulate: error: ")
+    assert not explorer.apply_text("controller.T_y=-1")
+    assert explorer.error == line  # the same one line as the CLI, shown in the widget
+    assert html.unescape(explorer.message.value).count(line) == 1 and "Traceback" not in explorer.message.value
+    assert not explorer.apply_text("settings.dt=0.5")
+    assert explorer.error.startswith("settings.dt = 0.5 is out of range")
+    assert explorer.apply_text("controller.k_d=3.0") and explorer.error == explorer.message.value == ""
+    assert explorer.controls["controller.k_d"].value == pytest.approx(3.0)
+
+
+def test_a_dragged_slider_runs_only_its_last_value():
+    ex = Explorer("nominal", batch=4, horizon=0.5, debounce_s=0.2)
+    updates = ex.updates
+    for v in (0.30, 0.35, 0.40, 0.45):  # a drag: four values inside the debounce window
+        ex.controls["controller.T_y"].value = v
+    time.sleep(0.6)
+    ex.flush()
+    assert ex.updates == updates + 1
+    assert ex.last["bound"][1] == pytest.approx(0.45)
