@@ -136,14 +136,16 @@ def test_the_late_margin_penalises_a_run_that_settles_at_095_T_only_below_a_marg
 
     def late(fraction):
         objective = ob.Objective(late_fraction=fraction)
-        acc = ob.init_terms(jnp.float64)
         zeros = {"healthy": jnp.asarray(True), "torque": jnp.zeros(4), "twist": jnp.zeros(3),
                  "wheel_speed_d": jnp.zeros(4)}
-        for k in range(settings.n_steps):
+
+        def body(acc, k):
             t = k * settings.dt
             error = jnp.where(t < 0.95 * T, 0.5, 0.0)  # settles at 0.95 T on every axis
-            acc = ob.accumulate_terms(acc, t=jnp.asarray(t), error=error, sample=zeros, params=cfg.params, bound=T,
-                                      settings=settings, objective=objective)
+            return ob.accumulate_terms(acc, t=t, error=error, sample=zeros, params=cfg.params, bound=T,
+                                       settings=settings, objective=objective), None
+
+        acc, _ = jax.lax.scan(body, ob.init_terms(jnp.float64), jnp.arange(settings.n_steps, dtype=jnp.float64))
         return np.asarray(acc["late"])
 
     np.testing.assert_allclose(late(0.9), 0.05 * np.asarray(T), rtol=0.05)

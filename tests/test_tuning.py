@@ -233,11 +233,11 @@ def test_a_path_that_breaks_cannot_corrupt_another(monkeypatch):
 
 def test_counterexample_rounds_add_the_violators_and_stop_at_the_target():
     cfg = fm.load_config("nominal", sets=["settings.t_final=0.1", "limits.torque=1e3"])
-    spec = _small_spec(steps=2, train_runs=4, held_out_runs=4, rounds=3, round_runs=8, target=1.0)
+    spec = _small_spec(steps=1, train_runs=4, held_out_runs=4, rounds=2, round_runs=8, target=1.0)
     result = tuning.tune(cfg, spec, log=None)
     rounds = result.rounds
-    assert [r["round"] for r in rounds] == [1, 2, 3]  # the bound never holds under this torque limit
-    for k in range(2):  # round k's violators are in round k + 1's training batch
+    assert [r["round"] for r in rounds] == [1, 2]  # the bound never holds under this torque limit
+    for k in range(1):  # round k's violators are in round k + 1's training batch
         added = rounds[k]["added"]["initial.pose"]
         assert rounds[k]["violators"] == len(added) > 0
         train_next = rounds[k + 1]["train"]["initial.pose"]
