@@ -51,7 +51,7 @@ def main(argv=None):
     args = parser.parse_args(argv)
 
     cfg, spec, overrides = load_tuning_file(args.file)
-    cases = [(float(e), "float64") for e in args.eps.split(",")] + ([(0.0, "float32")] if args.float32 else [])
+    cases = [(float(e), "float64") for e in args.eps.split(",") if e] + ([(0.0, "float32")] if args.float32 else [])
     print(f"{args.file}: restarts {spec.restarts}, rounds {spec.rounds}, target {spec.target:g}; "
           f"verified by {args.runs} fresh runs x {args.t_final:g} s, hard limits, float64")
     rows = []
