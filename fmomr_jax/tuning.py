@@ -611,6 +611,8 @@ def tune(cfg: Config, spec: TuneSpec, *, train=None, held_out=None, log: Callabl
             path["verified_on"] = "held_out" if held_out else "train"
             path["verified"] = evaluate(tuned_j, settings, held_out if held_out else train)
             paths.append(path)
+            if round_index == 1 and j == 0:
+                initial_loss = path["history"][0]["loss"]  # the file's gains on the first batch
         chosen = choose_path(paths)
         u = paths[chosen]["best_u"]
         info: dict[str, Any] = {"round": round_index, "train_runs": _runs(train), "chosen_path": chosen,
@@ -644,7 +646,7 @@ def tune(cfg: Config, spec: TuneSpec, *, train=None, held_out=None, log: Callabl
         "stopped": stopped,
         "steps_run": len(history) - 1,
         "seconds": elapsed,
-        "objective": {"initial": history[0]["loss"], "best": best, "settings": {
+        "objective": {"initial": initial_loss, "best": best, "settings": {
             "saturation": train_settings.saturation, "checkpoint_segments": train_settings.checkpoint_segments}},
         "verification": "hard limits (settings.saturation = 'hard'), the config's t_final",
         "before": {"train": evaluate(start_params, settings, first_train)},
