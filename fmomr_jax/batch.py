@@ -15,7 +15,8 @@ import jax.numpy as jnp
 from .closed_loop import SimulationResult, simulate_unjitted
 from .components import section_schema
 from .devices import batch_sizes, local_devices, map_over_devices
-from .params import COMPONENT_SECTIONS, Params, Settings, replace
+from .params import Params, Settings, replace
+from .registry import KINDS
 
 # Rank of each leaf in an unbatched Params (fnn_centres/fnn_width are (K, 4)).
 _UNBATCHED_RANK = {
@@ -37,7 +38,7 @@ _UNBATCHED_RANK = {
 def _ranks(params: Params) -> dict[str, int]:
     """Unbatched rank of every field that is not a scalar, the components' from their schema."""
     ranks = dict(_UNBATCHED_RANK)
-    for kind in COMPONENT_SECTIONS:
+    for kind in KINDS:  # the component fields of Params, named as their kinds
         part = getattr(params, kind)
         if part is not None:
             ranks.update({f"{kind}.{k}": f.rank for k, f in section_schema(kind, type(part)).items()})

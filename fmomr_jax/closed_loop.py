@@ -385,10 +385,6 @@ def check_components(params: Params, settings: Settings, dtype) -> None:
         name = f"components.{kind} = {describe(type(part))}"
         try:
             out = jax.eval_shape(call, part, *args)
-        except TypeError as err:
-            if str(err).startswith("components."):
-                raise
-            raise TypeError(f"{name}: {what} failed: {type(err).__name__}: {err}") from err
         except Exception as err:  # noqa: BLE001 - the user's code: say whose it is
             raise TypeError(f"{name}: {what} failed: {type(err).__name__}: {err}") from err
         if not (hasattr(out, "shape") and tuple(out.shape) == shape and out.dtype == jnp.dtype(dtype)):
@@ -550,6 +546,13 @@ def predicted_band_entry(params: Params, settings: Settings, e0):
     T, m, sigma, _ = _outer_gains(params)
     out = _predicted(params, settings, e0, T)
     return band_entry_time(e0, settings.band, T, m, sigma) if out is None else out
+
+
+@functools.partial(jax.jit, static_argnames=("settings",))
+def band_entry_curve(params: Params, settings: Settings, grid):
+    """:func:`predicted_band_entry` on a grid of |e0| (the same on every axis), ``Float[Array, "n 3"]``:
+    the analytic curve beside a batch's settling times (sweep plots, the explorer)."""
+    return jax.vmap(lambda e: predicted_band_entry(params, settings, e))(jnp.repeat(grid[:, None], 3, axis=1))
 
 
 def _predicted(params: Params, settings: Settings, e0, T):

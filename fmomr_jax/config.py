@@ -175,10 +175,16 @@ def _unknown(path, choices):
     raise ConfigError(f"{_name(path)} is not a known key: allowed {sorted(choices)}{did_you_mean(path.split('.')[-1], choices)}")
 
 
+def _section_hint(section, schema) -> str:
+    """A component's section before its component is named says so; else the closest name."""
+    if section in KINDS:
+        return f" (name its component first: components.{section} = \"module:Class\")"
+    return did_you_mean(section, schema)
+
+
 def _unknown_section(section, schema):
-    hint = (f" (name its component first: components.{section} = \"module:Class\")" if section in KINDS
-            else did_you_mean(section, schema))
-    raise ConfigError(f"[{_name(section)}] is not a known section: allowed {sorted(schema)}{hint}")
+    raise ConfigError(f"[{_name(section)}] is not a known section: allowed {sorted(schema)}"
+                      f"{_section_hint(section, schema)}")
 
 
 def validate(data: dict, schema=None) -> dict:
@@ -268,10 +274,8 @@ def check_path(path: str, schema, what: str = "") -> None:
     """``path`` is SECTION.KEY of ``schema``; else one line naming the allowed sections or keys."""
     section, _, key = path.partition(".")
     if section not in schema:
-        hint = (f" (name its component first: components.{section} = \"module:Class\")" if section in KINDS
-                else did_you_mean(section, schema))
         raise ConfigError(f"{what}{_name(path)}: [{_name(section)}] is not a known section: allowed "
-                          f"{sorted(schema)}{hint}")
+                          f"{sorted(schema)}{_section_hint(section, schema)}")
     if key not in schema[section]:
         _unknown(path, schema[section])
 

@@ -24,7 +24,7 @@ import jax
 import jax.numpy as jnp
 
 from .components import InnerLaw, OuterLaw, component, param
-from .predefined_time import RATES
+from .predefined_time import RATES, band_entry_time
 from .registry import register
 
 CONTROLLERS = ("ptc", "ptc_no_fnn", "smc", "fpfnnsmc")
@@ -149,8 +149,6 @@ class PaperOuter(OuterLaw):
                          coupling=False, dt=context.dt, function=context.function)
 
     def band_entry_time(self, e0, band, context):
-        from .predefined_time import band_entry_time
-
         T = self.settling_bound()
         if context.function is not None:
             return band_entry_times(context.function, e0, band, T)

@@ -33,15 +33,19 @@ any Jupyter front end, with no extension to install.
 from __future__ import annotations
 
 import copy
-import functools
 import io
 import math
 import threading
 import time
 from typing import Any
 
+import jax
+import jax.numpy as jnp
 import numpy as np
 
+from . import distributions
+from .batch import simulate_batch, simulate_batch_keyed
+from .closed_loop import band_entry_curve, simulate
 from .config import Config, ConfigError, load_config, merge, parse_set, schema_for, validate, with_component_defaults
 from .controllers import CONTROLLERS
 from .metrics import AXES
@@ -324,23 +328,13 @@ class Explorer:
     # -- simulation and drawing ------------------------------------------------------------
 
     def starts(self, data) -> np.ndarray:
-        """The batch's start poses: a disk around the reference start, heading within +-0.5 rad."""
-        from .distributions import reference_start
-
-        x0, y0, th0 = reference_start(data)
-        rng = np.random.default_rng(self.seed)
-        r = self.disk * np.sqrt(rng.uniform(size=self.batch))
-        phi = rng.uniform(0, 2 * np.pi, self.batch)
-        return np.column_stack([x0 + r * np.cos(phi), y0 + r * np.sin(phi),
-                                th0 + rng.uniform(-0.5, 0.5, self.batch)])
+        """The batch's start poses: the sweep's disk around the reference start, heading within
+        +-0.5 rad of the reference's (``initial.pose = { disk = R, heading = [-0.5, 0.5] }``)."""
+        disk = distributions.parse_vary({"initial.pose": {"disk": self.disk, "heading": [-0.5, 0.5]}}, data)
+        return distributions.sample(disk, self.batch, self.seed)["initial.pose"]
 
     def simulate(self, data=None):
         """(one recorded run, the batch result, config) for ``data`` (default: the controls)."""
-        import jax.numpy as jnp
-
-        from .batch import simulate_batch
-        from .closed_loop import simulate
-
         cfg = Config(validate(data if data is not None else self.values()))
         params, settings = cfg.params, cfg.settings
         one = simulate(params, settings.replace(record=True))
@@ -349,10 +343,7 @@ class Explorer:
 
     def compilations(self) -> int:
         """Compiled loops held in this session (one run and the batch): what a value change must not grow."""
-        from .batch import simulate_batch_keyed
-        from .closed_loop import simulate
-
-        return simulate._cache_size() + simulate_batch_keyed._cache_size() + _curve_fn()._cache_size()  # type: ignore[attr-defined]
+        return simulate._cache_size() + simulate_batch_keyed._cache_size() + band_entry_curve._cache_size()  # type: ignore[attr-defined]
 
     def update(self):
         """Simulate the controls' values and redraw (what a change runs, after the debounce)."""
@@ -362,8 +353,6 @@ class Explorer:
         except ConfigError as err:
             self._show_error(str(err))
             return
-        import jax
-
         jax.block_until_ready(batch.metrics)
         t1 = time.perf_counter()
         self._draw(one, batch, cfg)
@@ -386,7 +375,7 @@ class Explorer:
         band = cfg.settings.band
         top = max(float(e0[ok].max()) if ok.any() else 1.0, 2 * band)
         grid = np.linspace(0.0, top, 200)
-        curve = np.asarray(_curve(cfg.params, cfg.settings, grid))
+        curve = np.asarray(band_entry_curve(cfg.params, cfg.settings, jnp.asarray(grid)))
         self.last = {"t": np.asarray(s["t"]), "pose": np.asarray(s["pose"]), "pose_d": np.asarray(s["pose_d"]),
                      "error": np.asarray(s["error"]), "bound": bound, "predicted": predicted, "e0": e0,
                      "settling_time": m["settling_time"], "status": m["status"], "held": int(within.sum()),
@@ -474,25 +463,6 @@ class Explorer:
     def figure(self):
         """The matplotlib figure of the last update (its artists hold the plotted data)."""
         return self._figure
-
-
-@functools.lru_cache(maxsize=None)
-def _curve_fn():
-    import jax
-    import jax.numpy as jnp
-
-    from .closed_loop import predicted_band_entry
-
-    @functools.partial(jax.jit, static_argnames=("settings",))
-    def curve(params, settings, grid):
-        return jax.vmap(lambda e: predicted_band_entry(params, settings, e))(jnp.repeat(grid[:, None], 3, axis=1))
-
-    return curve
-
-
-def _curve(params, settings, grid):
-    """The analytic t_b(e0) per axis on ``grid`` (the same |e0| on every axis), jitted."""
-    return _curve_fn()(params, settings, grid)
 
 
 def _limits(ax, x, y, *, low_x=None, log_y=False):

@@ -121,7 +121,6 @@ class Params:
 
 
 SECTIONS = ("robot", "controller", "filter", "noise", "limits", "initial", "reference")
-COMPONENT_SECTIONS = ("outer", "inner", "disturbance", "predefined_time")
 
 
 @dataclass(frozen=True)

@@ -52,18 +52,16 @@ def analytic_curves(spec, e0_max: dict, points: int = 200) -> dict:
 
 def _component_curves(spec, e0_max: dict, varied: set, points: int) -> dict:
     """The analytic curves of a loop with components, from the laws' own prediction."""
-    import jax
     import jax.numpy as jnp
 
-    from .closed_loop import predicted_band_entry, settling_bound
+    from .closed_loop import band_entry_curve, settling_bound
 
     params, settings = spec.config.params, spec.config.settings
     band = settings.band
     moving = any(p.split(".")[0] in ("outer", "predefined_time") for p in varied)
     top = max(max(float(v) for v in e0_max.values()), 2 * band)
     grid = np.linspace(0.0, top, points)
-    t_b = np.asarray(jax.vmap(lambda e: predicted_band_entry(params, settings, e))(
-        jnp.repeat(jnp.asarray(grid)[:, None], 3, axis=1)))
+    t_b = np.asarray(band_entry_curve(params, settings, jnp.asarray(grid)))
     T = np.asarray(settling_bound(params))
     out: dict[str, tuple | None] = {}
     for i, axis in enumerate(AXES):

@@ -444,15 +444,19 @@ def summarize(metrics: dict, objective_loss=None) -> dict:
     return out
 
 
-def evaluate(params: Params, settings: Settings, batch: dict | None) -> dict:
-    """Verify with the **hard** limits: ``simulate_batch`` over the batch, summarised."""
+def hard_metrics(params: Params, settings: Settings, batch: dict | None) -> dict:
+    """Per-run metrics with the **hard** limits: ``simulate_batch`` over the batch (one run without one)."""
     from .batch import simulate_batch
     from .closed_loop import simulate
 
     hard = settings.replace(saturation="hard", record=False, checkpoint_segments=0)
     p = batched_params(params, batch)
-    result = simulate_batch(p, hard) if batch else simulate(p, hard)
-    return summarize(result.metrics)
+    return (simulate_batch(p, hard) if batch else simulate(p, hard)).metrics
+
+
+def evaluate(params: Params, settings: Settings, batch: dict | None) -> dict:
+    """Verify with the **hard** limits: :func:`hard_metrics`, summarised."""
+    return summarize(hard_metrics(params, settings, batch))
 
 
 # ---------------------------------------------------------------------------------------------
@@ -607,7 +611,7 @@ def tune(cfg: Config, spec: TuneSpec, *, train=None, held_out=None, log: Callabl
             u0 = u if j == 0 else perturbed_start(u, spec, round_index, j)
             path = run_path(value_and_grad, optimizer, reparam, u0, spec, log,
                             label="" if spec.restarts == 1 else f"path {j} ")
-            tuned_j = replace(base, **{p: jnp.asarray(v) for p, v in reparam.to_natural(path["best_u"]).items()})
+            tuned_j = with_values(base, reparam.to_natural(path["best_u"]))
             path["verified_on"] = "held_out" if held_out else "train"
             path["verified"] = evaluate(tuned_j, settings, held_out if held_out else train)
             paths.append(path)
@@ -621,7 +625,7 @@ def tune(cfg: Config, spec: TuneSpec, *, train=None, held_out=None, log: Callabl
         if spec.rounds == 1:
             break
         fresh = fresh_runs(cfg, spec, round_index)
-        tuned_params = replace(base, **{p: jnp.asarray(v) for p, v in reparam.to_natural(u).items()})
+        tuned_params = with_values(base, reparam.to_natural(u))
         within = run_within_bound(tuned_params, settings, fresh)
         info.update({"fresh_runs": int(within.size), "fresh_within_bound": float(within.mean()),
                      "violators": int((~within).sum())})
@@ -638,8 +642,7 @@ def tune(cfg: Config, spec: TuneSpec, *, train=None, held_out=None, log: Callabl
     path = paths[chosen]
     history, best, stopped = path["history"], path["best"], path["stopped"]
     tuned = {p: _python(v) for p, v in reparam.to_natural(u).items()}
-    tuned_params = replace(base, **{p: jnp.asarray(v) for p, v in tuned.items()})
-    start_params = replace(base, **{p: jnp.asarray(v) for p, v in start.items()})
+    tuned_params, start_params = with_values(base, tuned), with_values(base, start)
     report: dict[str, Any] = {
         "fields": {p: {"initial": start[p], "tuned": tuned[p], "constraint": reparam.constraints[p].describe()}
                    for p in spec.fields},
@@ -667,6 +670,11 @@ def tune(cfg: Config, spec: TuneSpec, *, train=None, held_out=None, log: Callabl
                       paths=[q["history"] for q in paths], rounds=rounds)
 
 
+def with_values(params: Params, values: dict) -> Params:
+    """``params`` with the tuned fields set to ``values`` (``{path: number or list}``)."""
+    return replace(params, **{p: jnp.asarray(v) for p, v in values.items()})
+
+
 def _runs(batch) -> int:
     return 1 if not batch else int(len(next(iter(batch.values()))))
 
@@ -692,13 +700,8 @@ def choose_path(paths: list) -> int:
 
 def run_within_bound(params: Params, settings: Settings, batch) -> np.ndarray:
     """Per run: within the bound on every axis, hard limits (``Bool[ndarray, "runs"]``)."""
-    from .batch import simulate_batch
-    from .closed_loop import simulate
-
-    hard = settings.replace(saturation="hard", record=False, checkpoint_segments=0)
-    p = batched_params(params, batch)
-    result = simulate_batch(p, hard) if batch else simulate(p, hard)
-    return np.asarray(np.atleast_2d(np.asarray(result.metrics["within_bound"])).all(axis=1))
+    within = np.asarray(hard_metrics(params, settings, batch)["within_bound"])
+    return np.asarray(np.atleast_2d(within).all(axis=1))
 
 
 def run_path(value_and_grad, optimizer, reparam: Reparam, u, spec: TuneSpec, log, label: str = "") -> dict:
