@@ -24,11 +24,12 @@ use_default_cache()  # JAX's persistent compilation cache in the user's cache di
 
 from .batch import batch_axes, simulate_batch, simulate_initial_conditions  # noqa: E402
 from .closed_loop import LoopState, SimulationResult, System, make_system, simulate, step, tracking_error  # noqa: E402
-from .components import Disturbance, InnerInputs, InnerLaw, OuterLaw, component, param, static  # noqa: E402
+from .components import Compensator, Disturbance, InnerInputs, InnerLaw, OuterLaw, component, param, static  # noqa: E402
 from .config import Config, ConfigError, load_config  # noqa: E402
-from .controllers import LoopContext, PaperInner, PaperOuter  # noqa: E402
+from .controllers import LoopContext, PaperInner, PaperOuter, ProportionalOuter, SlidingModeInner  # noqa: E402
+from .fuzzy import T1FNN  # noqa: E402
 from .metrics import AXES, STATUS_NAMES, Status  # noqa: E402
-from .params import Params, Settings, replace  # noqa: E402
+from .params import Params, Settings, get_field, replace  # noqa: E402
 from .predefined_time import ArctanFunction, PaperFunction, PredefinedTimeFunction  # noqa: E402
 from .registry import register  # noqa: E402
 
@@ -37,6 +38,7 @@ __version__ = "0.1.0"
 __all__ = [
     "AXES",
     "ArctanFunction",
+    "Compensator",
     "Config",
     "ConfigError",
     "Disturbance",
@@ -50,13 +52,17 @@ __all__ = [
     "PaperOuter",
     "Params",
     "PredefinedTimeFunction",
+    "ProportionalOuter",
     "STATUS_NAMES",
     "Settings",
     "SimulationResult",
+    "SlidingModeInner",
     "Status",
     "System",
+    "T1FNN",
     "batch_axes",
     "component",
+    "get_field",
     "load_config",
     "make_system",
     "param",

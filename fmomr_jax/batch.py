@@ -18,11 +18,9 @@ from .devices import batch_sizes, local_devices, map_over_devices
 from .params import Params, Settings, replace
 from .registry import KINDS
 
-# Rank of each leaf in an unbatched Params (fnn_centres/fnn_width are (K, 4)).
+# Rank of each leaf in an unbatched Params; the components' come from their fields (_ranks).
 _UNBATCHED_RANK = {
     "robot.damping": 1,
-    "controller.fnn_centres": 2,
-    "controller.fnn_width": 2,
     "filter.Q": 1,
     "filter.R": 1,
     "noise.position_std": 1,

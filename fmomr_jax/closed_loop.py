@@ -4,12 +4,16 @@ Each sample k (t_k = k Ts), in order:
 1. measure the position (with noise if enabled) and filter it (21)-(25);
 2. outer law (11) -> commanded twist (twist limit) -> omega_d = J v (1) (wheel-speed limit);
 3. inner law (20) with omega_d' the backward difference over one sample (zero at k = 0)
-   (**Choice**) and the T1FNN term (16)-(18) -> torque (torque limit), held over the sample;
-4. adaptation (19), once per sample;
+   (**Choice**) and the compensator's term (the T1FNN (16)-(18)) -> torque (torque limit),
+   held over the sample;
+4. the compensator's adaptation (19), once per sample;
 5. plant (4) integrated over the sample by RK4 with ``settings.substeps`` substeps;
 6. divergence check: a run whose new state is non-finite or beyond the thresholds keeps its
    last healthy state from then on (frozen), so it never spreads NaN through a batch.
 Metrics (``metrics.py``) are folded into the carry from the true error at t_k.
+
+The laws and the compensator are the components ``params`` holds (``outer``, ``inner``,
+``compensator``): the paper's, which the config makes from ``settings.controller``, or a user's.
 """
 
 from __future__ import annotations
@@ -22,23 +26,13 @@ import jax
 import jax.numpy as jnp
 from jax import lax
 
-from . import fuzzy, kalman, metrics
+from . import kalman, metrics
 from .components import InnerInputs, describe
-from .controllers import (
-    LoopContext,
-    add_coupling,
-    axis_function,
-    band_entry_times,
-    inner_law,
-    outer_law,
-    saturate,
-    uses_network,
-)
+from .controllers import BUNDLES, LoopContext, add_coupling, axis_function, bundle_of, saturate
 from .dynamics import inertia_matrix, resolve_uncertainty, wheel_acceleration
 from .fastmath import max_abs, sincos
 from .kinematics import forward_jacobian, inverse_jacobian, rotate_to_body, rotate_to_world, wrap_angle
 from .params import Params, Settings, cast
-from .predefined_time import band_entry_time
 from .reference import resolve_reference
 
 
@@ -77,7 +71,7 @@ class LoopState(NamedTuple):
 
     pose: Any  # Float[Array, "3"], true world pose (X, Y, theta)
     wheel_speed: Any  # Float[Array, "4"], true wheel speeds omega
-    fnn_weights: Any  # Float[Array, "K 4"], theta of (19)
+    compensator: Any  # the compensator's state (the T1FNN's weights theta of (19), Float[Array, "K 4"]); None without one
     estimate: Any  # Float[Array, "3"], Kalman estimate of the pose
     estimate_cov: Any  # Float[Array, "3"], diagonal of H
     measured_velocity: Any  # Float[Array, "3"], world velocity measured at the last sample (t_{k-1})
@@ -116,7 +110,7 @@ class _Derived(NamedTuple):
     Jf: Any
     inertia: Any
     inertia_inv: Any
-    outer_gains: tuple  # (T, m, sigma, kp) of the controller; T is the outer law's bound
+    bound: Any  # Float[Array, "3"]: the outer law's settling bound T per axis
     key: Any
 
 
@@ -131,16 +125,6 @@ def _tracking_error(sin, cos, pose, pose_d):
     return jnp.concatenate([e_xy, wrap_angle(pose_d[2] - pose[2])[None]])
 
 
-def outer_gains(c):
-    """(T, m, sigma, kp) stacked over the axes (x, y, theta)."""
-    return (
-        jnp.stack([c.T_x, c.T_y, c.T_theta]),
-        jnp.stack([c.m_x, c.m_y, c.m_theta]),
-        jnp.stack([c.sigma_x, c.sigma_y, c.sigma_theta]),
-        jnp.stack([c.kp_x, c.kp_y, c.kp_theta]),
-    )
-
-
 def _derive(params: Params) -> _Derived:
     r = params.robot
     M = inertia_matrix(r.radius, r.lx, r.ly, r.mass, r.I_z, r.I_w)
@@ -149,21 +133,14 @@ def _derive(params: Params) -> _Derived:
         Jf=forward_jacobian(r.radius, r.lx, r.ly),
         inertia=M,
         inertia_inv=jnp.linalg.inv(M),
-        outer_gains=_outer_gains(params),
+        bound=settling_bound(params),
         key=jax.random.key(params.noise.seed),
     )
 
 
 def settling_bound(params: Params):
     """The settling bound T per axis that the metrics verify: the outer law's, ``Float[Array, "3"]``."""
-    return _outer_gains(params)[0]
-
-
-def _outer_gains(params: Params):
-    T, m, sigma, kp = outer_gains(params.controller)
-    if params.outer is not None:
-        T = jnp.asarray(params.outer.settling_bound(), T.dtype)  # the user law's own promise
-    return T, m, sigma, kp
+    return jnp.asarray(params.outer.settling_bound(), params.initial.pose.dtype)
 
 
 def plant_uncertainty(params: Params, settings: Settings):
@@ -182,7 +159,7 @@ def initial_state(params: Params) -> LoopState:
     return LoopState(
         pose=p0,
         wheel_speed=w0,
-        fnn_weights=jnp.zeros(params.controller.fnn_centres.shape, dtype),
+        compensator=None if params.compensator is None else params.compensator.init(dtype),
         estimate=p0,
         estimate_cov=params.filter.R,
         measured_velocity=jnp.zeros(3, dtype),
@@ -214,7 +191,7 @@ def _step(params: Params, derived: _Derived, settings: Settings, state: LoopStat
     dt = settings.dt
     dtype = state.pose.dtype
     t = k.astype(dtype) * dt
-    c, lim = params.controller, params.limits
+    lim = params.limits
     reference = resolve_reference(settings.reference)
     pose_d, pose_d_dot = reference(t, params.reference.radius, params.reference.rate)
 
@@ -252,13 +229,8 @@ def _step(params: Params, derived: _Derived, settings: Settings, state: LoopStat
     error_fb = _tracking_error(sin_fb, cos_fb, feedback, pose_d)
     feedforward = jnp.concatenate([rotate_to_body(sin_fb, cos_fb, pose_d_dot[:2]), pose_d_dot[2:]])
     context = LoopContext(dt, settings.discretization, params.predefined_time)
-    if params.outer is None:
-        twist = outer_law(error_fb, feedforward, derived.outer_gains, controller=settings.controller,
-                          discretization=settings.discretization, coupling=settings.coupling, dt=dt,
-                          function=params.predefined_time)
-    else:
-        twist = params.outer.twist(error_fb, feedforward, context)
-        twist = add_coupling(twist, error_fb) if settings.coupling else twist
+    twist = params.outer.twist(error_fb, feedforward, context)
+    twist = add_coupling(twist, error_fb) if settings.coupling else twist
     twist = saturate(twist, lim.twist, settings.saturation)
     wheel_speed_d = saturate(_matvec(derived.J, twist), lim.wheel_speed, settings.saturation)
     twist, wheel_speed_d = _materialise((twist, wheel_speed_d), k)
@@ -267,24 +239,16 @@ def _step(params: Params, derived: _Derived, settings: Settings, state: LoopStat
     wheel_speed_d_dot = jnp.where(k == 0, jnp.zeros_like(wheel_speed_d),
                                   (wheel_speed_d - state.wheel_speed_d_prev) / dt)
     wheel_error = wheel_speed_d - state.wheel_speed
-    zeta = fuzzy.normalised_firing(state.wheel_speed, c.fnn_centres, c.fnn_width)
-    network_term = fuzzy.network_output(state.fnn_weights, zeta)
-    if params.inner is None:
-        torque = inner_law(wheel_error, state.wheel_speed, wheel_speed_d_dot, network_term, derived.inertia,
-                           params.robot.damping, c, controller=settings.controller,
-                           discretization=settings.discretization, dt=dt, function=params.predefined_time)
+    # The compensator's term at t_k and its state after the sample's adaptation (19) (4. below).
+    if params.compensator is None:
+        network_term, compensator = jnp.zeros_like(wheel_error), None
     else:
-        network_in = network_term if uses_network(settings.controller) else jnp.zeros_like(network_term)
-        torque = params.inner.torque(InnerInputs(wheel_error, state.wheel_speed, wheel_speed_d_dot, network_in,
-                                                 derived.inertia, params.robot.damping), context)
+        network_term, compensator = params.compensator.compensate(state.compensator, state.wheel_speed,
+                                                                  wheel_error, context)
+    torque = params.inner.torque(InnerInputs(wheel_error, state.wheel_speed, wheel_speed_d_dot, network_term,
+                                             derived.inertia, params.robot.damping), context)
     torque = saturate(torque, lim.torque, settings.saturation)
     torque = _materialise(torque, k)
-
-    # 4. Adaptation (19).
-    if uses_network(settings.controller):
-        fnn_weights = fuzzy.adapt(state.fnn_weights, zeta, wheel_error, c.gamma_r, dt)
-    else:
-        fnn_weights = state.fnn_weights
 
     # 5. Plant over the sample, torque held. The heading's sine and cosine at t_k serve both
     # the first RK4 stage and the recorded error (each _sincos_at is a kernel of its own).
@@ -312,7 +276,7 @@ def _step(params: Params, derived: _Derived, settings: Settings, state: LoopStat
         pose, wheel_speed = _rk4(f, y0, t, dt, settings.substeps, first=f(y0, t, sincos_now))
 
     # 6. Divergence: flag and freeze.
-    candidate = LoopState(pose, wheel_speed, fnn_weights, estimate, estimate_cov, measured_velocity,
+    candidate = LoopState(pose, wheel_speed, compensator, estimate, estimate_cov, measured_velocity,
                           wheel_speed_d, state.status)
     finite = jnp.all(jnp.stack([jnp.all(jnp.isfinite(x)) for x in jax.tree_util.tree_leaves(candidate)]))
     pose_d_next, _ = reference(t + dt, params.reference.radius, params.reference.rate)
@@ -366,6 +330,10 @@ def check_components(params: Params, settings: Settings, dtype) -> None:
     v3, v4 = jax.ShapeDtypeStruct((3,), dtype), jax.ShapeDtypeStruct((4,), dtype)
     scalar = jax.ShapeDtypeStruct((), dtype)
     calls: list[tuple[str, Any, str, Callable, tuple, tuple]] = []
+    for kind in ("outer", "inner"):
+        if getattr(params, kind) is None:
+            raise TypeError(f"params.{kind} is None: allowed an {kind} law (build params with load_config, or "
+                            f"give a component: fmomr_jax.components)")
     if params.outer is not None:
         calls += [("outer", params.outer, "twist(error, feedforward, context)",
                    lambda law, e, f: law.twist(e, f, context), (v3, v3), (3,)),
@@ -374,6 +342,16 @@ def check_components(params: Params, settings: Settings, dtype) -> None:
         inputs = InnerInputs(v4, v4, v4, v4, jax.ShapeDtypeStruct((4, 4), dtype), v4)
         calls.append(("inner", params.inner, "torque(inputs, context)",
                       lambda law, i: law.torque(i, context), (inputs,), (4,)))
+    if params.compensator is not None:
+        def compensate(part, w, e):
+            state = part.init(dtype)
+            term, new = part.compensate(state, w, e, context)
+            shapes = [jax.tree_util.tree_map(lambda a: (jnp.shape(a), jnp.result_type(a)), x) for x in (state, new)]
+            if shapes[0] != shapes[1]:
+                raise ValueError(f"the next state has shapes {shapes[1]}: expected init(dtype)'s, {shapes[0]}")
+            return term
+        calls.append(("compensator", params.compensator, "compensate(state, wheel_speed, wheel_error, context)",
+                      compensate, (v4, v4), (4,)))
     if params.disturbance is not None:
         calls.append(("disturbance", params.disturbance, "torque(wheel_speed, t)",
                       lambda d, w, t: d.torque(w, t), (v4, scalar), (4,)))
@@ -457,8 +435,20 @@ def make_system(params: Params, settings: Settings) -> System:
     components, at trace time), and its constants derived."""
     dtype = jnp.dtype(settings.dtype)
     params = cast(params, dtype)
+    check_bundle(params, settings)
     check_user_models(params, settings, dtype)
     return System(params, settings, _derive(params))
+
+
+def check_bundle(params: Params, settings: Settings) -> None:
+    """Params that hold exactly the paper's components of one controller, run under settings
+    naming another, were almost surely built for the other one (``settings.replace(controller=...)``
+    alone changes no law: the laws are the components ``params`` holds)."""
+    held = bundle_of(params)
+    if held is not None and held != settings.controller and settings.controller in BUNDLES:
+        raise ValueError(f"settings.controller = {settings.controller!r} but the params hold the components of "
+                         f"{held!r}: build both from one config (load_config(sets=['settings.controller="
+                         f"{settings.controller}'])) or set settings.controller = {held!r}")
 
 
 def step(system: System, state: LoopState, k):
@@ -496,7 +486,7 @@ def run_loop(params: Params, settings: Settings, *, extra=None, truncate: bool =
     state0 = initial_state(params)
     pose_d0, _ = resolve_reference(settings.reference)(jnp.zeros((), dtype), params.reference.radius,
                                                        params.reference.rate)
-    T, m, sigma, _ = derived.outer_gains
+    T = derived.bound
     carry0 = (state0, metrics.init(tracking_error(state0.pose, pose_d0), dtype),
               None if extra is None else extra[0](dtype))
 
@@ -535,17 +525,16 @@ def run_loop(params: Params, settings: Settings, *, extra=None, truncate: bool =
     else:
         (state, acc, extra_acc), series = jax.lax.scan(body, carry0, steps)
 
-    result = metrics.finalize(acc, status=state.status, bound=T, m=m, sigma=sigma, settings=settings,
-                              predicted=_predicted(params, settings, acc["e0"], T))
+    result = metrics.finalize(acc, status=state.status, bound=T, settings=settings,
+                              predicted=predicted_band_entry(params, settings, acc["e0"]))
     return result, extra_acc, series, state
 
 
 def predicted_band_entry(params: Params, settings: Settings, e0):
     """The laws' predicted band-entry time per axis from the error e0, ``Float[Array, "3"]``
-    (the ``predicted`` metric): the paper's t_b of (29)-(31), or the components' own."""
-    T, m, sigma, _ = _outer_gains(params)
-    out = _predicted(params, settings, e0, T)
-    return band_entry_time(e0, settings.band, T, m, sigma) if out is None else out
+    (the ``predicted`` metric): the outer law's (the paper's t_b of (29)-(31) for its own)."""
+    context = LoopContext(settings.dt, settings.discretization, params.predefined_time)
+    return jnp.asarray(params.outer.band_entry_time(e0, settings.band, context), e0.dtype)
 
 
 @functools.partial(jax.jit, static_argnames=("settings",))
@@ -553,16 +542,6 @@ def band_entry_curve(params: Params, settings: Settings, grid):
     """:func:`predicted_band_entry` on a grid of |e0| (the same on every axis), ``Float[Array, "n 3"]``:
     the analytic curve beside a batch's settling times (sweep plots, the explorer)."""
     return jax.vmap(lambda e: predicted_band_entry(params, settings, e))(jnp.repeat(grid[:, None], 3, axis=1))
-
-
-def _predicted(params: Params, settings: Settings, e0, T):
-    """Band-entry times of the chosen components, or None for the paper's h (metrics.finalize)."""
-    if params.outer is not None:
-        context = LoopContext(settings.dt, settings.discretization, params.predefined_time)
-        return jnp.asarray(params.outer.band_entry_time(e0, settings.band, context), e0.dtype)
-    if params.predefined_time is not None:
-        return band_entry_times(params.predefined_time, e0, settings.band, T)
-    return None
 
 
 def simulate_unjitted(params: Params, settings: Settings) -> SimulationResult:

@@ -16,6 +16,8 @@ The kinds a user can replace (:data:`KINDS`), each a base class with the call th
 
 - :class:`OuterLaw` (``outer``): body twist from the body-frame error, in place of (11);
 - :class:`InnerLaw` (``inner``): wheel torques, in place of (20);
+- :class:`Compensator` (``compensator``): an adaptive estimate of the uncertainty added to the
+  inner law's torque, in place of the T1FNN (16)-(19);
 - :class:`Disturbance` (``disturbance``): an extra torque d(omega, t) on the wheels, added to
   the uncertainty F of (4);
 - :class:`~fmomr_jax.predefined_time.PredefinedTimeFunction` (``predefined_time``): the g of
@@ -38,14 +40,16 @@ _STATIC = "fmomr_static"
 
 
 def param(default: Any = dataclasses.MISSING, *, low: float | None = None, high: float | None = None,
-          low_open: bool = True, high_open: bool = True, size: int = 0, unit: str = "", doc: str = ""):
+          low_open: bool = True, high_open: bool = True, size: int = 0, rules: bool = False, unit: str = "",
+          doc: str = ""):
     """A traced parameter of a component, with its allowed range and unit.
 
-    ``size = n`` makes it a vector of n (a config may give one number for all); ``default``
+    ``size = n`` makes it a vector of n (a config may give one number for all); ``rules``: a
+    (K, 4) rule-base array (K numbers, the same on every input, or K rows of 4); ``default``
     a number (or a tuple of n). Without a default the config must give it.
     """
-    spec = Field("vector" if size else "float", size=size, low=low, high=high, low_open=low_open,
-                 high_open=high_open, unit=unit, doc=doc)
+    kind = "rules" if rules else "vector" if size else "float"
+    spec = Field(kind, size=size, low=low, high=high, low_open=low_open, high_open=high_open, unit=unit, doc=doc)
     return dataclasses.field(default=default, metadata={_FIELD: spec})
 
 
@@ -86,6 +90,15 @@ class Component:
                 continue
             out[f.name] = list(f.default) if isinstance(f.default, tuple) else f.default
         return out
+
+    @classmethod
+    def from_section(cls, values: dict):
+        """An instance from its validated config section (``{name: value}``, extra keys
+        ignored): each traced parameter a float64 array. A component whose parameters need
+        more than that (a rule base made of two fields) overrides it."""
+        import numpy as np
+
+        return cls(**{name: jnp.asarray(np.asarray(values[name], float)) for name in cls.schema()})
 
 
 def section_schema(kind: str, cls) -> dict[str, Field]:
@@ -163,6 +176,24 @@ class InnerLaw(Component):
         raise NotImplementedError(f"{describe(type(self))} must define torque(inputs, context)")
 
 
+class Compensator(Component):
+    """An adaptive estimate F_hat of the wheels' uncertainty, added to the inner law's torque:
+    in place of the T1FNN (16)-(19). It carries a state (the T1FNN's weights theta), started by
+    :meth:`init` and advanced once per sample by :meth:`compensate`."""
+
+    kind: ClassVar[str] = "compensator"
+
+    def init(self, dtype):
+        """The state at t = 0 (a pytree of arrays of ``dtype``)."""
+        raise NotImplementedError(f"{describe(type(self))} must define init(dtype)")
+
+    def compensate(self, state, wheel_speed, wheel_error, context):
+        """``(F_hat, next state)``: the term added to the torque at t_k, ``Float[Array, "4"]``,
+        from the state at t_k, and the state after the sample's adaptation."""
+        raise NotImplementedError(f"{describe(type(self))} must define compensate(state, wheel_speed, "
+                                  f"wheel_error, context)")
+
+
 class Disturbance(Component):
     """An external torque on the wheels, d(omega, t), added to the uncertainty F of (4):
     M omega' + D omega + F(omega, t) + d(omega, t) = tau. Evaluated at every RK4 stage."""
@@ -174,5 +205,5 @@ class Disturbance(Component):
         raise NotImplementedError(f"{describe(type(self))} must define torque(wheel_speed, t)")
 
 
-__all__ = ["Component", "Disturbance", "InnerInputs", "InnerLaw", "OuterLaw", "component", "describe",
+__all__ = ["Compensator", "Component", "Disturbance", "InnerInputs", "InnerLaw", "OuterLaw", "component", "describe",
            "param", "section_schema", "static"]

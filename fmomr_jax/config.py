@@ -20,11 +20,12 @@ from typing import Any
 import numpy as np
 
 from .components import section_schema
-from .controllers import CONTROLLERS
+from .controllers import BUNDLES, CONTROLLERS, controller_schema
 from .dynamics import UNCERTAINTY_MODELS
 from .errors import ConfigError, did_you_mean
 from .fields import Field, check_value
 from .fields import show_value as _show
+from .fuzzy import rule_base
 from .presets import preset as load_preset
 from .reference import REFERENCES
 from .registry import KINDS, lookup
@@ -74,21 +75,9 @@ SCHEMA: dict[str, dict[str, Field]] = {
         "I_w": _pos(doc="wheel inertia, kg m^2"),
         "damping": Field("vector", size=4, low=0.0, low_open=False),
     },
-    "controller": {
-        **{f"T_{a}": _pos(doc="predefined time, s") for a in ("x", "y", "theta")},
-        **{f"m_{a}": Field("float", low=0.0, high=0.5) for a in ("x", "y", "theta")},
-        **{f"sigma_{a}": _pos() for a in ("x", "y", "theta")},
-        "T_w": _pos(),
-        "m_w": Field("float", low=0.0, high=0.5),
-        "sigma_w": _pos(),
-        "k_d": Field("float", low=0.0, low_open=False),
-        "gamma_r": _pos(),
-        "fnn_centres": Field("rules", doc="K centres (same on every input) or K rows of 4"),
-        "fnn_width": Field("rules", low=0.0, doc="a width, K widths or K rows of 4"),
-        **{f"kp_{a}": Field("float", low=0.0, low_open=False) for a in ("x", "y", "theta")},
-        "smc_gain": Field("float", low=0.0, low_open=False),
-        "smc_boundary": _pos(),
-    },
+    # The parameters of the paper's components (controllers.BUNDLES), under their own names:
+    # controller.T_y is the outer law's T_y, controller.gamma_r the T1FNN's Gamma_r.
+    "controller": controller_schema(),
     "filter": {
         "Q": Field("vector", size=3, low=0.0, doc="diagonal, positive definite"),
         "R": Field("vector", size=3, low=0.0, doc="diagonal, positive definite"),
@@ -223,7 +212,7 @@ def _cross_check(cfg: dict):
     s, c = cfg.get("settings", {}), cfg.get("controller", {})
     if "fnn_centres" in c and "fnn_width" in c:
         try:
-            _rules(c["fnn_centres"], c["fnn_width"])
+            rule_base(c["fnn_centres"], c["fnn_width"])
         except ValueError:
             raise ConfigError(
                 f"controller.fnn_width = {_show(c['fnn_width'])} does not fit controller.fnn_centres "
@@ -388,13 +377,12 @@ def resolve(preset: str | None = None, file_data: dict | None = None, sets=(), e
 # ---------------------------------------------------------------------------------------------
 
 
-def _rules(centres, widths):
-    c = np.atleast_1d(np.asarray(centres, float))  # a scalar is one rule
-    if c.ndim == 1:  # one centre per rule, the same on every input (the paper's rule base)
-        c = np.repeat(c[:, None], 4, axis=1)
-    w = np.asarray(widths, float)
-    w = np.broadcast_to(w[:, None] if w.ndim == 1 else w, c.shape).copy()
-    return c, w
+def components_of(cfg: dict) -> dict[str, Any]:
+    """The class of each component a config's params hold, by kind (None: absent): the ones
+    ``[components]`` names, else the paper's of ``settings.controller`` (``BUNDLES``)."""
+    named = component_classes(cfg.get("components"))
+    bundle = BUNDLES[cfg["settings"]["controller"]]
+    return {kind: named.get(kind, bundle.get(kind)) for kind in KINDS}
 
 
 def build_params(cfg: dict):
@@ -406,13 +394,12 @@ def build_params(cfg: dict):
     def arr(x):
         return jnp.asarray(np.asarray(x, float))
 
-    c = cfg["controller"]
-    centres, widths = _rules(c["fnn_centres"], c["fnn_width"])
-    ctrl = {k: arr(v) for k, v in c.items() if k not in ("fnn_centres", "fnn_width")}
+    named = component_classes(cfg.get("components"))
+    parts = {kind: None if cls is None else cls.from_section(cfg[kind] if kind in named else cfg["controller"])
+             for kind, cls in components_of(cfg).items()}
     noise = cfg["noise"]
     return P.Params(
         robot=P.RobotParams(**{k: arr(v) for k, v in cfg["robot"].items()}),
-        controller=P.ControllerParams(fnn_centres=arr(centres), fnn_width=arr(widths), **ctrl),
         filter=P.FilterParams(**{k: arr(v) for k, v in cfg["filter"].items()}),
         noise=P.NoiseParams(
             position_std=arr(noise["position_std"]),
@@ -422,8 +409,7 @@ def build_params(cfg: dict):
         limits=P.LimitParams(**{k: arr(v) for k, v in cfg["limits"].items()}),
         initial=P.InitialParams(**{k: arr(v) for k, v in cfg["initial"].items()}),
         reference=P.ReferenceParams(**{k: arr(v) for k, v in cfg["reference"].items()}),
-        **{kind: cls(**{k: arr(v) for k, v in cfg[kind].items()})
-           for kind, cls in component_classes(cfg.get("components")).items()},
+        **parts,
     )
 
 

@@ -24,6 +24,7 @@ import jax
 import jax.numpy as jnp
 
 from .components import InnerLaw, OuterLaw, component, param
+from .fuzzy import T1FNN
 from .predefined_time import RATES, band_entry_time
 from .registry import register
 
@@ -170,3 +171,72 @@ class PaperInner(InnerLaw):
         return inner_law(inputs.wheel_error, inputs.wheel_speed, inputs.wheel_speed_d_dot, inputs.network_term,
                          inputs.inertia, inputs.damping, self, controller="ptc",
                          discretization=context.discretization, dt=context.dt, function=context.function)
+
+
+@register("outer", "proportional")
+@component
+class ProportionalOuter(PaperOuter):
+    """The FP baseline of Sec. 5.1: v = K_p e + the feedforward (MODEL.md section 9). It keeps
+    the paper's T, m and sigma as the promise a comparison holds it to (the ``bound`` and
+    ``predicted`` metrics, as for the law it is compared with); the law itself uses K_p alone."""
+
+    kp_x: Any = param(low=0.0, low_open=False, unit="1/s")
+    kp_y: Any = param(low=0.0, low_open=False, unit="1/s")
+    kp_theta: Any = param(low=0.0, low_open=False, unit="1/s")
+
+    def twist(self, error, feedforward, context):
+        gains = (None, None, None, jnp.stack([self.kp_x, self.kp_y, self.kp_theta]))
+        return outer_law(error, feedforward, gains, controller="smc", discretization=context.discretization,
+                         coupling=False, dt=context.dt)
+
+
+@register("inner", "sliding_mode")
+@component
+class SlidingModeInner(InnerLaw):
+    """The SMC baseline of Sec. 5.1: tau = M (omega_d' + lambda_s sat(e_w / boundary)) + D omega
+    + k_d e_w, plus the compensator's term (MODEL.md section 9)."""
+
+    k_d: Any = param(low=0.0, low_open=False)
+    smc_gain: Any = param(low=0.0, low_open=False, unit="rad/s^2", doc="lambda_s")
+    smc_boundary: Any = param(low=0.0, unit="rad/s", doc="boundary layer")
+
+    def torque(self, inputs, context):
+        return inner_law(inputs.wheel_error, inputs.wheel_speed, inputs.wheel_speed_d_dot, inputs.network_term,
+                         inputs.inertia, inputs.damping, self, controller="fpfnnsmc",
+                         discretization=context.discretization, dt=context.dt)
+
+
+#: The components each ``settings.controller`` is made of (None: no compensator). Their
+#: parameters are the config's ``[controller]`` section, under the same names.
+BUNDLES: dict[str, dict[str, Any]] = {
+    "ptc": {"outer": PaperOuter, "inner": PaperInner, "compensator": T1FNN},
+    "ptc_no_fnn": {"outer": PaperOuter, "inner": PaperInner, "compensator": None},
+    "smc": {"outer": ProportionalOuter, "inner": SlidingModeInner, "compensator": None},
+    "fpfnnsmc": {"outer": ProportionalOuter, "inner": SlidingModeInner, "compensator": T1FNN},
+}
+
+PAPER_CLASSES = (PaperOuter, ProportionalOuter, PaperInner, SlidingModeInner, T1FNN)
+
+#: ``[controller]`` key -> the kind of the component that owns it (``controller.T_y`` is the
+#: outer law's ``T_y``, ``controller.gamma_r`` the compensator's).
+CONTROLLER_KEYS: dict[str, str] = {
+    key: cls.kind for cls in PAPER_CLASSES for key in cls.schema()
+}
+
+
+def controller_schema():
+    """The ``[controller]`` section: the fields of the paper's components, one section for all."""
+    out = {}
+    for cls in PAPER_CLASSES:
+        out.update(cls.schema())
+    return out
+
+
+def bundle_of(params) -> str | None:
+    """The ``settings.controller`` whose components ``params`` holds exactly, or None."""
+    kinds = ("outer", "inner", "compensator")
+    held = tuple(type(getattr(params, kind)) if getattr(params, kind) is not None else None for kind in kinds)
+    for name, bundle in BUNDLES.items():
+        if held == tuple(bundle[kind] for kind in kinds):
+            return name
+    return None

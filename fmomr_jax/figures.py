@@ -18,6 +18,7 @@ import csv
 import math
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import matplotlib
 
@@ -376,15 +377,19 @@ def sensitivity(t_final: float = 10.0, sets=(), kinds=("clean", "noisy")) -> lis
         for controller in ("ptc", "fpfnnsmc"):
             cfg = paper.scenario(kind, controller, t_final, sets=[*sets, ("settings", "record", False)])
             p = cfg.params
-            c = p.controller
-            default = {"kp": float(c.kp_x), "smc_gain": float(c.smc_gain), "smc_boundary": float(c.smc_boundary)}
+            c = cfg.data["controller"]
+            default = {"kp": float(c["kp_x"]), "smc_gain": float(c["smc_gain"]), "smc_boundary": float(c["smc_boundary"])}
             gains = {k: np.array([(v[3] or {}).get(k, d) for v in SENSITIVITY_VARIANTS]) for k, d in default.items()}
-            p = replace(p, **{
+            changes: dict[str, Any] = {
                 "limits.twist": jnp.asarray(np.repeat([[v[1]] for v in SENSITIVITY_VARIANTS], 3, axis=1)),
                 "limits.torque": jnp.asarray(np.repeat([[v[2]] for v in SENSITIVITY_VARIANTS], 4, axis=1)),
-                "controller.kp_x": gains["kp"], "controller.kp_y": gains["kp"], "controller.kp_theta": gains["kp"],
-                "controller.smc_gain": gains["smc_gain"], "controller.smc_boundary": gains["smc_boundary"],
-            })
+            }
+            if controller != "ptc":  # the baselines' gains (ptc's components have none of them)
+                changes.update({
+                    "controller.kp_x": gains["kp"], "controller.kp_y": gains["kp"], "controller.kp_theta": gains["kp"],
+                    "controller.smc_gain": gains["smc_gain"], "controller.smc_boundary": gains["smc_boundary"],
+                })
+            p = replace(p, **changes)
             m = {k: np.asarray(v) for k, v in simulate_batch(p, cfg.settings).metrics.items()}
             for i in range(n):
                 if controller == "ptc" and SENSITIVITY_VARIANTS[i][3] is not None:

@@ -13,9 +13,14 @@ zeta is computed as a softmax of the log-firing: the plain product underflows to
 from __future__ import annotations
 
 import functools
+from typing import Any
 
 import jax
 import jax.numpy as jnp
+import numpy as np
+
+from .components import Compensator, component, param
+from .registry import register
 
 
 def log_firing(inputs, centres, widths):
@@ -59,3 +64,39 @@ def grid_centres(levels, n_inputs: int = 4):
     levels = jnp.asarray(levels)
     mesh = jnp.meshgrid(*([levels] * n_inputs), indexing="ij")
     return jnp.stack([g.reshape(-1) for g in mesh], axis=-1)
+
+
+def rule_base(centres, widths):
+    """The (K, 4) centres and widths of a config's ``fnn_centres`` and ``fnn_width``: K
+    centres are the same on every input (the paper's rule base), K rows of 4 are used as they
+    are; one width, K widths or K rows of 4 are broadcast to the centres' shape."""
+    c = np.atleast_1d(np.asarray(centres, float))  # a scalar is one rule
+    if c.ndim == 1:
+        c = np.repeat(c[:, None], 4, axis=1)
+    w = np.asarray(widths, float)
+    w = np.broadcast_to(w[:, None] if w.ndim == 1 else w, c.shape).copy()
+    return c, w
+
+
+@register("compensator", "t1fnn")
+@component
+class T1FNN(Compensator):
+    """The paper's compensator: F_hat = theta^T zeta (16)-(18), adapted by (19) once per sample.
+    Its state is the weights theta, ``Float[Array, "K 4"]``, zero at t = 0."""
+
+    gamma_r: Any = param(low=0.0, doc="adaptation gain Gamma_r of (19)")
+    fnn_centres: Any = param(rules=True, doc="K centres (same on every input) or K rows of 4")
+    fnn_width: Any = param(rules=True, low=0.0, doc="a width, K widths or K rows of 4")
+
+    def init(self, dtype):
+        return jnp.zeros(jnp.shape(self.fnn_centres), dtype)
+
+    def compensate(self, state, wheel_speed, wheel_error, context):
+        zeta = normalised_firing(wheel_speed, self.fnn_centres, self.fnn_width)
+        return network_output(state, zeta), adapt(state, zeta, wheel_error, self.gamma_r, context.dt)
+
+    @classmethod
+    def from_section(cls, values: dict):
+        centres, widths = rule_base(values["fnn_centres"], values["fnn_width"])
+        return cls(gamma_r=jnp.asarray(float(values["gamma_r"])), fnn_centres=jnp.asarray(centres),
+                   fnn_width=jnp.asarray(widths))

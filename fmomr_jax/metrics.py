@@ -125,11 +125,11 @@ def overshoot(e0, e_max, e_min):
     return jnp.where(e0 > 0, jnp.minimum(e_min, 0.0), jnp.where(e0 < 0, jnp.maximum(e_max, 0.0), extreme))
 
 
-def finalize(carry, *, status, bound, m, sigma, settings, predicted=None):
-    """Per-run metrics from the carry. ``bound``, ``m``, ``sigma``: ``Float[Array, "3"]``.
+def finalize(carry, *, status, bound, settings, predicted=None, m=None, sigma=None):
+    """Per-run metrics from the carry. ``bound``: ``Float[Array, "3"]``.
 
-    ``predicted``: the band-entry times of the loop's laws, ``Float[Array, "3"]``, when they are
-    not the paper's h with (m, sigma) (a user's law or predefined-time function)."""
+    ``predicted``: the band-entry times of the loop's outer law, ``Float[Array, "3"]``; None:
+    the paper's t_b (29)-(31) of h with ``m`` and ``sigma`` (``Float[Array, "3"]``)."""
     n = settings.n_steps
     last = carry["last_outside"]
     dtype = carry["iae"].dtype

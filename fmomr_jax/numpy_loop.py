@@ -33,7 +33,9 @@ from the true error at t_k.
 
 from __future__ import annotations
 
+import dataclasses
 import math
+import types
 from dataclasses import dataclass
 
 import numpy as np
@@ -109,10 +111,13 @@ def constants(params, settings) -> LoopConstants:
     Raises ValueError naming the first setting this loop does not implement (a callable
     reference or uncertainty, float32, a user's component).
     """
-    for kind in ("outer", "inner", "disturbance"):
-        if getattr(params, kind, None) is not None:
-            raise ValueError(f"components.{kind} = {type(getattr(params, kind)).__name__} is not implemented by the "
-                             f"NumPy loop: allowed none (the controller's own)")
+    paper = {"outer": ("PaperOuter", "ProportionalOuter"), "inner": ("PaperInner", "SlidingModeInner"),
+             "compensator": ("T1FNN",), "disturbance": ()}
+    for kind, allowed in paper.items():
+        part = getattr(params, kind, None)
+        if part is not None and type(part).__name__ not in allowed:
+            raise ValueError(f"components.{kind} = {type(part).__name__} is not implemented by the "
+                             f"NumPy loop: allowed the controller's own")
     function = getattr(params, "predefined_time", None)
     if function is not None and type(function).__name__ != "ArctanFunction":
         raise ValueError(f"components.predefined_time = {type(function).__name__} is not implemented by the NumPy "
@@ -122,7 +127,17 @@ def constants(params, settings) -> LoopConstants:
         if not isinstance(value, str) or value not in allowed:
             raise ValueError(f"settings.{name} = {value!r} is not implemented by the NumPy loop: allowed "
                              f"{', '.join(map(repr, allowed))}")
-    r, c = params.robot, params.controller
+    r = params.robot
+    # The gains of the paper's components, by their [controller] names; one a component lacks
+    # (K_p under the predefined-time law) is NaN: the loop below never reads it.
+    gains: dict = {}
+    for part in (params.outer, params.inner, params.compensator):
+        if part is not None:
+            gains.update({f.name: np.asarray(getattr(part, f.name)) for f in dataclasses.fields(part)})
+    c = types.SimpleNamespace(**{k: gains.get(k, np.nan) for k in (
+        "T_x", "T_y", "T_theta", "m_x", "m_y", "m_theta", "sigma_x", "sigma_y", "sigma_theta", "kp_x", "kp_y",
+        "kp_theta", "T_w", "m_w", "sigma_w", "k_d", "gamma_r", "smc_gain", "smc_boundary")},
+        fnn_centres=gains.get("fnn_centres", np.zeros((1, 4))), fnn_width=gains.get("fnn_width", np.ones((1, 4))))
     R_, lx, ly = float(r.radius), float(r.lx), float(r.ly)
     L = lx + ly
     J = np.array([[1, -1, -L], [1, 1, L], [1, -1, L], [1, 1, -L]], float) / R_
@@ -448,7 +463,9 @@ def _simulate_batched(k: LoopConstants, poses, n_steps, wheel_speeds, noise):
         wheel_speed_d_prev = np.where(healthy, wheel_speed_d, wheel_speed_d_prev)
         status = new_status
 
-    state = {"pose": pose.T, "wheel_speed": omega.T, "fnn_weights": np.moveaxis(weights, -1, 0), "estimate": estimate.T,
+    # The compensator's state: the network's weights, none without a network (as the JAX loop).
+    state = {"pose": pose.T, "wheel_speed": omega.T, "compensator": np.moveaxis(weights, -1, 0) if network else None,
+             "estimate": estimate.T,
              "estimate_cov": np.broadcast_to(cov, (3, B)).T, "measured_velocity": measured_velocity_prev.T,
              "wheel_speed_d_prev": wheel_speed_d_prev.T, "status": status}
     return _finalize({key: np.asarray(v).T for key, v in acc.items()}, e0.T, status, k, n), state
@@ -617,7 +634,8 @@ def _run_scalar(k: LoopConstants, pose0, n):
     acc = {"last_outside": last_outside, "e_max": e_max, "e_min": e_min, "iae": iae, "ise": ise, "itae": itae,
                "floor_sq": floor_sq, "floor_peak": floor_peak, "floor_count": floor_count, "peak_torque": peak_torque,
                "peak_wheel_speed": peak_w, "soft_outside": soft}
-    state = {"pose": pose, "wheel_speed": omega, "fnn_weights": weights, "estimate": estimate, "estimate_cov": cov, "status": status}
+    state = {"pose": pose, "wheel_speed": omega, "compensator": weights if k.controller in NETWORK else None,
+             "estimate": estimate, "estimate_cov": cov, "status": status}
     return e0, acc, state
 
 

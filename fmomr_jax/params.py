@@ -37,34 +37,6 @@ class RobotParams:
 
 
 @_pytree
-class ControllerParams:
-    """Gains (Table 3) of the outer law (11), inner law (20), T1FNN (16)-(19) and baselines."""
-
-    T_x: Any
-    T_y: Any
-    T_theta: Any
-    m_x: Any
-    m_y: Any
-    m_theta: Any
-    sigma_x: Any
-    sigma_y: Any
-    sigma_theta: Any
-    T_w: Any
-    m_w: Any
-    sigma_w: Any
-    k_d: Any
-    gamma_r: Any
-    fnn_centres: Any  # Float[Array, "K 4"]
-    fnn_width: Any  # Float[Array, "K 4"]
-    # Baselines of Sec. 5.1 (MODEL.md section 9): FP outer loop and SMC inner loop.
-    kp_x: Any
-    kp_y: Any
-    kp_theta: Any
-    smc_gain: Any
-    smc_boundary: Any
-
-
-@_pytree
 class FilterParams:
     """Kalman filter (21)-(25): diagonals of Q (velocity noise) and R (position noise)."""
 
@@ -104,23 +76,26 @@ class ReferenceParams:
 
 @_pytree
 class Params:
-    """Every traced value of one closed loop. The last four are the components a user may
-    bring (:mod:`fmomr_jax.components`); ``None`` is the paper's part chosen by the settings."""
+    """Every traced value of one closed loop. The laws and the compensator are components
+    (:mod:`fmomr_jax.components`), each owning its parameters: the paper's
+    (:data:`~fmomr_jax.controllers.BUNDLES`, made by the config from ``settings.controller``
+    and its ``[controller]`` section) or a user's."""
 
     robot: RobotParams
-    controller: ControllerParams
     filter: FilterParams
     noise: NoiseParams
     limits: LimitParams
     initial: InitialParams
     reference: ReferenceParams
-    outer: Any = None  # an OuterLaw in place of the controller's outer loop
-    inner: Any = None  # an InnerLaw in place of the controller's inner loop
+    outer: Any  # an OuterLaw: PaperOuter (11), ProportionalOuter (FP), or a user's
+    inner: Any  # an InnerLaw: PaperInner (20), SlidingModeInner (SMC), or a user's
+    compensator: Any = None  # a Compensator (the T1FNN (16)-(19)); None: no compensation
     disturbance: Any = None  # a Disturbance added to the uncertainty F of (4)
-    predefined_time: Any = None  # a PredefinedTimeFunction for both loops, fields over (x, y, theta, w)
+    predefined_time: Any = None  # a PredefinedTimeFunction for both loops, fields over (x, y, theta, w); None: h
 
 
-SECTIONS = ("robot", "controller", "filter", "noise", "limits", "initial", "reference")
+SECTIONS = ("robot", "filter", "noise", "limits", "initial", "reference")
+COMPONENTS = ("outer", "inner", "compensator", "disturbance", "predefined_time")
 
 
 @dataclass(frozen=True)
@@ -157,11 +132,49 @@ class Settings:
         return dataclasses.replace(self, **changes)
 
 
+def resolve_path(params: Params, path: str) -> str:
+    """The path in ``params`` of a config path: ``controller.KEY`` (the paper's name for the
+    gains of its laws and network) is ``outer.KEY``, ``inner.KEY`` or ``compensator.KEY``,
+    whichever of the paper's components owns KEY; any other path is itself.
+
+    Raises:
+      ValueError: ``controller.KEY`` where that component is absent or a user's (whose
+        parameters are its own section's), or does not have KEY.
+    """
+    section, _, key = path.partition(".")
+    if section != "controller":
+        return path
+    from .components import describe
+    from .controllers import CONTROLLER_KEYS, PAPER_CLASSES
+
+    kind = CONTROLLER_KEYS.get(key)
+    part = getattr(params, kind) if kind else None
+    if kind is None or part is None or not isinstance(part, PAPER_CLASSES) or key not in type(part).schema():
+        held = "none" if part is None else describe(type(part))
+        where = f"the {kind} component is {held}" if kind else "no component of the paper has it"
+        raise ValueError(f"{path}: {where}; allowed the parameters of the components the params hold "
+                         f"({', '.join(k + '.*' for k in COMPONENTS if getattr(params, k) is not None)})")
+    return f"{kind}.{key}"
+
+
+def config_path(params: Params, path: str) -> str:
+    """The config's name of a path in ``params``: a parameter of one of the paper's components
+    is ``controller.KEY`` (the inverse of :func:`resolve_path`); any other path is itself."""
+    section, _, key = path.partition(".")
+    part = getattr(params, section, None) if section in ("outer", "inner", "compensator") else None
+    if part is None:
+        return path
+    from .controllers import PAPER_CLASSES
+
+    return f"controller.{key}" if isinstance(part, PAPER_CLASSES) else path
+
+
 def replace(params: Params, **sections) -> Params:
-    """Return ``params`` with some fields replaced, by dotted path: ``replace(p, **{"controller.T_x": 2.0})``."""
+    """Return ``params`` with some fields replaced, by dotted path: ``replace(p, **{"outer.T_x": 2.0})``
+    (``controller.T_x``, the config's name, is the same field: :func:`resolve_path`)."""
     out = params
     for path, value in sections.items():
-        section, _, key = path.partition(".")
+        section, _, key = resolve_path(out, path).partition(".")
         sub = getattr(out, section)
         if key:
             # Keep the leaf's dtype (a weakly typed Python float would change the signature).
@@ -174,17 +187,17 @@ def replace(params: Params, **sections) -> Params:
 
 
 def get_field(params: Params, path: str):
-    section, key = path.split(".")
+    section, key = resolve_path(params, path).split(".")
     return getattr(getattr(params, section), key)
 
 
-def field_paths() -> list[str]:
-    """All traced field paths, ``section.key``."""
+def field_paths(params: Params) -> list[str]:
+    """All traced field paths of ``params``, ``section.key`` (components by their kind)."""
     paths = []
-    for section in SECTIONS:
-        cls = {f.name: f.type for f in dataclasses.fields(Params)}[section]
-        cls = globals()[cls] if isinstance(cls, str) else cls
-        paths += [f"{section}.{f.name}" for f in dataclasses.fields(cls)]
+    for section in SECTIONS + COMPONENTS:
+        part = getattr(params, section)
+        if part is not None:
+            paths += [f"{section}.{f.name}" for f in dataclasses.fields(part)]
     return paths
 
 

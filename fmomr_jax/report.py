@@ -7,7 +7,7 @@ import math
 import numpy as np
 
 from .metrics import AXES, STATUS_NAMES, metric_columns
-from .params import Params
+from .params import Params, config_path
 
 
 def _float(x):
@@ -77,7 +77,7 @@ def input_columns(params: Params) -> dict:
     for (path, leaf), axis in zip(jax.tree_util.tree_leaves_with_path(params), axes_of_leaves(params, axes)):
         if axis is None:
             continue
-        name = ".".join(str(getattr(p, "name", p)) for p in path)
+        name = config_path(params, ".".join(str(getattr(p, "name", p)) for p in path))
         values = np.asarray(leaf)
         if values.ndim == 1:
             cols[name] = values

@@ -8,7 +8,11 @@ import numpy as np
 
 def assert_close_to_scale(ours, reference, what, rtol=1e-9):
     """``ours`` equals ``reference`` to ``rtol`` relative to the reference's own scale (its
-    largest finite magnitude: a component that passes through 0 has no scale of its own)."""
+    largest finite magnitude: a component that passes through 0 has no scale of its own).
+    None (a loop without a compensator has no compensator state) equals None only."""
+    if ours is None or reference is None:
+        assert ours is None and reference is None, f"{what}: {ours!r} against {reference!r}"
+        return
     ours, reference = np.asarray(ours, float), np.asarray(reference, float)
     scale = np.nanmax(np.abs(reference)) if np.any(np.isfinite(reference)) else 1.0
     np.testing.assert_allclose(ours, reference, rtol=rtol, atol=rtol * scale, equal_nan=True, err_msg=what)

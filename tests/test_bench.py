@@ -13,7 +13,7 @@ from fmomr_jax import numpy_loop as nl
 from fmomr_jax.bench import initial_poses
 from fmomr_jax.cli import main
 
-STATE = ("pose", "wheel_speed", "fnn_weights", "estimate", "estimate_cov", "status")
+STATE = ("pose", "wheel_speed", "compensator", "estimate", "estimate_cov", "status")
 
 
 @pytest.fixture(scope="module")

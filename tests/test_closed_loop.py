@@ -86,7 +86,7 @@ def test_vmap_over_parameters_and_initial_conditions_together():
     poses = jnp.array([[0.0, 0.0, 0.0], [0.1, 0.2, 0.0], [0.0, 0.5, 0.3]])
     p = fm.replace(cfg.params, **{"controller.T_y": T_y, "initial.pose": poses})
     axes = fm.batch_axes(p)
-    assert axes.controller.T_y == 0 and axes.initial.pose == 0 and axes.controller.T_x is None
+    assert axes.outer.T_y == 0 and axes.initial.pose == 0 and axes.outer.T_x is None
     batched = fm.simulate_batch(p, cfg.settings).metrics
     for i in range(3):
         single = fm.simulate(fm.replace(cfg.params, **{"controller.T_y": T_y[i], "initial.pose": poses[i]}),

@@ -40,9 +40,13 @@ class Push(fm.Disturbance):
         return self.level + 0.0 * wheel_speed
 
 
-def paper_gains(c):
-    outer = fm.PaperOuter(c.T_x, c.T_y, c.T_theta, c.m_x, c.m_y, c.m_theta, c.sigma_x, c.sigma_y, c.sigma_theta)
-    return outer, fm.PaperInner(c.T_w, c.m_w, c.sigma_w, c.k_d)
+def paper_gains(p):
+    """The paper's laws made by hand from the gains the config gave (read by their [controller] names)."""
+    def c(key):
+        return fm.get_field(p, f"controller.{key}")
+
+    outer = fm.PaperOuter(*[c(f"{g}_{a}") for g in ("T", "m", "sigma") for a in ("x", "y", "theta")])
+    return outer, fm.PaperInner(c("T_w"), c("m_w"), c("sigma_w"), c("k_d"))
 
 
 @pytest.mark.parametrize("sets", [[], ["settings.discretization=explicit", "settings.t_final=0.05"],
@@ -50,7 +54,7 @@ def paper_gains(c):
 def test_the_paper_loop_from_components_gives_the_same_numbers_bitwise(sets):
     cfg = load_config("nominal", sets=[*SHORT, *sets])
     p = fm.replace(cfg.params, **{"initial.pose": jnp.array([[0.0, 0.0, 0.0], [0.4, 0.5, 1.0]])})
-    outer, inner = paper_gains(p.controller)
+    outer, inner = paper_gains(p)
     ours = fm.simulate_batch(dataclasses.replace(p, outer=outer, inner=inner), cfg.settings)
     theirs = fm.simulate_batch(p, cfg.settings)
     for key, value in theirs.metrics.items():
@@ -109,7 +113,7 @@ def test_a_law_next_to_the_config_file_is_found_validated_and_simulated(tmp_path
         (["outer.kk=1"], r"^outer.kk is not a known key: allowed \['T_theta', 'T_x', 'T_y', 'k'\] \(did you mean 'k'\?\)$"),
         (["components.outer=mylab_law:Nope"], r"^components.outer = 'mylab_law:Nope': module 'mylab_law' has no 'Nope'$"),
         (["components.outer=no_such_mod:Law"], r"^components.outer = 'no_such_mod:Law': no module named 'no_such_mod'"),
-        (["components.outer=nope"], r"^components.outer = 'nope' is unknown: allowed one of \['paper'\] or an import"),
+        (["components.outer=nope"], r"^components.outer = 'nope' is unknown: allowed one of \['paper', 'proportional'\] or an import"),
         (["components.inner=mylab_law:Law"], r"is not a component of this kind: allowed a subclass of fmomr_jax.InnerLaw$"),
     ]:
         with pytest.raises(fm.ConfigError, match=message):
@@ -278,7 +282,7 @@ def test_public_step_scanned_by_hand_is_simulate():
         state, sample = step(system, state, k)
         errors.append(np.asarray(sample["error"]))
     result = fm.simulate(cfg.params, cfg.settings)
-    for name in ("pose", "wheel_speed", "fnn_weights", "estimate"):
+    for name in ("pose", "wheel_speed", "compensator", "estimate"):
         np.testing.assert_array_equal(np.asarray(getattr(state, name)), np.asarray(getattr(result.final_state, name)))
     np.testing.assert_array_equal(np.stack(errors), np.asarray(result.series["error"]))
     assert step._cache_size() == 1  # one compilation for every k

@@ -28,7 +28,7 @@ def test_set_values_parse_as_toml():
     cfg = fm.load_config("nominal", sets=["limits.torque=none", "limits.twist=[1, 2, 3]", "controller.fnn_width=7"])
     assert cfg.data["limits"]["torque"] == [float("inf")] * 4
     np.testing.assert_array_equal(np.asarray(cfg.params.limits.twist), [1, 2, 3])
-    assert cfg.params.controller.fnn_width.shape == (5, 4)
+    assert cfg.params.compensator.fnn_width.shape == (5, 4)
 
 
 @pytest.mark.parametrize(
@@ -89,7 +89,7 @@ def test_rule_bases_become_k_rows_of_four(centres, widths, shape):
     as a 0-d array)."""
     cfg = fm.load_config("nominal", sets=[f"controller.fnn_centres={centres}", f"controller.fnn_width={widths}",
                                           "settings.t_final=0.01"])
-    assert cfg.params.controller.fnn_centres.shape == shape == cfg.params.controller.fnn_width.shape
+    assert cfg.params.compensator.fnn_centres.shape == shape == cfg.params.compensator.fnn_width.shape
     assert int(fm.simulate(cfg.params, cfg.settings).metrics["status"]) == 0
 
 

@@ -39,7 +39,7 @@ WHEELS = np.array([
     [-10.0, 30.0, -10.0, 30.0],
 ])
 SEEDS = np.arange(len(POSES)) + 7  # each run its own noise stream
-STATE = ("pose", "wheel_speed", "fnn_weights", "estimate", "estimate_cov", "measured_velocity",
+STATE = ("pose", "wheel_speed", "compensator", "estimate", "estimate_cov", "measured_velocity",
          "wheel_speed_d_prev", "status")
 # The literal law with the paper's gains (m = sigma = 0.2) has gains up to e^12.5: sampled, it
 # amplifies rounding by orders of magnitude per sample, so two correct loops part after ~0.1 s.

@@ -1,0 +1,145 @@
+"""The paper's controllers as components that own their parameters (issue 12, step 4).
+
+``settings.controller`` names a bundle (controllers.BUNDLES): the outer law, the inner law and
+the compensator that the config makes from its ``[controller]`` section. ``controller.KEY`` is
+the config's name of the owning component's field, in every place a path is taken; a loop runs
+the components its params hold, so a user's compensator goes in beside the paper's laws."""
+
+import dataclasses
+import textwrap
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import fmomr_jax as fm
+from fmomr_jax.config import load_config
+from fmomr_jax.controllers import BUNDLES
+
+SHORT = ["settings.t_final=0.1"]
+
+
+@fm.component
+class Integral(fm.Compensator):
+    """A user's compensator: F_hat integrates the wheel-speed error, F_hat' = gain e_w."""
+
+    gain: Any = fm.param(0.0, low=0.0, low_open=False, unit="N m/rad")
+
+    def init(self, dtype):
+        return jnp.zeros(4, dtype)
+
+    def compensate(self, state, wheel_speed, wheel_error, context):
+        return state, state + context.dt * self.gain * wheel_error
+
+
+@fm.component
+class Leaky(fm.Compensator):
+    """A compensator whose next state has the wrong shape."""
+
+    def init(self, dtype):
+        return jnp.zeros(4, dtype)
+
+    def compensate(self, state, wheel_speed, wheel_error, context):
+        return state, jnp.zeros(5, state.dtype)
+
+
+@pytest.mark.parametrize("controller", list(BUNDLES))
+def test_each_controller_is_its_bundle_and_its_gains_are_the_config_section(controller):
+    cfg = load_config("paper", sets=[f"settings.controller={controller}"])
+    p = cfg.params
+    for kind, cls in BUNDLES[controller].items():
+        part = getattr(p, kind)
+        assert (part is None) if cls is None else type(part) is cls, kind
+        if part is not None:
+            for name in cls.schema():
+                if name not in ("fnn_centres", "fnn_width"):  # the rule base is made (K, 4)
+                    assert float(fm.get_field(p, f"controller.{name}")) == cfg.data["controller"][name], name
+
+
+def test_controller_paths_name_the_owning_component_field():
+    p = load_config("paper").params
+    a = fm.replace(p, **{"controller.T_y": 0.7, "controller.k_d": 3.0, "controller.gamma_r": 9.0})
+    b = fm.replace(p, **{"outer.T_y": 0.7, "inner.k_d": 3.0, "compensator.gamma_r": 9.0})
+    assert jax.tree_util.tree_all(jax.tree_util.tree_map(lambda x, y: bool(jnp.all(x == y)), a, b))
+    assert float(a.outer.T_y) == 0.7 and float(a.inner.k_d) == 3.0 and float(a.compensator.gamma_r) == 9.0
+    assert fm.params.resolve_path(p, "controller.fnn_width") == "compensator.fnn_width"
+    assert fm.params.config_path(p, "outer.T_y") == "controller.T_y"
+    assert fm.params.config_path(p, "initial.pose") == "initial.pose"
+    # A gain that the params' components do not have is an error, not a silent no-op.
+    with pytest.raises(ValueError, match=r"^controller.kp_x: the outer component is fmomr_jax.controllers:PaperOuter;"):
+        fm.replace(p, **{"controller.kp_x": 2.0})
+    smc = load_config("paper", sets=["settings.controller=smc"]).params
+    with pytest.raises(ValueError, match=r"^controller.gamma_r: the compensator component is none;"):
+        fm.replace(smc, **{"controller.gamma_r": 2.0})
+    assert float(fm.replace(smc, **{"controller.kp_x": 2.0}).outer.kp_x) == 2.0
+
+
+def test_settings_alone_do_not_switch_the_laws():
+    cfg = load_config("paper", sets=SHORT)
+    with pytest.raises(ValueError, match=r"settings.controller = 'smc' but the params hold the components of 'ptc'"):
+        fm.simulate(cfg.params, cfg.settings.replace(controller="smc"))
+
+
+def test_a_bundle_can_be_mixed_the_paper_outer_law_over_the_sliding_mode_inner_loop():
+    gains = {k: 0.2 for k in ("m_x", "m_y", "m_theta", "sigma_x", "sigma_y", "sigma_theta")}
+    data = {"components": {"outer": "paper"}, "outer": {"T_x": 1.0, "T_y": 0.5, "T_theta": 1.0, **gains}}
+    mixed = load_config("paper", data, sets=["settings.controller=smc", "settings.t_final=0.6"])
+    assert type(mixed.params.outer) is fm.PaperOuter and type(mixed.params.inner) is fm.SlidingModeInner
+    assert mixed.params.compensator is None
+    smc = load_config("paper", sets=["settings.controller=smc", "settings.t_final=0.6"])
+    a, b = fm.simulate(mixed.params, mixed.settings).metrics, fm.simulate(smc.params, smc.settings).metrics
+    assert int(a["status"]) == int(b["status"]) == 0
+    # The paper's position law settles y sooner than the proportional one from the same start.
+    assert float(a["settling_time"][1]) < float(b["settling_time"][1])
+
+
+def test_a_user_compensator_at_zero_gain_is_no_compensator_bitwise_and_never_recompiles():
+    cfg = load_config("nominal", sets=["settings.controller=ptc_no_fnn", *SHORT])
+    base = fm.simulate(cfg.params, cfg.settings)
+    zero = dataclasses.replace(cfg.params, compensator=Integral(jnp.asarray(0.0)))
+    ours = fm.simulate(zero, cfg.settings)
+    for key, value in base.metrics.items():
+        np.testing.assert_array_equal(np.asarray(ours.metrics[key]), np.asarray(value), err_msg=key)
+    assert base.final_state.compensator is None and ours.final_state.compensator.shape == (4,)
+    # A value change reuses the compiled loop; a batch over the gain compiles once.
+    before = fm.simulate._cache_size()
+    moved = fm.simulate(dataclasses.replace(zero, compensator=Integral(jnp.asarray(50.0))), cfg.settings)
+    assert fm.simulate._cache_size() == before
+    assert float(jnp.max(jnp.abs(moved.final_state.compensator))) > 0.0
+    batch = fm.simulate_batch(fm.replace(zero, **{"compensator.gain": jnp.array([0.0, 50.0])}), cfg.settings)
+    np.testing.assert_array_equal(np.asarray(batch.final_state.compensator[1]), np.asarray(moved.final_state.compensator))
+
+
+def test_a_compensator_named_in_a_config_file_is_validated_and_runs(tmp_path):
+    (tmp_path / "mylab_comp.py").write_text(textwrap.dedent('''
+        from typing import Any
+        import jax.numpy as jnp
+        import fmomr_jax as fm
+
+        @fm.component
+        class Integral(fm.Compensator):
+            gain: Any = fm.param(0.0, low=0.0, low_open=False)
+
+            def init(self, dtype):
+                return jnp.zeros(4, dtype)
+
+            def compensate(self, state, wheel_speed, wheel_error, context):
+                return state, state + context.dt * self.gain * wheel_error
+    '''))
+    config = tmp_path / "loop.toml"
+    config.write_text('[components]\ncompensator = "mylab_comp:Integral"\n[compensator]\ngain = 20.0\n'
+                      '[settings]\nt_final = 0.1\n')
+    cfg = load_config(config=config)
+    assert type(cfg.params.compensator).__name__ == "Integral" and type(cfg.params.outer) is fm.PaperOuter
+    assert int(fm.simulate(cfg.params, cfg.settings).metrics["status"]) == 0
+    with pytest.raises(fm.ConfigError, match=r"^compensator.gain = -1 is out of range: allowed 0.0 <= gain$"):
+        load_config(config=config, sets=["compensator.gain=-1"])
+
+
+def test_a_compensator_whose_state_changes_shape_fails_at_trace_time():
+    cfg = load_config("nominal", sets=SHORT)
+    with pytest.raises(TypeError, match=r"^components.compensator = test_paper_components:Leaky: compensate\(state, "
+                                        r"wheel_speed, wheel_error, context\) failed: ValueError: the next state"):
+        fm.simulate(dataclasses.replace(cfg.params, compensator=Leaky()), cfg.settings)
