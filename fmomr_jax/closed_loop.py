@@ -28,7 +28,7 @@ from jax import lax
 
 from . import kalman, metrics
 from .components import InnerInputs, describe
-from .controllers import BUNDLES, LoopContext, add_coupling, axis_function, bundle_of, saturate
+from .controllers import LoopContext, add_coupling, axis_function, saturate
 from .dynamics import inertia_matrix, resolve_uncertainty, wheel_acceleration
 from .fastmath import max_abs, sincos
 from .kinematics import forward_jacobian, inverse_jacobian, rotate_to_body, rotate_to_world, wrap_angle
@@ -435,20 +435,9 @@ def make_system(params: Params, settings: Settings) -> System:
     components, at trace time), and its constants derived."""
     dtype = jnp.dtype(settings.dtype)
     params = cast(params, dtype)
-    check_bundle(params, settings)
     check_user_models(params, settings, dtype)
     return System(params, settings, _derive(params))
 
-
-def check_bundle(params: Params, settings: Settings) -> None:
-    """Params that hold exactly the paper's components of one controller, run under settings
-    naming another, were almost surely built for the other one (``settings.replace(controller=...)``
-    alone changes no law: the laws are the components ``params`` holds)."""
-    held = bundle_of(params)
-    if held is not None and held != settings.controller and settings.controller in BUNDLES:
-        raise ValueError(f"settings.controller = {settings.controller!r} but the params hold the components of "
-                         f"{held!r}: build both from one config (load_config(sets=['settings.controller="
-                         f"{settings.controller}'])) or set settings.controller = {held!r}")
 
 
 def step(system: System, state: LoopState, k):

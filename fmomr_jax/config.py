@@ -417,6 +417,7 @@ def build_settings(cfg: dict):
     from .params import Settings
 
     s = dict(cfg["settings"])
+    s.pop("controller")  # a choice of components: build_params makes them (BUNDLES)
     s["noise"] = bool(cfg["noise"]["enabled"])
     return Settings(**s)
 

@@ -45,7 +45,7 @@ STATUS_OK, STATUS_DIVERGED, STATUS_NONFINITE = 0, 1, 2
 CONTROLLERS = ("ptc", "ptc_no_fnn", "smc", "fpfnnsmc")
 NETWORK = ("ptc", "fpfnnsmc")  # controllers that add F_hat and adapt it
 PREDEFINED_TIME = ("ptc", "ptc_no_fnn")  # controllers with the predefined-time laws
-CHOICES = {"controller": CONTROLLERS, "discretization": ("exact", "explicit"), "plant": ("dynamic", "kinematic"),
+CHOICES = {"discretization": ("exact", "explicit"), "plant": ("dynamic", "kinematic"),
            "saturation": ("hard", "smooth"), "reference": ("circle", "line", "figure8"),
            "uncertainty": ("paper", "paper_alt", "none"), "dtype": ("float64",)}
 SCALAR_SUPPORTED = {"controller": "ptc", "discretization": "exact", "filter": True, "noise": False,
@@ -118,6 +118,16 @@ def constants(params, settings) -> LoopConstants:
         if part is not None and type(part).__name__ not in allowed:
             raise ValueError(f"components.{kind} = {type(part).__name__} is not implemented by the "
                              f"NumPy loop: allowed the controller's own")
+    # The controller whose laws the params hold (the JAX loop's BUNDLES, by class name).
+    held = tuple(type(getattr(params, kind)).__name__ if getattr(params, kind, None) is not None else None
+                 for kind in ("outer", "inner", "compensator"))
+    bundles: dict[tuple, str] = {("PaperOuter", "PaperInner", "T1FNN"): "ptc", ("PaperOuter", "PaperInner", None): "ptc_no_fnn",
+                  ("ProportionalOuter", "SlidingModeInner", None): "smc",
+                  ("ProportionalOuter", "SlidingModeInner", "T1FNN"): "fpfnnsmc"}
+    controller = bundles.get(held)
+    if controller is None:
+        raise ValueError(f"the components {held} are not one of the paper's controllers: the NumPy loop "
+                         f"implements those four only")
     function = getattr(params, "predefined_time", None)
     if function is not None and type(function).__name__ != "ArctanFunction":
         raise ValueError(f"components.predefined_time = {type(function).__name__} is not implemented by the NumPy "
@@ -164,7 +174,7 @@ def constants(params, settings) -> LoopConstants:
         limit_torque=f(params.limits.torque, float) * np.ones(4),
         ref_radius=float(params.reference.radius), ref_rate=float(params.reference.rate),
         divergence_position=settings.divergence_position, divergence_wheel_speed=settings.divergence_wheel_speed,
-        controller=settings.controller, discretization=settings.discretization, plant=settings.plant,
+        controller=controller, discretization=settings.discretization, plant=settings.plant,
         saturation=settings.saturation, reference=settings.reference, uncertainty=settings.uncertainty,
         coupling=bool(settings.coupling), filter=bool(settings.filter), noise=bool(settings.noise),
         substeps=int(settings.substeps),

@@ -109,7 +109,8 @@ class Settings:
     t_final: float = 10.0
     substeps: int = 1
     discretization: str = "exact"  # 'exact' | 'explicit' (MODEL.md section 8)
-    controller: str = "ptc"  # 'ptc' | 'ptc_no_fnn' | 'smc' | 'fpfnnsmc'
+    # No controller here: the laws are the components Params holds. The config's
+    # settings.controller chooses which of the paper's it makes (controllers.BUNDLES).
     band: float = 0.02
     uncertainty: str | Callable = "paper"  # 'paper' | 'paper_alt' | 'none' | F(omega, t)
     reference: str | Callable = "circle"  # 'circle' | 'line' | 'figure8' | f(t, r, w)

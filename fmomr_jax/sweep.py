@@ -154,6 +154,8 @@ def _section_set(cfg: dict, path: str, value) -> dict:
 
 def _check_corners(spec: SweepSpec):
     """Validate the config at each static value x each end of every traced range (dt < T, ...)."""
+    from .params import resolve_path
+
     for combo in _static_combinations(spec):
         base = spec.config.data
         for path, value in combo.items():
@@ -162,7 +164,12 @@ def _check_corners(spec: SweepSpec):
             validate(base)
         except ConfigError as err:
             raise ConfigError(f"sweep.vary {combo}: {err}") from None
+        params = group_params(spec, combo)
         for d in spec.traced:
+            try:  # a gain of a component the group's params do not hold (controller.kp_x under ptc)
+                resolve_path(params, d.path)
+            except ValueError as err:
+                raise ConfigError(f"sweep.vary.{err}") from None
             ends = {"uniform": d.args, "log_uniform": d.args, "normal": d.within or (), "choice": d.values,
                     "grid": d.values}.get(d.kind, ())
             for value in ends:
@@ -212,6 +219,19 @@ def group_settings(spec: SweepSpec, combo: dict):
     for path, value in combo.items():
         data = _section_set(data, path, value)
     return build_settings(validate(data))
+
+
+def group_params(spec: SweepSpec, combo: dict):
+    """The base params of a group: the file's, or, when the group names another
+    ``settings.controller``, the ones made of that controller's components (BUNDLES)."""
+    from .config import build_params
+
+    if "settings.controller" not in combo:
+        return spec.config.params
+    data = spec.config.data
+    for path, value in combo.items():
+        data = _section_set(data, path, value)
+    return build_params(validate(data))
 
 
 # ---------------------------------------------------------------------------------------------
@@ -297,7 +317,7 @@ def run_chunk(spec: SweepSpec, chunk: Chunk, settings, runner: BlockRunner, on_b
     group = group or {}
     samples = D.sample(spec.distributions, ids.size, spec.seed, run_ids=ids)
     seeds = D.run_seeds(spec.seed, ids.size, run_ids=ids)
-    params = D.apply(spec.config.params, samples)
+    params = D.apply(group_params(spec, group), samples)
     params = replace(params, **{"noise.seed": jnp.asarray(seeds, jnp.int32)})
     for path, value in group.items():  # the compiled settings are the ones the rows will name
         if not all(v == value for v in samples[path]):

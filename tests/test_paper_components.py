@@ -76,23 +76,50 @@ def test_controller_paths_name_the_owning_component_field():
     assert float(fm.replace(smc, **{"controller.kp_x": 2.0}).outer.kp_x) == 2.0
 
 
-def test_settings_alone_do_not_switch_the_laws():
-    cfg = load_config("paper", sets=SHORT)
-    with pytest.raises(ValueError, match=r"settings.controller = 'smc' but the params hold the components of 'ptc'"):
-        fm.simulate(cfg.params, cfg.settings.replace(controller="smc"))
+def test_the_controller_is_a_choice_of_components_not_a_setting_of_the_loop(tmp_path):
+    # Settings have no controller: the laws are what the params hold, so no setting can disagree.
+    with pytest.raises(TypeError, match="controller"):
+        fm.Settings(controller="smc")
+    # A sweep over settings.controller builds each group's params from its own bundle.
+    from fmomr_jax.sweep import sweep
+
+    path = tmp_path / "controllers.toml"
+    path.write_text('preset = "nominal"\n[settings]\nt_final = 0.6\n[sweep]\nruns = 4\nseed = 1\n'
+                    '[sweep.vary]\n"settings.controller" = { grid = ["ptc", "smc"] }\n')
+    table = sweep(str(path), progress=False, plots=False, log=lambda *_: None).table.to_pandas()
+    for controller in ("ptc", "smc"):
+        cfg = load_config("nominal", sets=[f"settings.controller={controller}", "settings.t_final=0.6"])
+        rows = table[table["settings.controller"] == controller]
+        assert len(rows) == 2
+        one = fm.simulate(cfg.params, cfg.settings)  # every run starts from the preset's pose
+        np.testing.assert_allclose(rows["iae.y"].to_numpy(), float(one.metrics["iae"][1]), rtol=1e-12)
+    # A gain the group's components lack is refused before anything runs.
+    bad = path.read_text() + '"controller.kp_x" = { uniform = [1.0, 2.0] }\n'
+    path.write_text(bad)
+    with pytest.raises(fm.ConfigError, match=r"^sweep.vary.controller.kp_x: the outer component is "
+                                             r"fmomr_jax.controllers:PaperOuter"):
+        sweep(str(path), progress=False, plots=False, log=lambda *_: None)
 
 
-def test_a_bundle_can_be_mixed_the_paper_outer_law_over_the_sliding_mode_inner_loop():
-    gains = {k: 0.2 for k in ("m_x", "m_y", "m_theta", "sigma_x", "sigma_y", "sigma_theta")}
-    data = {"components": {"outer": "paper"}, "outer": {"T_x": 1.0, "T_y": 0.5, "T_theta": 1.0, **gains}}
-    mixed = load_config("paper", data, sets=["settings.controller=smc", "settings.t_final=0.6"])
-    assert type(mixed.params.outer) is fm.PaperOuter and type(mixed.params.inner) is fm.SlidingModeInner
+def test_components_replace_parts_of_a_bundle_and_keep_the_rest():
+    paper = load_config("paper").data["controller"]
+    outer = {k: paper[k] for k in fm.PaperOuter.schema()}
+    inner = {k: paper[k] for k in fm.PaperInner.schema()}
+    # smc's bundle with both laws replaced by the paper's, and no compensator: ptc_no_fnn, bitwise.
+    data = {"components": {"outer": "paper", "inner": "paper"}, "outer": outer, "inner": inner}
+    mixed = load_config("paper", data, sets=["settings.controller=smc", *SHORT])
     assert mixed.params.compensator is None
-    smc = load_config("paper", sets=["settings.controller=smc", "settings.t_final=0.6"])
-    a, b = fm.simulate(mixed.params, mixed.settings).metrics, fm.simulate(smc.params, smc.settings).metrics
-    assert int(a["status"]) == int(b["status"]) == 0
-    # The paper's position law settles y sooner than the proportional one from the same start.
-    assert float(a["settling_time"][1]) < float(b["settling_time"][1])
+    plain = load_config("paper", sets=["settings.controller=ptc_no_fnn", *SHORT])
+    a, b = fm.simulate(mixed.params, mixed.settings).metrics, fm.simulate(plain.params, plain.settings).metrics
+    for key in a:
+        np.testing.assert_array_equal(np.asarray(a[key]), np.asarray(b[key]), err_msg=key)
+    # The paper's position law over the sliding-mode wheel loop: a loop no controller names.
+    half = load_config("paper", {"components": {"outer": "paper"}, "outer": outer},
+                       sets=["settings.controller=smc", *SHORT])
+    assert type(half.params.outer) is fm.PaperOuter and type(half.params.inner) is fm.SlidingModeInner
+    smc = load_config("paper", sets=["settings.controller=smc", *SHORT])
+    c, d = fm.simulate(half.params, half.settings).metrics, fm.simulate(smc.params, smc.settings).metrics
+    assert int(c["status"]) == 0 and not np.array_equal(np.asarray(c["iae"]), np.asarray(d["iae"]))
 
 
 def test_a_user_compensator_at_zero_gain_is_no_compensator_bitwise_and_never_recompiles():
