@@ -24,10 +24,21 @@ use_default_cache()  # JAX's persistent compilation cache in the user's cache di
 
 from .batch import batch_axes, simulate_batch, simulate_initial_conditions  # noqa: E402
 from .closed_loop import LoopState, SimulationResult, System, make_system, simulate, step, tracking_error  # noqa: E402
-from .components import Compensator, Disturbance, InnerInputs, InnerLaw, OuterLaw, component, param, static  # noqa: E402
+from .components import (  # noqa: E402
+    Compensator,
+    Disturbance,
+    Estimator,
+    InnerInputs,
+    InnerLaw,
+    OuterLaw,
+    component,
+    param,
+    static,
+)
 from .config import Config, ConfigError, load_config  # noqa: E402
 from .controllers import LoopContext, PaperInner, PaperOuter, ProportionalOuter, SlidingModeInner  # noqa: E402
 from .fuzzy import T1FNN  # noqa: E402
+from .kalman import KalmanFilter  # noqa: E402
 from .metrics import AXES, STATUS_NAMES, Status  # noqa: E402
 from .params import Params, Settings, get_field, replace  # noqa: E402
 from .predefined_time import ArctanFunction, PaperFunction, PredefinedTimeFunction  # noqa: E402
@@ -42,8 +53,10 @@ __all__ = [
     "Config",
     "ConfigError",
     "Disturbance",
+    "Estimator",
     "InnerInputs",
     "InnerLaw",
+    "KalmanFilter",
     "LoopContext",
     "LoopState",
     "OuterLaw",

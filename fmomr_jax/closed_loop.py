@@ -1,7 +1,8 @@
 """The sampled closed loop: one jitted entry point, one ``lax.scan`` over samples.
 
 Each sample k (t_k = k Ts), in order:
-1. measure the position (with noise if enabled) and filter it (21)-(25);
+1. measure the position (with noise if enabled) and estimate it (the Kalman filter (21)-(25),
+   or none: the measured pose is fed back);
 2. outer law (11) -> commanded twist (twist limit) -> omega_d = J v (1) (wheel-speed limit);
 3. inner law (20) with omega_d' the backward difference over one sample (zero at k = 0)
    (**Choice**) and the compensator's term (the T1FNN (16)-(18)) -> torque (torque limit),
@@ -26,7 +27,7 @@ import jax
 import jax.numpy as jnp
 from jax import lax
 
-from . import kalman, metrics
+from . import metrics
 from .components import InnerInputs, describe
 from .controllers import LoopContext, add_coupling, axis_function, saturate
 from .dynamics import inertia_matrix, resolve_uncertainty, wheel_acceleration
@@ -72,8 +73,8 @@ class LoopState(NamedTuple):
     pose: Any  # Float[Array, "3"], true world pose (X, Y, theta)
     wheel_speed: Any  # Float[Array, "4"], true wheel speeds omega
     compensator: Any  # the compensator's state (the T1FNN's weights theta of (19), Float[Array, "K 4"]); None without one
-    estimate: Any  # Float[Array, "3"], Kalman estimate of the pose
-    estimate_cov: Any  # Float[Array, "3"], diagonal of H
+    estimate: Any  # Float[Array, "3"], the pose fed back: the estimator's estimate, else the measured pose
+    estimator: Any  # the estimator's state (the Kalman filter's diagonal of H, Float[Array, "3"]); None without one
     measured_velocity: Any  # Float[Array, "3"], world velocity measured at the last sample (t_{k-1})
     wheel_speed_d_prev: Any  # Float[Array, "4"], omega_d of the last sample
     status: Any  # Int[Array, ""], metrics.STATUS_*
@@ -161,7 +162,7 @@ def initial_state(params: Params) -> LoopState:
         wheel_speed=w0,
         compensator=None if params.compensator is None else params.compensator.init(dtype),
         estimate=p0,
-        estimate_cov=params.filter.R,
+        estimator=None if params.estimator is None else params.estimator.init(p0, dtype),
         measured_velocity=jnp.zeros(3, dtype),
         wheel_speed_d_prev=jnp.zeros(4, dtype),
         status=jnp.asarray(metrics.STATUS_OK, jnp.int32),
@@ -207,7 +208,8 @@ def _step(params: Params, derived: _Derived, settings: Settings, state: LoopStat
     sin_est, cos_est = _sincos_at(state.estimate[2], k)
     measured_velocity = rotate_to_world(sin_est, cos_est, _matvec(derived.Jf, state.wheel_speed))
     measured_velocity = measured_velocity + velocity_noise
-    if settings.filter:
+    context = LoopContext(dt, settings.discretization, params.predefined_time)
+    if params.estimator is not None:
         # **Choice**: the prediction over [t_{k-1}, t_k] uses the mean of the velocities measured
         # at both ends (trapezoid, exact for the wheel-speed ramp under a held torque). A
         # one-sided velocity lags a sample behind the fast exact-flow transient, and the filter's
@@ -215,20 +217,16 @@ def _step(params: Params, derived: _Derived, settings: Settings, state: LoopStat
         # The kinematic plant moves with a twist held over the sample, so there the velocity at
         # the end of the interval is exact.
         span = measured_velocity if settings.plant == "kinematic" else 0.5 * (state.measured_velocity + measured_velocity)
-        velocity = jnp.where(k == 0, jnp.zeros_like(measured_velocity), span)
-        prior, prior_cov = kalman.predict(state.estimate, state.estimate_cov, velocity, params.filter.Q, dt)
-        prior_cov = jnp.where(k == 0, state.estimate_cov, prior_cov)
-        estimate, estimate_cov, gain = kalman.update(prior, prior_cov, measured, params.filter.R)
-        feedback = estimate
+        estimate, estimator, gain = params.estimator.estimate(state.estimator, state.estimate, measured, span,
+                                                              k == 0, context)
     else:
-        estimate, estimate_cov, gain = measured, state.estimate_cov, jnp.ones(3, dtype)
-        feedback = measured
+        estimate, estimator, gain = measured, None, jnp.ones(3, dtype)
+    feedback = estimate
 
     # 2. Outer loop (11).
     sin_fb, cos_fb = _sincos_at(feedback[2], k)
     error_fb = _tracking_error(sin_fb, cos_fb, feedback, pose_d)
     feedforward = jnp.concatenate([rotate_to_body(sin_fb, cos_fb, pose_d_dot[:2]), pose_d_dot[2:]])
-    context = LoopContext(dt, settings.discretization, params.predefined_time)
     twist = params.outer.twist(error_fb, feedforward, context)
     twist = add_coupling(twist, error_fb) if settings.coupling else twist
     twist = saturate(twist, lim.twist, settings.saturation)
@@ -276,7 +274,7 @@ def _step(params: Params, derived: _Derived, settings: Settings, state: LoopStat
         pose, wheel_speed = _rk4(f, y0, t, dt, settings.substeps, first=f(y0, t, sincos_now))
 
     # 6. Divergence: flag and freeze.
-    candidate = LoopState(pose, wheel_speed, compensator, estimate, estimate_cov, measured_velocity,
+    candidate = LoopState(pose, wheel_speed, compensator, estimate, estimator, measured_velocity,
                           wheel_speed_d, state.status)
     finite = jnp.all(jnp.stack([jnp.all(jnp.isfinite(x)) for x in jax.tree_util.tree_leaves(candidate)]))
     pose_d_next, _ = reference(t + dt, params.reference.radius, params.reference.rate)
@@ -352,6 +350,18 @@ def check_components(params: Params, settings: Settings, dtype) -> None:
             return term
         calls.append(("compensator", params.compensator, "compensate(state, wheel_speed, wheel_error, context)",
                       compensate, (v4, v4), (4,)))
+    if params.estimator is not None:
+        def estimate(part, p, m, v):
+            state = part.init(p, dtype)
+            out, new, gain = part.estimate(state, p, m, v, jnp.asarray(True), context)
+            shapes = [jax.tree_util.tree_map(lambda a: (jnp.shape(a), jnp.result_type(a)), x) for x in (state, new)]
+            if shapes[0] != shapes[1]:
+                raise ValueError(f"the next state has shapes {shapes[1]}: expected init(pose, dtype)'s, {shapes[0]}")
+            if jnp.shape(gain) != (3,):
+                raise ValueError(f"the gain has shape {jnp.shape(gain)}: expected (3,)")
+            return out
+        calls.append(("estimator", params.estimator,
+                      "estimate(state, last_estimate, measured, velocity, first, context)", estimate, (v3, v3, v3), (3,)))
     if params.disturbance is not None:
         calls.append(("disturbance", params.disturbance, "torque(wheel_speed, t)",
                       lambda d, w, t: d.torque(w, t), (v4, scalar), (4,)))

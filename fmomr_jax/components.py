@@ -18,6 +18,8 @@ The kinds a user can replace (:data:`KINDS`), each a base class with the call th
 - :class:`InnerLaw` (``inner``): wheel torques, in place of (20);
 - :class:`Compensator` (``compensator``): an adaptive estimate of the uncertainty added to the
   inner law's torque, in place of the T1FNN (16)-(19);
+- :class:`Estimator` (``estimator``): the pose fed back to the outer law, from the measured
+  pose and velocity, in place of the Kalman filter (21)-(25);
 - :class:`Disturbance` (``disturbance``): an extra torque d(omega, t) on the wheels, added to
   the uncertainty F of (4);
 - :class:`~fmomr_jax.predefined_time.PredefinedTimeFunction` (``predefined_time``): the g of
@@ -194,6 +196,34 @@ class Compensator(Component):
                                   f"wheel_error, context)")
 
 
+class Estimator(Component):
+    """The position feedback: the pose the outer law sees, estimated from the measured pose and
+    velocity once per sample, in place of the Kalman filter (21)-(25). It carries a state (the
+    filter's covariance), started by :meth:`init` and advanced by :meth:`estimate`."""
+
+    kind: ClassVar[str] = "estimator"
+
+    def init(self, pose, dtype):
+        """The state at t = 0, from the start pose (a pytree of arrays of ``dtype``)."""
+        raise NotImplementedError(f"{describe(type(self))} must define init(pose, dtype)")
+
+    def estimate(self, state, last_estimate, measured, velocity, first, context):
+        """``(estimate, next state, gain)`` at t_k.
+
+        Args:
+          state: the estimator's state after t_{k-1}.
+          last_estimate: the estimate at t_{k-1} (the start pose at k = 0), ``Float[Array, "3"]``.
+          measured: the measured pose at t_k, ``Float[Array, "3"]``.
+          velocity: the measured world velocity over [t_{k-1}, t_k], ``Float[Array, "3"]``.
+          first: a boolean scalar, true at k = 0 (there is no interval before it).
+          context: the :class:`~fmomr_jax.controllers.LoopContext`.
+
+        ``gain`` is recorded (``kalman_gain``); an estimator without one returns ones.
+        """
+        raise NotImplementedError(f"{describe(type(self))} must define estimate(state, last_estimate, measured, "
+                                  f"velocity, first, context)")
+
+
 class Disturbance(Component):
     """An external torque on the wheels, d(omega, t), added to the uncertainty F of (4):
     M omega' + D omega + F(omega, t) + d(omega, t) = tau. Evaluated at every RK4 stage."""
@@ -205,5 +235,5 @@ class Disturbance(Component):
         raise NotImplementedError(f"{describe(type(self))} must define torque(wheel_speed, t)")
 
 
-__all__ = ["Compensator", "Component", "Disturbance", "InnerInputs", "InnerLaw", "OuterLaw", "component", "describe",
+__all__ = ["Compensator", "Component", "Disturbance", "Estimator", "InnerInputs", "InnerLaw", "OuterLaw", "component", "describe",
            "param", "section_schema", "static"]

@@ -26,6 +26,7 @@ from .errors import ConfigError, did_you_mean
 from .fields import Field, check_value
 from .fields import show_value as _show
 from .fuzzy import rule_base
+from .kalman import KalmanFilter
 from .presets import preset as load_preset
 from .reference import REFERENCES
 from .registry import KINDS, lookup
@@ -78,10 +79,7 @@ SCHEMA: dict[str, dict[str, Field]] = {
     # The parameters of the paper's components (controllers.BUNDLES), under their own names:
     # controller.T_y is the outer law's T_y, controller.gamma_r the T1FNN's Gamma_r.
     "controller": controller_schema(),
-    "filter": {
-        "Q": Field("vector", size=3, low=0.0, doc="diagonal, positive definite"),
-        "R": Field("vector", size=3, low=0.0, doc="diagonal, positive definite"),
-    },
+    "filter": KalmanFilter.schema(),  # the Kalman filter's fields: filter.Q is its Q
     "noise": {
         "enabled": Field("bool"),
         "position_std": Field("vector", size=3, low=0.0, low_open=False),
@@ -381,7 +379,7 @@ def components_of(cfg: dict) -> dict[str, Any]:
     """The class of each component a config's params hold, by kind (None: absent): the ones
     ``[components]`` names, else the paper's of ``settings.controller`` (``BUNDLES``)."""
     named = component_classes(cfg.get("components"))
-    bundle = BUNDLES[cfg["settings"]["controller"]]
+    bundle = {**BUNDLES[cfg["settings"]["controller"]], "estimator": KalmanFilter if cfg["settings"]["filter"] else None}
     return {kind: named.get(kind, bundle.get(kind)) for kind in KINDS}
 
 
@@ -395,12 +393,13 @@ def build_params(cfg: dict):
         return jnp.asarray(np.asarray(x, float))
 
     named = component_classes(cfg.get("components"))
-    parts = {kind: None if cls is None else cls.from_section(cfg[kind] if kind in named else cfg["controller"])
+    paper_section = {"estimator": "filter"}  # the config's section of a paper component's fields
+    parts = {kind: None if cls is None else cls.from_section(cfg[kind] if kind in named
+                                                             else cfg[paper_section.get(kind, "controller")])
              for kind, cls in components_of(cfg).items()}
     noise = cfg["noise"]
     return P.Params(
         robot=P.RobotParams(**{k: arr(v) for k, v in cfg["robot"].items()}),
-        filter=P.FilterParams(**{k: arr(v) for k, v in cfg["filter"].items()}),
         noise=P.NoiseParams(
             position_std=arr(noise["position_std"]),
             velocity_std=arr(noise["velocity_std"]),
@@ -418,6 +417,7 @@ def build_settings(cfg: dict):
 
     s = dict(cfg["settings"])
     s.pop("controller")  # a choice of components: build_params makes them (BUNDLES)
+    s.pop("filter")  # the Kalman filter or none: a component too (components_of)
     s["noise"] = bool(cfg["noise"]["enabled"])
     return Settings(**s)
 

@@ -16,6 +16,13 @@ The steady-state gain equals the one from the discrete algebraic Riccati equatio
 
 from __future__ import annotations
 
+from typing import Any
+
+import jax.numpy as jnp
+
+from .components import Estimator, component, param
+from .registry import register
+
 
 def predict(estimate, covariance, velocity, Q, dt):
     """(21)-(22): P- = P + Ts V, H- = H + Ts^2 Q (diagonal covariance)."""
@@ -45,3 +52,23 @@ def steady_state_gain(Q, R, dt, iterations: int = 200_000):
             break
         H = new
     return gain
+
+
+@register("estimator", "kalman")
+@component
+class KalmanFilter(Estimator):
+    """The paper's filter (21)-(25), one scalar filter per axis; its state is the diagonal of H,
+    R at t = 0. At k = 0 there is no interval to predict over: the update alone runs."""
+
+    Q: Any = param(low=0.0, size=3, doc="diagonal, positive definite")
+    R: Any = param(low=0.0, size=3, doc="diagonal, positive definite")
+
+    def init(self, pose, dtype):
+        return jnp.asarray(self.R, dtype)
+
+    def estimate(self, state, last_estimate, measured, velocity, first, context):
+        velocity = jnp.where(first, jnp.zeros_like(velocity), velocity)
+        prior, prior_cov = predict(last_estimate, state, velocity, self.Q, context.dt)
+        prior_cov = jnp.where(first, state, prior_cov)
+        estimate, covariance, gain = update(prior, prior_cov, measured, self.R)
+        return estimate, covariance, gain

@@ -66,6 +66,13 @@ def init(e0, dtype):
     }
 
 
+def error_integrals(iae, ise, itae, a, t, dt):
+    """IAE, ISE and ITAE after one more sample of |e| = ``a`` at time t (rectangle rule):
+    sum |e| Ts, sum e^2 Ts, sum t |e| Ts. The metrics and the tuning objectives both fold them
+    (the metrics only while the run is alive, the objectives always: objectives.py says why)."""
+    return iae + a * dt, ise + a**2 * dt, itae + t * a * dt
+
+
 def accumulate(carry, *, k, t, error, torque, wheel_speed, alive, healthy, settings):
     """Fold sample k (time t, true error ``Float[Array, "3"]``) into the carry.
 
@@ -78,14 +85,15 @@ def accumulate(carry, *, k, t, error, torque, wheel_speed, alive, healthy, setti
     in_floor = (t >= floor_start - 0.5 * dt).astype(a.dtype)
     # Smooth time-outside-band surrogate of settling time (for gradients).
     kappa = 0.1 * settings.band
+    iae, ise, itae = error_integrals(carry["iae"], carry["ise"], carry["itae"], a, t, dt)
     new = {
         "e0": carry["e0"],
         "last_outside": jnp.where(a > settings.band, k.astype(jnp.int32), carry["last_outside"]),
         "e_max": jnp.maximum(carry["e_max"], error),
         "e_min": jnp.minimum(carry["e_min"], error),
-        "iae": carry["iae"] + a * dt,
-        "ise": carry["ise"] + a**2 * dt,
-        "itae": carry["itae"] + t * a * dt,
+        "iae": iae,
+        "ise": ise,
+        "itae": itae,
         "floor_sq": carry["floor_sq"] + in_floor * a**2,
         "floor_peak": jnp.maximum(carry["floor_peak"], in_floor * a),
         "floor_count": carry["floor_count"] + in_floor,

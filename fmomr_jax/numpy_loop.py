@@ -112,7 +112,7 @@ def constants(params, settings) -> LoopConstants:
     reference or uncertainty, float32, a user's component).
     """
     paper = {"outer": ("PaperOuter", "ProportionalOuter"), "inner": ("PaperInner", "SlidingModeInner"),
-             "compensator": ("T1FNN",), "disturbance": ()}
+             "compensator": ("T1FNN",), "estimator": ("KalmanFilter",), "disturbance": ()}
     for kind, allowed in paper.items():
         part = getattr(params, kind, None)
         if part is not None and type(part).__name__ not in allowed:
@@ -138,6 +138,7 @@ def constants(params, settings) -> LoopConstants:
             raise ValueError(f"settings.{name} = {value!r} is not implemented by the NumPy loop: allowed "
                              f"{', '.join(map(repr, allowed))}")
     r = params.robot
+    estimator = getattr(params, "estimator", None)
     # The gains of the paper's components, by their [controller] names; one a component lacks
     # (K_p under the predefined-time law) is NaN: the loop below never reads it.
     gains: dict = {}
@@ -166,7 +167,8 @@ def constants(params, settings) -> LoopConstants:
         T_w=float(c.T_w), m_w=float(c.m_w), sigma_w=float(c.sigma_w), k_d=float(c.k_d), gamma_r=float(c.gamma_r),
         smc_gain=float(c.smc_gain), smc_boundary=float(c.smc_boundary),
         centres=np.atleast_2d(f(c.fnn_centres, float)), widths=np.atleast_2d(f(c.fnn_width, float)),
-        Q=f(params.filter.Q, float), R=f(params.filter.R, float),
+        Q=f(estimator.Q, float) if estimator is not None else np.full(3, np.nan),
+        R=f(estimator.R, float) if estimator is not None else np.full(3, np.nan),
         position_std=f(params.noise.position_std, float) * np.ones(3),
         velocity_std=f(params.noise.velocity_std, float) * np.ones(3),
         limit_twist=f(params.limits.twist, float) * np.ones(3),
@@ -176,7 +178,7 @@ def constants(params, settings) -> LoopConstants:
         divergence_position=settings.divergence_position, divergence_wheel_speed=settings.divergence_wheel_speed,
         controller=controller, discretization=settings.discretization, plant=settings.plant,
         saturation=settings.saturation, reference=settings.reference, uncertainty=settings.uncertainty,
-        coupling=bool(settings.coupling), filter=bool(settings.filter), noise=bool(settings.noise),
+        coupling=bool(settings.coupling), filter=estimator is not None, noise=bool(settings.noise),
         substeps=int(settings.substeps),
         function="paper" if function is None else "arctan",
         rho2=None if function is None else np.broadcast_to(np.asarray(function.rho2, float), (4,)).copy(),
@@ -432,7 +434,8 @@ def _simulate_batched(k: LoopConstants, poses, n_steps, wheel_speeds, noise):
             new_omega = wheel_speed_d
         # 6. Divergence: flag and freeze.
         candidate = [new_pose, new_omega, new_weights, new_estimate, measured_velocity, wheel_speed_d]
-        finite = np.all(np.isfinite(new_cov), axis=0)
+        # The filter's covariance is part of the state only with a filter (as in the JAX loop).
+        finite = np.all(np.isfinite(new_cov), axis=0) if k.filter else np.ones(B, bool)
         for x in candidate:
             finite = finite & np.all(np.isfinite(x.reshape(-1, B)), axis=0)
         pose_d_next, _ = _reference(t + dt, k)
@@ -476,7 +479,8 @@ def _simulate_batched(k: LoopConstants, poses, n_steps, wheel_speeds, noise):
     # The compensator's state: the network's weights, none without a network (as the JAX loop).
     state = {"pose": pose.T, "wheel_speed": omega.T, "compensator": np.moveaxis(weights, -1, 0) if network else None,
              "estimate": estimate.T,
-             "estimate_cov": np.broadcast_to(cov, (3, B)).T, "measured_velocity": measured_velocity_prev.T,
+             "estimator": np.broadcast_to(cov, (3, B)).T if k.filter else None,
+             "measured_velocity": measured_velocity_prev.T,
              "wheel_speed_d_prev": wheel_speed_d_prev.T, "status": status}
     return _finalize({key: np.asarray(v).T for key, v in acc.items()}, e0.T, status, k, n), state
 
@@ -645,7 +649,7 @@ def _run_scalar(k: LoopConstants, pose0, n):
                "floor_sq": floor_sq, "floor_peak": floor_peak, "floor_count": floor_count, "peak_torque": peak_torque,
                "peak_wheel_speed": peak_w, "soft_outside": soft}
     state = {"pose": pose, "wheel_speed": omega, "compensator": weights if k.controller in NETWORK else None,
-             "estimate": estimate, "estimate_cov": cov, "status": status}
+             "estimate": estimate, "estimator": cov if k.filter else None, "status": status}
     return e0, acc, state
 
 

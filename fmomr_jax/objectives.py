@@ -25,6 +25,10 @@ verify with hard ones (``tuning.tune`` does both).
 
 A run that fails (diverged or non-finite) is frozen by the loop; its error terms keep
 accumulating against the moving reference, so failing is never cheaper than tracking badly.
+The metrics' IAE, ISE and ITAE stop at the failure instead; both fold the same increments
+(``metrics.error_integrals``). The metrics' ``soft_outside`` is the surrogate ``outside`` at
+kappa = 0.1 b, written as Ts / (1 + exp(-x)): the two expressions are kept apart, since one
+would move the other's last bit, and the tuning's result with it (issue 18).
 
 The run's loss is ``sum_term weight_term * sum_j axis_weight_j * term_j`` (effort,
 twist_effort and saturation are scalars); :func:`aggregate` turns a batch of run losses into one number
@@ -43,6 +47,7 @@ import jax.numpy as jnp
 
 from .closed_loop import run_loop
 from .devices import local_devices, map_over_devices
+from .metrics import error_integrals
 from .params import Params, Settings
 
 TERMS = ("iae", "ise", "itae", "outside", "late", "effort", "twist_effort", "saturation")
@@ -125,10 +130,11 @@ def accumulate_terms(acc, *, t, error, sample, params: Params, bound, settings: 
         soft = _sigmoid((ratio - objective.saturation_ratio) / objective.saturation_width)
         near_limit = near_limit + jnp.sum(jnp.where(finite, soft, jnp.zeros_like(soft)))
         channels += value.shape[-1]
+    iae, ise, itae = error_integrals(acc["iae"], acc["ise"], acc["itae"], a, t, dt)
     return {
-        "iae": acc["iae"] + a * dt,
-        "ise": acc["ise"] + a**2 * dt,
-        "itae": acc["itae"] + t * a * dt,
+        "iae": iae,
+        "ise": ise,
+        "itae": itae,
         "outside": acc["outside"] + outside * dt,
         "late": acc["late"] + after_target * outside * dt,
         "effort": acc["effort"] + jnp.mean(torque**2) * dt / settings.t_final,

@@ -2,7 +2,7 @@
 
 Every leaf of :class:`Params` is an array that may carry a leading batch axis for ``vmap``;
 changing a value never recompiles. :class:`Settings` holds the structure (sample time and
-count, integrator substeps, discretization, controller kind, ...): it is hashable, and a
+count, integrator substeps, discretization, plant, ...): it is hashable, and a
 change recompiles. Section and field names match the TOML config (``fmomr simulate``).
 """
 
@@ -34,14 +34,6 @@ class RobotParams:
     I_z: Any  # yaw inertia, inside Y of (3)
     I_w: Any  # wheel inertia, on the diagonal of (3)
     damping: Any  # D of (4), diagonal, Float[Array, "4"]
-
-
-@_pytree
-class FilterParams:
-    """Kalman filter (21)-(25): diagonals of Q (velocity noise) and R (position noise)."""
-
-    Q: Any  # Float[Array, "3"]
-    R: Any  # Float[Array, "3"]
 
 
 @_pytree
@@ -82,7 +74,6 @@ class Params:
     and its ``[controller]`` section) or a user's."""
 
     robot: RobotParams
-    filter: FilterParams
     noise: NoiseParams
     limits: LimitParams
     initial: InitialParams
@@ -90,12 +81,23 @@ class Params:
     outer: Any  # an OuterLaw: PaperOuter (11), ProportionalOuter (FP), or a user's
     inner: Any  # an InnerLaw: PaperInner (20), SlidingModeInner (SMC), or a user's
     compensator: Any = None  # a Compensator (the T1FNN (16)-(19)); None: no compensation
+    estimator: Any = None  # an Estimator (the Kalman filter (21)-(25)); None: the measured pose fed back
     disturbance: Any = None  # a Disturbance added to the uncertainty F of (4)
     predefined_time: Any = None  # a PredefinedTimeFunction for both loops, fields over (x, y, theta, w); None: h
 
 
-SECTIONS = ("robot", "filter", "noise", "limits", "initial", "reference")
-COMPONENTS = ("outer", "inner", "compensator", "disturbance", "predefined_time")
+SECTIONS = ("robot", "noise", "limits", "initial", "reference")
+COMPONENTS = ("outer", "inner", "compensator", "estimator", "disturbance", "predefined_time")
+
+
+def _aliases():
+    """The config's sections that name the paper's components' fields: section -> (key -> kind,
+    the classes whose fields they are)."""
+    from .controllers import CONTROLLER_KEYS, PAPER_CLASSES
+    from .kalman import KalmanFilter
+
+    return {"controller": (CONTROLLER_KEYS, PAPER_CLASSES),
+            "filter": ({key: "estimator" for key in KalmanFilter.schema()}, (KalmanFilter,))}
 
 
 @dataclass(frozen=True)
@@ -115,7 +117,8 @@ class Settings:
     uncertainty: str | Callable = "paper"  # 'paper' | 'paper_alt' | 'none' | F(omega, t)
     reference: str | Callable = "circle"  # 'circle' | 'line' | 'figure8' | f(t, r, w)
     coupling: bool = False  # the w e_y, -w e_x terms of (8)
-    filter: bool = True  # Kalman filter on the position feedback
+    # No filter switch: the estimator is a component of Params (the config's settings.filter
+    # chooses the Kalman filter or none).
     noise: bool = False  # inject measurement noise (the [noise] enabled key)
     dtype: str = "float64"
     plant: str = "dynamic"  # 'dynamic' (4) | 'kinematic' (perfect velocity tracking)
@@ -136,21 +139,23 @@ class Settings:
 def resolve_path(params: Params, path: str) -> str:
     """The path in ``params`` of a config path: ``controller.KEY`` (the paper's name for the
     gains of its laws and network) is ``outer.KEY``, ``inner.KEY`` or ``compensator.KEY``,
-    whichever of the paper's components owns KEY; any other path is itself.
+    whichever of the paper's components owns KEY, and ``filter.KEY`` is the Kalman filter's
+    ``estimator.KEY``; any other path is itself.
 
     Raises:
-      ValueError: ``controller.KEY`` where that component is absent or a user's (whose
-        parameters are its own section's), or does not have KEY.
+      ValueError: such a path where that component is absent or a user's (whose parameters are
+        its own section's), or does not have KEY.
     """
     section, _, key = path.partition(".")
-    if section != "controller":
+    aliases = _aliases()
+    if section not in aliases:
         return path
     from .components import describe
-    from .controllers import CONTROLLER_KEYS, PAPER_CLASSES
 
-    kind = CONTROLLER_KEYS.get(key)
+    keys, classes = aliases[section]
+    kind = keys.get(key)
     part = getattr(params, kind) if kind else None
-    if kind is None or part is None or not isinstance(part, PAPER_CLASSES) or key not in type(part).schema():
+    if kind is None or part is None or not isinstance(part, classes) or key not in type(part).schema():
         held = "none" if part is None else describe(type(part))
         where = f"the {kind} component is {held}" if kind else "no component of the paper has it"
         raise ValueError(f"{path}: {where}; allowed the parameters of the components the params hold "
@@ -160,14 +165,14 @@ def resolve_path(params: Params, path: str) -> str:
 
 def config_path(params: Params, path: str) -> str:
     """The config's name of a path in ``params``: a parameter of one of the paper's components
-    is ``controller.KEY`` (the inverse of :func:`resolve_path`); any other path is itself."""
+    is ``controller.KEY`` or ``filter.KEY`` (the inverse of :func:`resolve_path`); any other
+    path is itself."""
     section, _, key = path.partition(".")
-    part = getattr(params, section, None) if section in ("outer", "inner", "compensator") else None
-    if part is None:
-        return path
-    from .controllers import PAPER_CLASSES
-
-    return f"controller.{key}" if isinstance(part, PAPER_CLASSES) else path
+    part = getattr(params, section, None) if section in COMPONENTS else None
+    for alias, (keys, classes) in _aliases().items():
+        if part is not None and isinstance(part, classes) and keys.get(key) == section:
+            return f"{alias}.{key}"
+    return path
 
 
 def replace(params: Params, **sections) -> Params:

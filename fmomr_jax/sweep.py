@@ -223,10 +223,10 @@ def group_settings(spec: SweepSpec, combo: dict):
 
 def group_params(spec: SweepSpec, combo: dict):
     """The base params of a group: the file's, or, when the group names another
-    ``settings.controller``, the ones made of that controller's components (BUNDLES)."""
+    ``settings.controller`` or ``settings.filter``, the ones made of its components."""
     from .config import build_params
 
-    if "settings.controller" not in combo:
+    if not {"settings.controller", "settings.filter"} & set(combo):
         return spec.config.params
     data = spec.config.data
     for path, value in combo.items():

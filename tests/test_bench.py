@@ -13,7 +13,7 @@ from fmomr_jax import numpy_loop as nl
 from fmomr_jax.bench import initial_poses
 from fmomr_jax.cli import main
 
-STATE = ("pose", "wheel_speed", "compensator", "estimate", "estimate_cov", "status")
+STATE = ("pose", "wheel_speed", "compensator", "estimate", "estimator", "status")
 
 
 @pytest.fixture(scope="module")

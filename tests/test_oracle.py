@@ -39,7 +39,7 @@ WHEELS = np.array([
     [-10.0, 30.0, -10.0, 30.0],
 ])
 SEEDS = np.arange(len(POSES)) + 7  # each run its own noise stream
-STATE = ("pose", "wheel_speed", "compensator", "estimate", "estimate_cov", "measured_velocity",
+STATE = ("pose", "wheel_speed", "compensator", "estimate", "estimator", "measured_velocity",
          "wheel_speed_d_prev", "status")
 # The literal law with the paper's gains (m = sigma = 0.2) has gains up to e^12.5: sampled, it
 # amplifies rounding by orders of magnitude per sample, so two correct loops part after ~0.1 s.
@@ -137,15 +137,16 @@ def test_jax_loop_equals_the_numpy_loop(name):
 
 def test_cases_cover_every_setting():
     """The cases take every value of every static setting the NumPy loop implements."""
-    seen = {name: set() for name in (*nl.CHOICES, "coupling", "filter", "noise", "substeps")}
+    seen = {name: set() for name in (*nl.CHOICES, "controller", "coupling", "filter", "noise", "substeps")}
     functions = set()
     for sets, _ in CASES.values():
         cfg = fm.load_config("nominal", sets=["settings.t_final=0.2", *sets])
+        k = nl.constants(cfg.params, cfg.settings)  # the controller and filter: components of the params
         for name in seen:
-            seen[name].add(getattr(cfg.settings, name))
-        functions.add((nl.constants(cfg.params, cfg.settings).function, cfg.settings.discretization))
+            seen[name].add(getattr(k, name) if hasattr(k, name) else getattr(cfg.settings, name))
+        functions.add((k.function, cfg.settings.discretization))
     assert functions == {(f, d) for f in ("paper", "arctan") for d in ("exact", "explicit")}
-    for name, allowed in nl.CHOICES.items():
+    for name, allowed in {**nl.CHOICES, "controller": nl.CONTROLLERS}.items():
         assert seen[name] == set(allowed), name
     assert seen["coupling"] == seen["filter"] == seen["noise"] == {False, True}
     assert len(seen["substeps"]) >= 2

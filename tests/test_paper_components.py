@@ -170,3 +170,44 @@ def test_a_compensator_whose_state_changes_shape_fails_at_trace_time():
     with pytest.raises(TypeError, match=r"^components.compensator = test_paper_components:Leaky: compensate\(state, "
                                         r"wheel_speed, wheel_error, context\) failed: ValueError: the next state"):
         fm.simulate(dataclasses.replace(cfg.params, compensator=Leaky()), cfg.settings)
+
+
+@fm.component
+class Measured(fm.Estimator):
+    """A user's estimator that feeds the measured pose back as it is (no filter)."""
+
+    def init(self, pose, dtype):
+        return jnp.zeros(3, dtype)
+
+    def estimate(self, state, last_estimate, measured, velocity, first, context):
+        return measured, state, jnp.ones(3, measured.dtype)
+
+
+@fm.component
+class NoGain(Measured):
+    def estimate(self, state, last_estimate, measured, velocity, first, context):
+        return measured, state, jnp.ones(2, measured.dtype)
+
+
+def test_the_filter_is_an_estimator_component_named_by_the_filter_section():
+    cfg = load_config("paper", sets=["noise.enabled=true", *SHORT])
+    p = cfg.params
+    assert type(p.estimator) is fm.KalmanFilter
+    np.testing.assert_array_equal(np.asarray(fm.get_field(p, "filter.R")), cfg.data["filter"]["R"])
+    assert fm.params.resolve_path(p, "filter.Q") == "estimator.Q"
+    assert fm.params.config_path(p, "estimator.Q") == "filter.Q"
+    with pytest.raises(TypeError, match="filter"):
+        fm.Settings(filter=False)
+    off = load_config("paper", sets=["noise.enabled=true", "settings.filter=false", *SHORT])
+    assert off.params.estimator is None
+    with pytest.raises(ValueError, match=r"^filter.Q: the estimator component is none;"):
+        fm.replace(off.params, **{"filter.Q": 1.0})
+    # A user's estimator that passes the measurement through is the loop without a filter, bitwise.
+    ours = fm.simulate(dataclasses.replace(off.params, estimator=Measured()), off.settings)
+    theirs = fm.simulate(off.params, off.settings)
+    for key, value in theirs.metrics.items():
+        np.testing.assert_array_equal(np.asarray(ours.metrics[key]), np.asarray(value), err_msg=key)
+    assert theirs.final_state.estimator is None and ours.final_state.estimator.shape == (3,)
+    with pytest.raises(TypeError, match=r"^components.estimator = test_paper_components:NoGain: estimate\(.*the gain "
+                                        r"has shape \(2,\): expected \(3,\)"):
+        fm.simulate(dataclasses.replace(off.params, estimator=NoGain()), off.settings)
