@@ -33,6 +33,12 @@ on a CPU, ``import fmomr_jax`` makes one device per core (:mod:`fmomr_jax.device
 ``JAX_NUM_CPU_DEVICES=N`` chooses another count). Several processes (``jax.distributed`` or a job array) share a sweep directory on a common
 filesystem: process p of P computes the chunks k with k mod P == p; process 0 merges once
 every chunk is there (after a barrier under ``jax.distributed``; else rerun with ``--resume``).
+
+**Executors.** By default this process computes every chunk. With a Dask executor
+(:mod:`fmomr_jax.executor`, ``--executor dask``) each chunk is one task, :func:`chunk_task`:
+a worker computes it, writes it through the same store (so the directory must be one the
+workers can reach) and returns a few numbers; this process merges as before. A worker keeps
+its compiled functions between tasks (one compilation per static group and worker).
 """
 
 from __future__ import annotations
@@ -313,6 +319,39 @@ def run_chunk(spec: SweepSpec, chunk: Chunk, settings, runner: BlockRunner, on_b
     return pa.table({k: pa.array(v) for k, v in cols.items()})
 
 
+_RUNNERS: dict = {}  # block -> BlockRunner over this process's devices: a Dask worker's, kept between tasks
+
+
+def process_runner(block: int) -> BlockRunner:
+    """This process's :class:`BlockRunner` for ``block`` (its compiled functions are shared
+    process-wide through the compiled cache, so a worker compiles each static group once)."""
+    if block not in _RUNNERS:
+        _RUNNERS[block] = BlockRunner(block)
+    return _RUNNERS[block]
+
+
+def chunk_task(spec: SweepSpec, out: str, groups: list, chunk: Chunk) -> dict:
+    """Compute ``chunk`` and write it into the sweep directory ``out``: one executor task.
+
+    Runs in any process that can reach ``out`` (a Dask worker). Returns what the merging
+    process needs for its timing: runs, run-steps, this task's compile time and compilations,
+    and which process did it.
+    """
+    import os
+    import socket
+
+    from .sweep_store import SweepStore
+
+    runner = process_runner(spec.block)
+    compile_s, compilations = runner.compile_s, runner.compilations
+    settings = group_settings(spec, groups[chunk.group])
+    table = run_chunk(spec, chunk, settings, runner, group=groups[chunk.group])
+    SweepStore(out, spec.identity(), resume=True).write_chunk(chunk.index, table)
+    return {"index": chunk.index, "runs": int(chunk.run_ids.size), "run_steps": int(chunk.run_ids.size) * settings.n_steps,
+            "compile_s": runner.compile_s - compile_s, "compilations": runner.compilations - compilations,
+            "worker": f"{socket.gethostname()}:{os.getpid()}", "devices": len(runner.devices)}
+
+
 # ---------------------------------------------------------------------------------------------
 # The whole sweep
 # ---------------------------------------------------------------------------------------------
@@ -370,7 +409,7 @@ def reproducibility(spec: SweepSpec, devices) -> dict:
 
 
 def sweep(sweep_file, *, runs=None, chunk=None, seed=None, sets=(), out=None, resume=False, progress=True,
-          devices=None, process_index=None, process_count=None, plots=True, log=None) -> SweepResult:
+          devices=None, process_index=None, process_count=None, plots=True, log=None, executor=None) -> SweepResult:
     """Run a sweep; with ``out`` write chunks, ``results.parquet``, ``summary.json`` and plots.
 
     Args:
@@ -384,6 +423,8 @@ def sweep(sweep_file, *, runs=None, chunk=None, seed=None, sets=(), out=None, re
       process_index, process_count: this process's share of the chunks (default:
         ``jax.process_index()``, ``jax.process_count()``).
       log: a function taking one line of text (default: print to stderr).
+      executor: where the chunks run (:mod:`fmomr_jax.executor`); default: this process.
+        A Dask executor needs ``out``: its workers write the chunks there.
 
     Returns:
       :class:`SweepResult`; ``table`` holds this process's chunks unless it merged them all.
@@ -391,6 +432,7 @@ def sweep(sweep_file, *, runs=None, chunk=None, seed=None, sets=(), out=None, re
     Raises:
       ConfigError: a bad sweep file, before anything compiles.
       OutputError: ``out`` cannot be written (finished chunks are kept; rerun with resume).
+      ExecutorError: the cluster could not finish (finished chunks are kept; rerun with resume).
     """
     import jax
     import pyarrow as pa
@@ -399,6 +441,10 @@ def sweep(sweep_file, *, runs=None, chunk=None, seed=None, sets=(), out=None, re
 
     log = log or (lambda line: print(line, file=sys.stderr))
     spec = sweep_file if isinstance(sweep_file, SweepSpec) else load_sweep(sweep_file, sets, runs, chunk, seed)
+    remote = executor is not None and executor.name != "local"
+    if remote and out is None:
+        raise ConfigError(f"--executor {executor.name} needs --out DIR: its workers write the chunks there "
+                          f"(a directory every worker can reach)")
     groups, chunks = plan(spec)
     settings = [group_settings(spec, g) for g in groups]
     store = SweepStore(out, spec.identity(), resume).open() if out is not None else None
@@ -424,8 +470,25 @@ def sweep(sweep_file, *, runs=None, chunk=None, seed=None, sets=(), out=None, re
     t0 = time.perf_counter()
     computed_runs = computed_steps = 0
     bar = _progress(sum(c.run_ids.size for c in todo), progress)
+    compile_by_worker: dict[str, float] = {}
     try:
-        for c in todo:
+        if remote:
+            # One task per chunk; the bar and the counts follow the tasks as they finish.
+            import functools
+
+            task = functools.partial(chunk_task, spec, str(out), groups)
+            for c, info in executor.map_unordered(task, todo, label="sweep_chunk"):
+                done.add(c.index)
+                computed_runs += info["runs"]
+                computed_steps += info["run_steps"]
+                runner.compilations += info["compilations"]
+                compile_by_worker[info["worker"]] = compile_by_worker.get(info["worker"], 0.0) + info["compile_s"]
+                bar.update(info["runs"])
+                elapsed = time.perf_counter() - t0
+                bar.set_postfix_str(f"{computed_steps / max(elapsed, 1e-9):.3g} run-steps/s", refresh=False)
+            # Workers compile side by side: the longest of them is what compiling cost the wall time.
+            runner.compile_s = max(compile_by_worker.values(), default=0.0)
+        for c in [] if remote else todo:
             s = settings[c.group]
             table = run_chunk(spec, c, s, runner, on_block=bar.update, group=groups[c.group])
             if store is not None:
@@ -444,7 +507,10 @@ def sweep(sweep_file, *, runs=None, chunk=None, seed=None, sets=(), out=None, re
               "groups": len(groups), "runs_computed": computed_runs,
               "run_steps_computed": computed_steps,
               "run_steps_per_s": computed_steps / (wall - runner.compile_s) if wall > runner.compile_s else None,
-              "run_steps_per_s_with_compile": computed_steps / wall if wall > 0 else None}
+              "run_steps_per_s_with_compile": computed_steps / wall if wall > 0 else None,
+              "executor": executor.describe() if remote else "local"}
+    if remote:
+        timing["workers"] = len(compile_by_worker)  # the worker processes that computed a chunk
 
     if pcount > 1 and process_count is None:
         from jax.experimental import multihost_utils
@@ -533,4 +599,5 @@ def _jsonable(x):
     return x
 
 
-__all__ = ["BlockRunner", "Chunk", "SweepResult", "SweepSpec", "load_sweep", "plan", "run_chunk", "sweep"]
+__all__ = ["BlockRunner", "Chunk", "SweepResult", "SweepSpec", "chunk_task", "load_sweep", "plan", "process_runner",
+           "run_chunk", "sweep"]

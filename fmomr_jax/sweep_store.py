@@ -5,6 +5,8 @@ Layout of ``DIR``::
     sweep.json                  what is being computed (config, sweep table, plan); resume checks it
     chunks/chunk-000012.parquet one finished chunk (rows = runs), written atomically
     chunks/chunk-000012.sha256  its SHA-256, written after it: a chunk counts only with a match
+    chunks/writes-HOST-PID.log  one line per chunk that process HOST:PID wrote (an audit trail:
+                                which process wrote what, and whether a chunk was written twice)
     results.parquet, summary.json, *.png   the merged results (summary.json is written last)
 
 Every file is written to a hidden temporary file in the same directory, flushed, fsync'ed and
@@ -21,6 +23,7 @@ import hashlib
 import io
 import json
 import os
+import socket
 from pathlib import Path
 
 import pyarrow as pa
@@ -149,6 +152,24 @@ class SweepStore:
         data = table_bytes(table)
         atomic_write(data_path, data)
         atomic_write(sum_path, (sha256(data) + "\n").encode())
+        self._log_write(index)
+
+    def _log_write(self, index: int):
+        # One file per process, so processes on several hosts never append to the same file.
+        # Best effort: the log is for people and tests, a chunk counts by its checksum alone.
+        with contextlib.suppress(OSError):
+            with open(self.chunks / f"writes-{socket.gethostname()}-{os.getpid()}.log", "a") as fh:
+                fh.write(f"{index}\n")
+
+    def writes(self) -> dict[int, list[str]]:
+        """Chunk index -> the processes (``HOST-PID``) that wrote it, in each one's order; a
+        chunk written twice (recomputed after a kill) is listed twice."""
+        out: dict[int, list[str]] = {}
+        for log in sorted(self.chunks.glob("writes-*.log")):
+            who = log.stem.removeprefix("writes-")
+            for line in log.read_text().split():
+                out.setdefault(int(line), []).append(who)
+        return out
 
     def write(self, name: str, data: bytes):
         atomic_write(self.out / name, data)
