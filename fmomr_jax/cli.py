@@ -26,8 +26,10 @@ def _command_module(name):
 DESCRIPTION = ("Simulate, sweep, tune and benchmark the closed loop of Qin et al. (2023): a Mecanum-wheeled "
                "robot under predefined-time fuzzy neural network control.")
 EPILOG = """exit status: 0 done (a verdict that the bound did not hold is a result, not a failure);
-1 the job could not finish (an output that cannot be written: finished chunks are kept);
-2 bad input (one line naming the field, the value and the allowed range).
+1 the job could not finish (an output that cannot be written, a Dask scheduler that cannot be
+  reached or a cluster that lost its work: finished chunks are kept);
+2 bad input (one line naming the field, the value and the allowed range), including an option
+  whose optional dependency is not installed (--executor dask without 'fmomr_jax[dask]').
 Run 'fmomr COMMAND --help' for a command's options."""
 
 

@@ -19,6 +19,9 @@ def register(sub):
     p.add_argument("--no-plots", action="store_true", help="skip the PNG figures")
     p.add_argument("--process-index", type=int, help="this process's share of chunks (job arrays; default jax's)")
     p.add_argument("--process-count", type=int, help="number of processes sharing --out (default jax's)")
+    from ..executor import add_arguments
+
+    add_arguments(p)
     p.set_defaults(func=run)
 
 
@@ -34,15 +37,29 @@ def run(args) -> int:
     if count is not None and not (count >= 1 and 0 <= index < count):
         raise ConfigError(f"--process-index = {args.process_index} is out of range: allowed 0 <= index < "
                           f"--process-count = {args.process_count} (>= 1)")
+    from ..executor import ExecutorError, check_available, from_arguments
+
+    check_available(args.executor)
+    if args.executor == "dask":
+        if not args.out:
+            raise ConfigError("--executor dask needs --out DIR: its workers write the chunks there "
+                              "(a directory every worker can reach)")
+        if count is not None:
+            raise ConfigError("--process-index/--process-count split the chunks between job-array processes; "
+                              "with --executor dask the scheduler does: allowed one or the other")
     spec = load_sweep(args.file, args.sets, args.runs, args.chunk, args.seed)
 
     from ..sweep import sweep
     from ..sweep_store import OutputError
 
     try:
-        result = sweep(spec, out=args.out, resume=args.resume, progress=not args.no_progress,
-                       process_index=args.process_index, process_count=args.process_count, plots=not args.no_plots)
-    except OutputError as err:
+        with from_arguments(args) as executor:  # connects before anything is written
+            if executor.name != "local":
+                print(executor.describe(), file=sys.stderr, flush=True)
+            result = sweep(spec, out=args.out, resume=args.resume, progress=not args.no_progress,
+                           process_index=args.process_index, process_count=args.process_count,
+                           plots=not args.no_plots, executor=executor)
+    except (OutputError, ExecutorError) as err:
         print(f"fmomr sweep: error: {err} (finished chunks are kept: rerun with --resume)", file=sys.stderr)
         return 1
     if result.summary is None:

@@ -1,0 +1,212 @@
+"""Sweeps on a Dask cluster (issue 14): one local cluster of 2 worker processes for the module.
+
+The must-holds: the same table bitwise as the local executor; a worker SIGKILLed mid-sweep costs
+only its lost chunks; a client SIGKILLed mid-sweep is finished by ``--resume`` with the local
+executor; an unreachable scheduler is one line and exit 1 within the connect timeout, with
+nothing written. Tiny sweeps (0.2-0.4 s horizons) keep the module near 40 s on 2 cores.
+"""
+
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+
+import pytest
+import tomli_w
+from helpers import assert_tables_identical, tiny_sweep
+
+from fmomr_jax import cli
+from fmomr_jax.sweep import sweep
+from fmomr_jax.sweep_store import OutputError, SweepStore
+
+pytest.importorskip("distributed")
+
+from fmomr_jax.executor import DaskExecutor  # noqa: E402
+
+
+def spec_dict(**changes):
+    """The shared tiny sweep in chunks of 6 (4 chunks: 2 per worker)."""
+    return tiny_sweep(**{"chunk": 6, **changes})
+
+
+def long_spec():
+    """8 chunks that each take long enough (0.4 s horizon) for a kill to land inside one."""
+    data = spec_dict(runs=48)
+    data["settings"]["t_final"] = 0.4
+    return data
+
+
+@pytest.fixture(scope="module")
+def executor():
+    ex = DaskExecutor.start(workers=2, dashboard_address=None)
+    ex.client.wait_for_workers(2, timeout=120)
+    yield ex
+    ex.close()
+
+
+def worker_pids(ex) -> dict:
+    """Worker address -> the pid of its process (not its nanny's)."""
+    return ex.client.run(os.getpid)
+
+
+def writes(out) -> dict:
+    """Chunk index -> the processes that wrote it (the store's write log)."""
+    return SweepStore(out, {}, resume=True).writes()
+
+
+def test_same_table_bitwise_as_the_local_executor_and_each_worker_compiles_once(tmp_path, executor):
+    local = sweep(spec_dict(), progress=False)
+    first = sweep(spec_dict(), out=tmp_path / "a", progress=False, plots=False, executor=executor)
+    assert_tables_identical(first.table, local.table)
+    assert first.verdict == local.verdict
+    assert first.summary["timing"]["executor"].startswith("dask executor")
+    # Every chunk written once, by the workers (not this process).
+    w = writes(tmp_path / "a")
+    assert sorted(w) == [0, 1, 2, 3] and all(len(v) == 1 for v in w.values()), w
+    me = f"-{os.getpid()}"
+    assert not any(who.endswith(me) for v in w.values() for who in v), w
+    # One static group: at most one compilation per worker; a second sweep reuses them (none).
+    t = first.summary["timing"]
+    assert 1 <= t["compilations"] <= t["workers"] <= 2, t
+    again = sweep(spec_dict(), out=tmp_path / "b", progress=False, plots=False, executor=executor)
+    assert again.summary["timing"]["compilations"] == 0, again.summary["timing"]
+    assert_tables_identical(again.table, local.table)
+
+
+def test_client_killed_mid_sweep_then_resume_locally_gives_the_same_table(tmp_path, executor):
+    path = tmp_path / "sweep.toml"
+    path.write_text(tomli_w.dumps(long_spec()))
+    out = tmp_path / "out"
+    address = executor.client.scheduler.address
+    proc = subprocess.Popen([sys.executable, "-m", "fmomr_jax.cli", "sweep", str(path), "--out", str(out),
+                             "--no-progress", "--no-plots", "--executor", "dask", "--scheduler", address],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline and proc.poll() is None and len(writes(out) if out.exists() else {}) < 2:
+        time.sleep(0.005)
+    proc.send_signal(signal.SIGKILL)
+    proc.communicate(timeout=60)
+    assert proc.returncode == -signal.SIGKILL, proc.returncode  # killed mid-sweep, not finished
+    assert not (out / "summary.json").exists() and not (out / "results.parquet").exists()
+    lines = []
+    resumed = sweep(path, out=out, resume=True, progress=False, plots=False, log=lines.append)
+    assert any(line.startswith("resuming:") for line in lines), lines
+    assert_tables_identical(resumed.table, sweep(path, progress=False).table)
+    assert resumed.table.column("run_id").to_pylist() == list(range(48))
+
+
+class Recording:
+    """An executor that notes which chunks it has handed back (to compare with the kill)."""
+
+    def __init__(self, ex):
+        self.ex, self.name, self.handed_back = ex, ex.name, []
+
+    def describe(self):
+        return self.ex.describe()
+
+    def map_unordered(self, fn, items, label="fmomr"):
+        for item, result in self.ex.map_unordered(fn, items, label):
+            self.handed_back.append(item.index)
+            yield item, result
+
+
+def test_worker_sigkilled_mid_sweep_recomputes_only_its_lost_chunks(tmp_path, executor):
+    data = long_spec()
+    out = tmp_path / "out"
+    pids = worker_pids(executor)
+    recording = Recording(executor)
+    killed = {}
+
+    def kill_one_worker():
+        # Once a chunk's result has come back, SIGKILL the worker that wrote it (it is then
+        # busy with its next chunk): its finished chunk must not be computed again.
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline:
+            handed_back = list(recording.handed_back)
+            w = writes(out) if handed_back else {}
+            for pid in pids.values():
+                if any(w.get(i, [""])[0].endswith(f"-{pid}") for i in handed_back):
+                    os.kill(pid, signal.SIGKILL)
+                    killed.update(pid=pid, written=sum(len(v) for v in w.values()), handed_back=handed_back)
+                    return
+            time.sleep(0.002)
+
+    killer = threading.Thread(target=kill_one_worker)
+    killer.start()
+    result = sweep(data, out=out, progress=False, plots=False, executor=recording)
+    killer.join()
+    assert killed, "no worker was killed"
+    assert killed["written"] < 8  # the kill landed mid-sweep
+    assert_tables_identical(result.table, sweep(data, progress=False).table)
+    w = writes(out)
+    assert sorted(w) == list(range(8)), w
+    victim = f"-{killed['pid']}"
+    twice = {i: who for i, who in w.items() if len(who) > 1}
+    # Only the killed worker's chunks can be written again: one it was writing or had written
+    # but not yet handed back when it died. No chunk is written twice by the survivors, nor
+    # twice by the victim; at most the chunk it held and the one it was computing.
+    for i, who in w.items():
+        assert sum(x.endswith(victim) for x in who) <= 1 and sum(not x.endswith(victim) for x in who) <= 1, (i, who)
+    assert all(any(x.endswith(victim) for x in who) for who in twice.values()), (twice, killed)
+    # A chunk whose result had come back before the kill is never computed again.
+    assert not set(twice) & set(killed["handed_back"]), (twice, killed)
+    assert len(twice) <= 2, (twice, killed)
+    t = result.summary["timing"]
+    assert t["runs_computed"] == 48  # each chunk counted once: the lost one's retry, not both
+
+
+def test_unreachable_scheduler_is_one_line_and_exit_1_within_the_timeout(tmp_path, capsys):
+    path = tmp_path / "sweep.toml"
+    path.write_text(tomli_w.dumps(spec_dict()))
+    out = tmp_path / "out"
+    started = time.monotonic()
+    code = cli.main(["sweep", str(path), "--out", str(out), "--no-progress", "--executor", "dask",
+                     "--scheduler", "tcp://127.0.0.1:9", "--connect-timeout", "2"])
+    elapsed = time.monotonic() - started
+    assert code == 1
+    assert elapsed < 2 + 8, elapsed  # the timeout plus the client's own start and close
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("fmomr sweep: error: cannot reach the Dask scheduler at "
+                                               "tcp://127.0.0.1:9 within 2 s"), err
+    assert not out.exists()  # connected (or not) before anything is written
+
+
+def test_without_dask_the_flag_is_one_line_naming_the_extra_and_exit_2(tmp_path, capsys, monkeypatch):
+    path = tmp_path / "sweep.toml"
+    path.write_text(tomli_w.dumps(spec_dict()))
+    monkeypatch.setitem(sys.modules, "distributed", None)  # import distributed -> ImportError
+    code = cli.main(["sweep", str(path), "--out", str(tmp_path / "out"), "--executor", "dask", "--workers", "2"])
+    assert code == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == ["fmomr sweep: error: --executor dask needs Dask, which is not installed: allowed "
+                   "pip install 'fmomr_jax[dask]' (or --executor local)"]
+    assert not (tmp_path / "out").exists()
+
+
+@pytest.mark.parametrize("args, message", [
+    (["--executor", "dask"], "--executor dask needs one of --workers N"),
+    (["--executor", "dask", "--workers", "2", "--scheduler", "tcp://x:1"], "--executor dask needs one of --workers N"),
+    (["--workers", "2"], "--workers and --scheduler go with --executor dask"),
+    (["--executor", "dask", "--workers", "0"], "--workers = 0 is out of range"),
+    (["--executor", "dask", "--workers", "2", "--process-index", "0", "--process-count", "2"],
+     "with --executor dask the scheduler does"),
+])
+def test_bad_executor_flags_are_one_line_and_exit_2(tmp_path, capsys, args, message):
+    path = tmp_path / "sweep.toml"
+    path.write_text(tomli_w.dumps(spec_dict()))
+    assert cli.main(["sweep", str(path), "--out", str(tmp_path / "out"), *args]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and message in err[0], err
+    assert not (tmp_path / "out").exists()
+
+
+def test_a_task_that_fails_raises_its_error_here_and_nothing_looks_complete(tmp_path, executor):
+    # Chunk 0 cannot be written (a directory stands where its file goes, root or not): its
+    # task's OutputError is retried, then raised here (the command prints it, exit 1).
+    out = tmp_path / "out"
+    (out / "chunks" / "chunk-000000.parquet").mkdir(parents=True)
+    with pytest.raises(OutputError, match="cannot write .*chunk-000000.parquet: Is a directory"):
+        sweep(spec_dict(), out=out, progress=False, plots=False, executor=executor)
+    assert not (out / "summary.json").exists() and not (out / "results.parquet").exists()
