@@ -51,6 +51,7 @@ from .metrics import AXES, STATUS_NAMES
 from .params import Params, Settings, get_field, replace
 
 OPTIMIZERS = ("adam", "adamw", "adabelief", "nadam", "radam", "rmsprop", "sgd", "lion", "yogi", "lamb")
+VERIFY_CHUNK = 256  # runs per verification task on a Dask executor (verification_metrics)
 _PREDEFINED_TIMES = ("controller.T_x", "controller.T_y", "controller.T_theta", "controller.T_w")
 
 
@@ -565,7 +566,7 @@ def combine_run_gradients(losses, grads, objective: objectives.Objective, run_cl
 
 
 def tune(cfg: Config, spec: TuneSpec, *, train=None, held_out=None, log: Callable[[str], Any] | None = print,
-         ) -> TuneResult:
+         executor=None, verify_chunk_runs: int = VERIFY_CHUNK) -> TuneResult:
     """Tune ``spec.fields`` of ``cfg`` by gradient descent on the objective.
 
     ``spec.restarts`` paths per round, the winner chosen on the held-out runs with the hard
@@ -577,6 +578,8 @@ def tune(cfg: Config, spec: TuneSpec, *, train=None, held_out=None, log: Callabl
       spec: :class:`TuneSpec`.
       train, held_out: batches ``{path: array}``; by default drawn from ``spec.vary``.
       log: called with one line per step (loss, gradient norm, current values); None: silent.
+      executor: where the hard-limit verifications run (:func:`verification_metrics`, chunks
+        of ``verify_chunk_runs`` runs); the optimiser itself always runs in this process.
 
     Returns:
       :class:`TuneResult`; ``report`` holds the hard-limit metrics before and after on both
@@ -597,6 +600,9 @@ def tune(cfg: Config, spec: TuneSpec, *, train=None, held_out=None, log: Callabl
     first_train = train
     optimizer = make_optimizer(spec)
 
+    def verify(values, batch):  # hard-limit metrics of the file's config with these values, per run
+        return verification_metrics(cfg, values, batch, executor, verify_chunk_runs, params=base)
+
     started = time.perf_counter()
     rounds: list[dict] = []
     for round_index in range(1, spec.rounds + 1):
@@ -611,9 +617,8 @@ def tune(cfg: Config, spec: TuneSpec, *, train=None, held_out=None, log: Callabl
             u0 = u if j == 0 else perturbed_start(u, spec, round_index, j)
             path = run_path(value_and_grad, optimizer, reparam, u0, spec, log,
                             label="" if spec.restarts == 1 else f"path {j} ")
-            tuned_j = with_values(base, reparam.to_natural(path["best_u"]))
             path["verified_on"] = "held_out" if held_out else "train"
-            path["verified"] = evaluate(tuned_j, settings, held_out if held_out else train)
+            path["verified"] = summarize(verify(reparam.to_natural(path["best_u"]), held_out if held_out else train))
             paths.append(path)
             if round_index == 1 and j == 0:
                 initial_loss = path["history"][0]["loss"]  # the file's gains on the first batch
@@ -625,8 +630,7 @@ def tune(cfg: Config, spec: TuneSpec, *, train=None, held_out=None, log: Callabl
         if spec.rounds == 1:
             break
         fresh = fresh_runs(cfg, spec, round_index)
-        tuned_params = with_values(base, reparam.to_natural(u))
-        within = run_within_bound(tuned_params, settings, fresh)
+        within = within_all_axes(verify(reparam.to_natural(u), fresh))
         info.update({"fresh_runs": int(within.size), "fresh_within_bound": float(within.mean()),
                      "violators": int((~within).sum())})
         log(f"round {round_index}: the winner holds the bound in {within.mean():.1%} of {within.size} fresh runs "
@@ -642,7 +646,6 @@ def tune(cfg: Config, spec: TuneSpec, *, train=None, held_out=None, log: Callabl
     path = paths[chosen]
     history, best, stopped = path["history"], path["best"], path["stopped"]
     tuned = {p: _python(v) for p, v in reparam.to_natural(u).items()}
-    tuned_params, start_params = with_values(base, tuned), with_values(base, start)
     report: dict[str, Any] = {
         "fields": {p: {"initial": start[p], "tuned": tuned[p], "constraint": reparam.constraints[p].describe()}
                    for p in spec.fields},
@@ -652,12 +655,12 @@ def tune(cfg: Config, spec: TuneSpec, *, train=None, held_out=None, log: Callabl
         "objective": {"initial": initial_loss, "best": best, "settings": {
             "saturation": train_settings.saturation, "checkpoint_segments": train_settings.checkpoint_segments}},
         "verification": "hard limits (settings.saturation = 'hard'), the config's t_final",
-        "before": {"train": evaluate(start_params, settings, first_train)},
-        "after": {"train": evaluate(tuned_params, settings, first_train)},
+        "before": {"train": summarize(verify(start, first_train))},
+        "after": {"train": summarize(verify(tuned, first_train))},
     }
     if held_out:
-        report["before"]["held_out"] = evaluate(start_params, settings, held_out)
-        report["after"]["held_out"] = evaluate(tuned_params, settings, held_out)
+        report["before"]["held_out"] = summarize(verify(start, held_out))
+        report["after"]["held_out"] = summarize(verify(tuned, held_out))
     if spec.restarts > 1:
         report["chosen_path"] = chosen
         report["paths"] = [{"start": {p: _python(v) for p, v in reparam.to_natural(q["start_u"]).items()},
@@ -698,10 +701,52 @@ def choose_path(paths: list) -> int:
     return min(range(len(paths)), key=key)
 
 
+def verify_chunk(data: dict, values: dict, lanes: int, piece: tuple) -> dict:
+    """One executor task: :func:`hard_metrics` of the config ``data`` with the tuned ``values``
+    over ``piece = (index, batch)``, the batch padded to ``lanes`` runs (copies of its last run,
+    dropped again) so that every task of a verification has one shape: a worker compiles once."""
+    cfg = Config(data)
+    batch = piece[1]
+    n = _runs(batch)
+    index = np.minimum(np.arange(lanes), n - 1)
+    padded = {k: np.asarray(v)[index] for k, v in batch.items()}
+    metrics = hard_metrics(with_values(cfg.params, values), cfg.settings, padded)
+    return {k: np.asarray(v)[:n] for k, v in metrics.items()}
+
+
+def verification_metrics(cfg: Config, values: dict, batch: dict | None, executor=None, chunk: int = VERIFY_CHUNK,
+                         params: Params | None = None) -> dict:
+    """Per-run hard-limit metrics of ``cfg`` with the tuned ``values`` over ``batch``.
+
+    Local (no executor, or the local one): :func:`hard_metrics` in this process, the batch
+    sharded over its devices (``params``: ``cfg.params`` if the caller has it built). Otherwise
+    the batch is cut into chunks of ``chunk`` runs, one :func:`verify_chunk` task each, and the
+    rows are put back in batch order. A run is then a lane of a batch of another width, so a
+    metric can differ from the local one in its last bit (docs/sweeps.md, Determinism).
+    """
+    if executor is None or executor.name == "local" or not batch:
+        base = cfg.params if params is None else params
+        return hard_metrics(with_values(base, values), cfg.settings, batch)
+    import functools
+
+    n = _runs(batch)
+    lanes = min(chunk, n)
+    pieces = [(i, {k: np.asarray(v)[start:start + lanes] for k, v in batch.items()})
+              for i, start in enumerate(range(0, n, lanes))]
+    task = functools.partial(verify_chunk, cfg.data, {p: _python(v) for p, v in values.items()}, lanes)
+    results = {piece[0]: metrics for piece, metrics in executor.map_unordered(task, pieces, label="tune_verify")}
+    ordered = [results[i] for i in range(len(pieces))]
+    return {k: np.concatenate([r[k] for r in ordered]) for k in ordered[0]}
+
+
+def within_all_axes(metrics: dict) -> np.ndarray:
+    """Per run: within the bound on every axis (``Bool[ndarray, "runs"]``)."""
+    return np.asarray(np.atleast_2d(np.asarray(metrics["within_bound"])).all(axis=1))
+
+
 def run_within_bound(params: Params, settings: Settings, batch) -> np.ndarray:
     """Per run: within the bound on every axis, hard limits (``Bool[ndarray, "runs"]``)."""
-    within = np.asarray(hard_metrics(params, settings, batch)["within_bound"])
-    return np.asarray(np.atleast_2d(within).all(axis=1))
+    return within_all_axes(hard_metrics(params, settings, batch))
 
 
 def run_path(value_and_grad, optimizer, reparam: Reparam, u, spec: TuneSpec, log, label: str = "") -> dict:
@@ -858,4 +903,4 @@ def plot_loss(history: list, path, paths=None, chosen=None):
 __all__ = ["Constraint", "OPTIMIZERS", "Reparam", "TuneResult", "TuneSpec", "combine_run_gradients", "constraint_for",
            "draw_batches",
            "evaluate", "load_tuning_file", "verification_sweep", "make_loss", "parse_spec", "summarize", "tune", "tuned_overrides",
-           "write_outputs"]
+           "verification_metrics", "verify_chunk", "within_all_axes", "write_outputs"]

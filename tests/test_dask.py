@@ -13,6 +13,7 @@ import sys
 import threading
 import time
 
+import numpy as np
 import pytest
 import tomli_w
 from helpers import assert_tables_identical, tiny_sweep
@@ -210,3 +211,57 @@ def test_a_task_that_fails_raises_its_error_here_and_nothing_looks_complete(tmp_
     with pytest.raises(OutputError, match="cannot write .*chunk-000000.parquet: Is a directory"):
         sweep(spec_dict(), out=out, progress=False, plots=False, executor=executor)
     assert not (out / "summary.json").exists() and not (out / "results.parquet").exists()
+
+
+def test_tuning_verification_on_the_cluster_gives_the_local_rows(executor):
+    import fmomr_jax as fm
+    from fmomr_jax import tuning
+
+    cfg = fm.load_config("nominal", sets=["settings.t_final=0.1", "limits.torque=1e3"])
+    spec = tuning.parse_spec({"fields": ["controller.T_y"], "train_runs": 4, "held_out_runs": 7,
+                              "vary": {"initial.pose": {"disk": 0.5}}})
+    _, batch = tuning.draw_batches(cfg, spec)
+    values = {"controller.T_y": 0.4}
+    local = tuning.verification_metrics(cfg, values, batch)
+    # 7 runs in tasks of 3 lanes: 3 tasks, the last one padded with copies of its last run.
+    remote = tuning.verification_metrics(cfg, values, batch, Recording(executor), chunk=3)
+    assert sorted(remote) == sorted(local)
+    for name in ("status", "within_bound"):
+        np.testing.assert_array_equal(remote[name], local[name], err_msg=name)
+    for name in ("iae", "settling_time", "peak_torque"):
+        np.testing.assert_allclose(remote[name], local[name], rtol=1e-9, err_msg=name)
+    assert local["within_bound"].shape == (7, 3)
+
+
+@pytest.mark.slow
+def test_tune_verifies_on_the_cluster_with_the_local_outcome(executor):
+    # Slow: two tunings, each compiling its gradient per round (about 30 s each on 2 cores).
+    import fmomr_jax as fm
+    from fmomr_jax import tuning
+
+    cfg = fm.load_config("nominal", sets=["settings.t_final=0.1", "limits.torque=1e3"])
+    spec = tuning.parse_spec({"fields": ["controller.T_y", "controller.sigma_y"], "steps": 1, "learning_rate": 0.1,
+                              "train_runs": 4, "held_out_runs": 4, "rounds": 2, "round_runs": 8, "target": 1.0,
+                              "vary": {"initial.pose": {"disk": 0.5}}})
+    local = tuning.tune(cfg, spec, log=None)
+    calls = []
+
+    class Counting(Recording):
+        def map_unordered(self, fn, items, label="fmomr"):
+            items = list(items)
+            calls.append((label, len(items)))
+            yield from self.ex.map_unordered(fn, items, label)
+
+    remote = tuning.tune(cfg, spec, log=None, executor=Counting(executor), verify_chunk_runs=3)
+    # Per round: held-out 4 runs = 2 tasks (3 lanes, the last padded), fresh 8 = 3 tasks; then
+    # before and after on the training and held-out batches, 2 tasks each.
+    assert calls == [("tune_verify", 2), ("tune_verify", 3)] * 2 + [("tune_verify", 2)] * 4, calls
+    assert remote.tuned == local.tuned  # the optimiser ran here both times
+    for key in ("fresh_runs", "fresh_within_bound", "violators"):
+        assert [r[key] for r in remote.report["rounds"]] == [r[key] for r in local.report["rounds"]], key
+    for when in ("before", "after"):
+        for batch in ("train", "held_out"):
+            a, b = remote.report[when][batch], local.report[when][batch]
+            assert (a["runs"], a["status"], a["within_bound_all_axes"]) == (b["runs"], b["status"], b["within_bound_all_axes"])
+            for axis in a["axes"]:
+                assert a["axes"][axis]["iae_mean"] == pytest.approx(b["axes"][axis]["iae_mean"], rel=1e-9)

@@ -5,10 +5,13 @@ and ``sweep_initial.toml`` (``fmomr sweep`` files checking the tuned and the ini
 fresh start conditions), ``history.csv``, ``loss.png`` and ``report.json`` (hard-limit
 metrics before and after, on the training and the held-out batch) into ``--out`` (default
 ``runs/tune-<file stem>``). ``--restarts`` and ``--rounds`` override ``[tune] restarts`` and ``rounds``.
+``--executor dask`` runs the hard-limit verifications (held-out runs, fresh runs of each round,
+before and after) as Dask tasks of ``--verify-chunk`` runs; the optimiser stays in this process.
 """
 
 from __future__ import annotations
 
+import sys
 from pathlib import Path
 
 
@@ -23,6 +26,12 @@ def register(sub):
     p.add_argument("--out", metavar="DIR", help="output folder (default runs/tune-<FILE stem>)")
     p.add_argument("--set", dest="sets", action="append", default=[], metavar="SECTION.KEY=VALUE",
                    help="override one config value, VALUE in TOML syntax (repeatable)")
+    from ..executor import add_arguments
+    from ..tuning import VERIFY_CHUNK
+
+    add_arguments(p)  # the hard-limit verifications run there; the optimiser runs here
+    p.add_argument("--verify-chunk", type=int, default=VERIFY_CHUNK, metavar="N",
+                   help=f"with --executor dask: runs per verification task (default {VERIFY_CHUNK})")
     p.set_defaults(func=run)
 
 
@@ -49,11 +58,24 @@ def run(args) -> int:
         section, key, value = parse_set(item, None)  # validated by load_tuning_file
         overrides.setdefault(section, {})[key] = value
     out = Path(args.out) if args.out else Path("runs") / f"tune-{Path(args.file).stem}"
+    if args.verify_chunk < 1:
+        raise ConfigError(f"--verify-chunk = {args.verify_chunk} is out of range: allowed an integer >= 1")
+    from ..executor import ExecutorError, check_available, from_arguments
+
+    check_available(args.executor)
     print(f"tuning {', '.join(spec.fields)} over {spec.train_runs} runs x {cfg.settings.t_final:g} s "
           f"({spec.optimizer}, lr {spec.learning_rate:g}, at most {spec.steps} steps"
           + (f", {spec.restarts} paths" if spec.restarts > 1 else "")
           + (f", up to {spec.rounds} counterexample rounds" if spec.rounds > 1 else "") + ")")
-    result = tune(cfg, spec, log=lambda line: print(line, flush=True))
+    try:
+        with from_arguments(args) as executor:
+            if executor.name != "local":
+                print(executor.describe(), flush=True)
+            result = tune(cfg, spec, log=lambda line: print(line, flush=True), executor=executor,
+                          verify_chunk_runs=args.verify_chunk)
+    except ExecutorError as err:
+        print(f"fmomr tune: error: {err}", file=sys.stderr)
+        return 1
     files = write_outputs(result, overrides, out, source=str(args.file), spec=spec)
     report = result.report
     print(f"stopped: {result.stopped}; best objective {report['objective']['best']:.6g} "
