@@ -120,12 +120,13 @@ class DaskExecutor:
 
     @classmethod
     def start(cls, workers: int | None = None, scheduler: str | None = None,
-              connect_timeout: float = CONNECT_TIMEOUT_S, dashboard_address: str | None = ":0",
+              connect_timeout: float = CONNECT_TIMEOUT_S, dashboard_address: str | None = ":8787",
               retries: int = 1) -> DaskExecutor:
         """Start a local cluster of ``workers`` processes, or connect to ``scheduler``.
 
         Local workers run one task at a time (``threads_per_worker=1``: a task's batch already
-        uses the worker's JAX devices) with :func:`worker_environment`.
+        uses the worker's JAX devices) with :func:`worker_environment`. The dashboard listens
+        on ``dashboard_address`` (Dask's :8787, another free port if that one is taken; None: none).
 
         Raises:
           ConfigError: Dask is not installed, or neither/both of workers and scheduler.
@@ -213,7 +214,7 @@ class DaskExecutor:
 
 
 def open_executor(name: str = "local", *, workers: int | None = None, scheduler: str | None = None,
-                  connect_timeout: float = CONNECT_TIMEOUT_S, dashboard_address: str | None = ":0"):
+                  connect_timeout: float = CONNECT_TIMEOUT_S, dashboard_address: str | None = ":8787"):
     """The executor ``name`` (``"local"`` or ``"dask"``), ready to use (a context manager).
 
     Raises:

@@ -265,3 +265,22 @@ def test_tune_verifies_on_the_cluster_with_the_local_outcome(executor):
             assert (a["runs"], a["status"], a["within_bound_all_axes"]) == (b["runs"], b["status"], b["within_bound_all_axes"])
             for axis in a["axes"]:
                 assert a["axes"][axis]["iae_mean"] == pytest.approx(b["axes"][axis]["iae_mean"], rel=1e-9)
+
+
+def test_tune_flags_unreachable_scheduler_exit_1_and_missing_dask_exit_2(tmp_path, capsys, monkeypatch):
+    path = tmp_path / "tune.toml"
+    path.write_text(tomli_w.dumps({"preset": "nominal", "settings": {"t_final": 0.1},
+                                   "tune": {"fields": ["controller.T_y"], "steps": 1, "train_runs": 2}}))
+    out = tmp_path / "out"
+    assert cli.main(["tune", str(path), "--out", str(out), "--executor", "dask", "--scheduler", "tcp://127.0.0.1:9",
+                     "--connect-timeout", "1"]) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("fmomr tune: error: cannot reach the Dask scheduler"), err
+    assert cli.main(["tune", str(path), "--out", str(out), "--verify-chunk", "0"]) == 2
+    assert "--verify-chunk = 0 is out of range" in capsys.readouterr().err
+    monkeypatch.setitem(sys.modules, "distributed", None)
+    assert cli.main(["tune", str(path), "--out", str(out), "--executor", "dask", "--workers", "2"]) == 2
+    assert capsys.readouterr().err.strip().splitlines() == [
+        "fmomr tune: error: --executor dask needs Dask, which is not installed: allowed "
+        "pip install 'fmomr_jax[dask]' (or --executor local)"]
+    assert not out.exists()  # nothing tuned, nothing written

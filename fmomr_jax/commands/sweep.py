@@ -53,7 +53,12 @@ def run(args) -> int:
     from ..sweep_store import OutputError
 
     try:
-        with from_arguments(args) as executor:  # connects before anything is written
+        executor = from_arguments(args)  # connects before anything is written
+    except ExecutorError as err:
+        print(f"fmomr sweep: error: {err}", file=sys.stderr)
+        return 1
+    try:
+        with executor:
             if executor.name != "local":
                 print(executor.describe(), file=sys.stderr, flush=True)
             result = sweep(spec, out=args.out, resume=args.resume, progress=not args.no_progress,
