@@ -6,14 +6,15 @@ in this process:
 1. **Throughput.** The default executor (this process, the batch split over one JAX device per
    core) and ``--executor dask`` with 1 and with 2 local worker processes. Each configuration
    is warmed up once (compilation: per process for the default one, per worker for Dask, kept
-   between sweeps), then timed ``--repeat`` times; the figure is the median of run-steps / the
+   between sweeps), then timed ``--repeat`` times, the configurations taking turns (so a change
+   in the machine's load falls on all of them); the figure is the median of run-steps / the
    sweep's chunk-loop wall time (``summary.json`` ``timing.wall_s``: computing and writing the
    chunks, not merging or plotting, the same span for both executors).
 2. **Overhead per chunk.** The same sweep in chunks of ``--small-chunk`` runs (many chunks,
    little work each) by the default executor and by Dask with 1 worker: that worker has the
    host's cores as its JAX devices, so both compute the same blocks and the difference in wall
-   time per chunk is what a Dask task costs (submit, schedule, ship the spec, write on the
-   worker, hand back).
+   time per chunk (the median over rounds of the paired difference) is what a Dask task costs
+   (submit, schedule, ship the spec, write on the worker, hand back).
 3. **The chunk that hides it.** The smallest chunk whose compute time is at least 20 times the
    overhead (overhead <= 5 %), from the default executor's per-core rate; and the 2-worker rate
    measured at a few chunk sizes around it.
@@ -41,21 +42,36 @@ def load_average() -> str:
     return " ".join(f"{x:.2f}" for x in os.getloadavg())
 
 
-def timed_sweeps(spec_args, executor, repeat: int, tmp: Path, tag: str) -> dict:
-    """Warm up once, then ``repeat`` sweeps: median rate and wall of the chunk loop."""
-    from fmomr_jax.sweep import load_sweep, sweep
+class Config:
+    """One executor on one sweep: warmed up once, then timed once per round."""
 
-    spec = load_sweep(FILE, **spec_args)
-    sweep(spec, out=tmp / f"{tag}-warm", progress=False, plots=False, executor=executor)
-    rates, walls = [], []
-    for k in range(repeat):
-        t = sweep(spec, out=tmp / f"{tag}-{k}", progress=False, plots=False, executor=executor).summary["timing"]
+    def __init__(self, name: str, spec_args: dict, executor, tmp: Path):
+        from fmomr_jax.sweep import load_sweep
+
+        self.name, self.executor, self.tmp = name, executor, tmp
+        self.spec = load_sweep(FILE, **spec_args)
+        self.rates: list[float] = []
+        self.walls: list[float] = []
+
+    def run(self, tag: str) -> dict:
+        from fmomr_jax.sweep import sweep
+
+        return sweep(self.spec, out=self.tmp / f"{self.name}-{tag}", progress=False, plots=False,
+                     executor=self.executor).summary["timing"]
+
+    def warm_up(self):
+        self.run("warm")
+
+    def time_once(self, k: int):
+        t = self.run(str(k))
         assert t["compilations"] == 0, t  # warm: no compilation inside the timed span
-        walls.append(t["wall_s"])
-        rates.append(t["run_steps_computed"] / t["wall_s"])
-    chunks = -(-spec.runs // spec.chunk)
-    return {"rate": statistics.median(rates), "wall_s": statistics.median(walls), "rates": rates, "walls": walls,
-            "chunks": chunks, "runs": spec.runs, "chunk": spec.chunk}
+        self.walls.append(t["wall_s"])
+        self.rates.append(t["run_steps_computed"] / t["wall_s"])
+
+    def result(self) -> dict:
+        return {"rate": statistics.median(self.rates), "wall_s": statistics.median(self.walls), "rates": self.rates,
+                "walls": self.walls, "chunks": -(-self.spec.runs // self.spec.chunk), "runs": self.spec.runs,
+                "chunk": self.spec.chunk}
 
 
 def main(argv=None):
@@ -85,33 +101,39 @@ def main(argv=None):
     print(f"load average before: {out['load_average_before']}", file=sys.stderr)
     with tempfile.TemporaryDirectory() as tmp_name:
         tmp = Path(tmp_name)
-        local = LocalExecutor()
-        out["local"] = timed_sweeps(big, local, args.repeat, tmp, "local")
-        out["local_small"] = timed_sweeps(small, local, args.repeat, tmp, "local-small")
-        for workers in (1, 2):
-            t0 = time.perf_counter()
-            ex = DaskExecutor.start(workers=workers, dashboard_address=None)
-            ex.client.wait_for_workers(workers, timeout=120)
-            start_s = time.perf_counter() - t0
-            try:
-                row = timed_sweeps(big, ex, args.repeat, tmp, f"dask{workers}")
-                row["cluster_start_s"] = start_s
-                if workers == 1:
-                    row["small"] = timed_sweeps(small, ex, args.repeat, tmp, "dask1-small")
-                else:
-                    row["by_chunk"] = {}
-                    for chunk in sorted({args.small_chunk * 4, args.chunk // 4, args.chunk, args.chunk * 2}):
-                        if chunk >= 1 and -(-args.runs // chunk) >= workers:
-                            r = timed_sweeps({**big, "chunk": chunk}, ex, max(1, args.repeat // 2 + 1), tmp,
-                                             f"dask2-c{chunk}")
-                            row["by_chunk"][chunk] = r["rate"]
-                out[f"dask{workers}"] = row
-            finally:
+        clusters = {}
+        try:
+            for workers in (1, 2):  # both up front; an idle worker costs no CPU
+                t0 = time.perf_counter()
+                clusters[workers] = DaskExecutor.start(workers=workers, dashboard_address=None)
+                clusters[workers].client.wait_for_workers(workers, timeout=120)
+                out[f"cluster_start_s_{workers}"] = time.perf_counter() - t0
+            local = LocalExecutor()
+            configs = [Config("local", big, local, tmp), Config("dask1", big, clusters[1], tmp),
+                       Config("dask2", big, clusters[2], tmp), Config("local_small", small, local, tmp),
+                       Config("dask1_small", small, clusters[1], tmp)]
+            for chunk in sorted({args.small_chunk * 4, args.chunk // 4, args.chunk, args.chunk * 2}):
+                if chunk >= 1 and chunk != args.chunk and -(-args.runs // chunk) >= 2:
+                    configs.append(Config(f"dask2_chunk{chunk}", {**big, "chunk": chunk}, clusters[2], tmp))
+            for c in configs:
+                c.warm_up()
+            # Round-robin: a change in the machine's load falls on every configuration alike.
+            for k in range(args.repeat):
+                for c in configs:
+                    c.time_once(k)
+            for c in configs:
+                out[c.name] = c.result()
+        finally:
+            for ex in clusters.values():
                 ex.close()
         out["load_average_after"] = load_average()
+    out["dask2_by_chunk"] = {c: out[f"dask2_chunk{c}"]["rate"] for c in sorted(
+        int(k.removeprefix("dask2_chunk")) for k in out if k.startswith("dask2_chunk"))}
+    out["dask2_by_chunk"][args.chunk] = out["dask2"]["rate"]
 
-    small_local, small_dask = out["local_small"], out["dask1"]["small"]
-    overhead = (small_dask["wall_s"] - small_local["wall_s"]) / small_local["chunks"]
+    small_local, small_dask = out["local_small"], out["dask1_small"]
+    # Paired by round (the two ran one after the other), then the median.
+    overhead = statistics.median(d - l for d, l in zip(small_dask["walls"], small_local["walls"])) / small_local["chunks"]
     per_core_rate = out["local"]["rate"] / (os.cpu_count() or 1)
     # Runs whose compute takes 20x the overhead on one worker with one core.
     hiding = max(1, int(round(20 * max(overhead, 0.0) * per_core_rate / steps)))
@@ -125,13 +147,13 @@ def main(argv=None):
         f"{out['load_average_after']} after",
         f"{out['file']}, t_final {args.t_final:g} s ({steps} steps), medians of {args.repeat}",
         f"default executor:  {out['local']['rate']:.3g} run-steps/s ({args.runs} runs, chunk {args.chunk})",
-        f"dask, 1 worker:    {out['dask1']['rate']:.3g} run-steps/s (cluster start {out['dask1']['cluster_start_s']:.1f} s)",
-        f"dask, 2 workers:   {out['dask2']['rate']:.3g} run-steps/s (cluster start {out['dask2']['cluster_start_s']:.1f} s)",
+        f"dask, 1 worker:    {out['dask1']['rate']:.3g} run-steps/s (cluster start {out['cluster_start_s_1']:.1f} s)",
+        f"dask, 2 workers:   {out['dask2']['rate']:.3g} run-steps/s (cluster start {out['cluster_start_s_2']:.1f} s)",
         f"overhead per chunk: {overhead * 1e3:.1f} ms (chunks of {args.small_chunk} x {args.small_t_final:g} s: "
         f"{small_dask['wall_s']:.2f} s against {small_local['wall_s']:.2f} s for {small_local['chunks']} chunks)",
         f"chunk hiding it (overhead <= 5 % on one core): {hiding} runs of {steps} steps "
         f"(a whole block: {out['chunk_hiding_overhead_blocks']})",
-        "dask, 2 workers, by chunk: " + ", ".join(f"{c}: {r:.3g}" for c, r in out["dask2"]["by_chunk"].items()),
+        "dask, 2 workers, by chunk: " + ", ".join(f"{c}: {r:.3g}" for c, r in sorted(out["dask2_by_chunk"].items())),
     ]
     print("\n".join(lines))
     if args.json:

@@ -35,6 +35,7 @@ import contextlib
 import logging
 import os
 import uuid
+import warnings
 from typing import Any, Callable, Iterable, Iterator
 
 from .errors import ConfigError
@@ -148,9 +149,12 @@ class DaskExecutor:
         assert workers is not None  # one of the two, checked above
         if workers < 1:
             raise ConfigError(f"--workers = {workers} is out of range: allowed an integer >= 1")
-        cluster = distributed.LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                                           dashboard_address=dashboard_address, env=worker_environment(workers),
-                                           silence_logs=logging.ERROR)
+        with warnings.catch_warnings():
+            # A taken :8787 moves the dashboard to a free port; describe() prints the one in use.
+            warnings.filterwarnings("ignore", message="Port .* is already in use")
+            cluster = distributed.LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+                                               dashboard_address=dashboard_address, env=worker_environment(workers),
+                                               silence_logs=logging.ERROR)
         return cls(distributed.Client(cluster, set_as_default=False), cluster, retries)
 
     @property

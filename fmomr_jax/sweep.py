@@ -470,7 +470,8 @@ def sweep(sweep_file, *, runs=None, chunk=None, seed=None, sets=(), out=None, re
     t0 = time.perf_counter()
     computed_runs = computed_steps = 0
     bar = _progress(sum(c.run_ids.size for c in todo), progress)
-    compile_by_worker: dict[str, float] = {}
+    compile_by_worker: dict[str, float] = {}  # remote: seconds compiling per worker process
+    remote_compilations = 0
     try:
         if remote:
             # One task per chunk; the bar and the counts follow the tasks as they finish.
@@ -481,32 +482,34 @@ def sweep(sweep_file, *, runs=None, chunk=None, seed=None, sets=(), out=None, re
                 done.add(c.index)
                 computed_runs += info["runs"]
                 computed_steps += info["run_steps"]
-                runner.compilations += info["compilations"]
+                remote_compilations += info["compilations"]
                 compile_by_worker[info["worker"]] = compile_by_worker.get(info["worker"], 0.0) + info["compile_s"]
                 bar.update(info["runs"])
                 elapsed = time.perf_counter() - t0
                 bar.set_postfix_str(f"{computed_steps / max(elapsed, 1e-9):.3g} run-steps/s", refresh=False)
-            # Workers compile side by side: the longest of them is what compiling cost the wall time.
-            runner.compile_s = max(compile_by_worker.values(), default=0.0)
-        for c in [] if remote else todo:
-            s = settings[c.group]
-            table = run_chunk(spec, c, s, runner, on_block=bar.update, group=groups[c.group])
-            if store is not None:
-                store.write_chunk(c.index, table)
-            else:
-                tables[c.index] = table
-            done.add(c.index)
-            computed_runs += c.run_ids.size
-            computed_steps += c.run_ids.size * s.n_steps
-            elapsed = time.perf_counter() - t0
-            bar.set_postfix_str(f"{computed_steps / max(elapsed, 1e-9):.3g} run-steps/s", refresh=False)
+        else:
+            for c in todo:
+                s = settings[c.group]
+                table = run_chunk(spec, c, s, runner, on_block=bar.update, group=groups[c.group])
+                if store is not None:
+                    store.write_chunk(c.index, table)
+                else:
+                    tables[c.index] = table
+                done.add(c.index)
+                computed_runs += c.run_ids.size
+                computed_steps += c.run_ids.size * s.n_steps
+                elapsed = time.perf_counter() - t0
+                bar.set_postfix_str(f"{computed_steps / max(elapsed, 1e-9):.3g} run-steps/s", refresh=False)
     finally:
         bar.close()
     wall = time.perf_counter() - t0
-    timing = {"wall_s": wall, "compile_s": runner.compile_s, "compilations": runner.compilations,
+    # Workers compile side by side: the longest any of them spent is what compiling cost the wall time.
+    compile_s = max(compile_by_worker.values(), default=0.0) if remote else runner.compile_s
+    timing = {"wall_s": wall, "compile_s": compile_s,
+              "compilations": remote_compilations if remote else runner.compilations,
               "groups": len(groups), "runs_computed": computed_runs,
               "run_steps_computed": computed_steps,
-              "run_steps_per_s": computed_steps / (wall - runner.compile_s) if wall > runner.compile_s else None,
+              "run_steps_per_s": computed_steps / (wall - compile_s) if wall > compile_s else None,
               "run_steps_per_s_with_compile": computed_steps / wall if wall > 0 else None,
               "executor": executor.describe() if remote else "local"}
     if remote:
