@@ -9,7 +9,10 @@ in this process:
    between sweeps), then timed ``--repeat`` times, the configurations taking turns (so a change
    in the machine's load falls on all of them); the figure is the median of run-steps / the
    sweep's chunk-loop wall time (``summary.json`` ``timing.wall_s``: computing and writing the
-   chunks, not merging or plotting, the same span for both executors).
+   chunks, not merging or plotting, the same span for both executors). Also run-steps per
+   CPU-second (this process plus its workers, ``os.times``, over the whole sweep call): on a
+   machine shared with other jobs the wall-time rate depends on the share of the cores each
+   configuration wins, the CPU-time rate much less.
 2. **Overhead per chunk.** The same sweep in chunks of ``--small-chunk`` runs (many chunks,
    little work each) by the default executor and by Dask with 1 worker: that worker has the
    host's cores as its JAX devices, so both compute the same blocks and the difference in wall
@@ -38,6 +41,12 @@ ROOT = Path(__file__).resolve().parents[1]
 FILE = ROOT / "sweeps" / "settling_bound.toml"
 
 
+def cpu_seconds() -> float:
+    """User + system CPU time of this process so far (all its threads)."""
+    t = os.times()
+    return t.user + t.system
+
+
 def load_average() -> str:
     return " ".join(f"{x:.2f}" for x in os.getloadavg())
 
@@ -52,6 +61,7 @@ class Config:
         self.spec = load_sweep(FILE, **spec_args)
         self.rates: list[float] = []
         self.walls: list[float] = []
+        self.cpu_rates: list[float] = []  # run-steps per CPU-second (this process and its workers)
 
     def run(self, tag: str) -> dict:
         from fmomr_jax.sweep import sweep
@@ -62,14 +72,22 @@ class Config:
     def warm_up(self):
         self.run("warm")
 
+    def cpu(self) -> float:
+        workers = self.executor.client.run(cpu_seconds).values() if self.executor.name == "dask" else []
+        return cpu_seconds() + sum(workers)
+
     def time_once(self, k: int):
+        cpu = self.cpu()
         t = self.run(str(k))
+        cpu = self.cpu() - cpu  # the whole sweep call (merge and summary too): an upper bound
         assert t["compilations"] == 0, t  # warm: no compilation inside the timed span
         self.walls.append(t["wall_s"])
         self.rates.append(t["run_steps_computed"] / t["wall_s"])
+        self.cpu_rates.append(t["run_steps_computed"] / cpu)
 
     def result(self) -> dict:
         return {"rate": statistics.median(self.rates), "wall_s": statistics.median(self.walls), "rates": self.rates,
+                "cpu_rate": statistics.median(self.cpu_rates), "cpu_rates": self.cpu_rates,
                 "walls": self.walls, "chunks": -(-self.spec.runs // self.spec.chunk), "runs": self.spec.runs,
                 "chunk": self.spec.chunk}
 
@@ -146,9 +164,12 @@ def main(argv=None):
         f"machine {out['machine']} ({out['cores']} cores), load average {out['load_average_before']} before, "
         f"{out['load_average_after']} after",
         f"{out['file']}, t_final {args.t_final:g} s ({steps} steps), medians of {args.repeat}",
-        f"default executor:  {out['local']['rate']:.3g} run-steps/s ({args.runs} runs, chunk {args.chunk})",
-        f"dask, 1 worker:    {out['dask1']['rate']:.3g} run-steps/s (cluster start {out['cluster_start_s_1']:.1f} s)",
-        f"dask, 2 workers:   {out['dask2']['rate']:.3g} run-steps/s (cluster start {out['cluster_start_s_2']:.1f} s)",
+        f"default executor:  {out['local']['rate']:.3g} run-steps/s, {out['local']['cpu_rate']:.3g} per CPU-second "
+        f"({args.runs} runs, chunk {args.chunk})",
+        f"dask, 1 worker:    {out['dask1']['rate']:.3g} run-steps/s, {out['dask1']['cpu_rate']:.3g} per CPU-second "
+        f"(cluster start {out['cluster_start_s_1']:.1f} s)",
+        f"dask, 2 workers:   {out['dask2']['rate']:.3g} run-steps/s, {out['dask2']['cpu_rate']:.3g} per CPU-second "
+        f"(cluster start {out['cluster_start_s_2']:.1f} s)",
         f"overhead per chunk: {overhead * 1e3:.1f} ms (chunks of {args.small_chunk} x {args.small_t_final:g} s: "
         f"{small_dask['wall_s']:.2f} s against {small_local['wall_s']:.2f} s for {small_local['chunks']} chunks)",
         f"chunk hiding it (overhead <= 5 % on one core): {hiding} runs of {steps} steps "
