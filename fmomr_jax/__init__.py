@@ -27,6 +27,7 @@ from .closed_loop import LoopState, SimulationResult, System, make_system, simul
 from .components import Disturbance, InnerInputs, InnerLaw, OuterLaw, component, param, static  # noqa: E402
 from .config import Config, ConfigError, load_config  # noqa: E402
 from .controllers import LoopContext, PaperInner, PaperOuter  # noqa: E402
+from .falsification import falsify  # noqa: E402
 from .metrics import AXES, STATUS_NAMES, Status  # noqa: E402
 from .params import Params, Settings, replace  # noqa: E402
 from .predefined_time import ArctanFunction, PaperFunction, PredefinedTimeFunction  # noqa: E402
@@ -57,6 +58,7 @@ __all__ = [
     "System",
     "batch_axes",
     "component",
+    "falsify",
     "load_config",
     "make_system",
     "param",
