@@ -76,7 +76,11 @@ def _parse_box(path, spec, cfg_data, schema) -> tuple[tuple, tuple, int]:
     extra = [k for k in spec if k != "box"]
     if extra:
         raise ConfigError(f"{_where(path)}: {extra[0]!r} is not a key of a box: allowed ['box']")
-    check_path(path, schema, what="falsify.vary.")  # a known SECTION.KEY, else one line saying which are
+    try:  # a known SECTION.KEY, else one line saying which are
+        check_path(path, schema, what="falsify.vary.")
+    except ConfigError as err:
+        text = str(err)
+        raise ConfigError(text if text.startswith("falsify.vary.") else f"falsify.vary.{text}") from None
     if not field_is_traced(path, schema):
         raise ConfigError(f"{_where(path)} is not a traced field: allowed SECTION.KEY outside [settings] and "
                           f"[components]")

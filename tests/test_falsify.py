@@ -1,0 +1,269 @@
+"""Falsification (issue 13): the robustness margin against NumPy and the hard metrics, the smooth
+margin's gradient against finite differences, projection, the methods at equal budget, the
+command line, and the shipped search files (slow).
+
+Small on purpose: a 0.3 s horizon with bounds T of 0.1-0.2 s, budgets of a few dozen runs. One
+search structure is compiled once for the module (the searches share the process-wide cache)."""
+
+import copy
+import json
+import math
+from pathlib import Path
+
+import jax
+import numpy as np
+import pytest
+
+import fmomr_jax as fm
+from fmomr_jax import cli
+from fmomr_jax import margin as M
+from fmomr_jax.errors import ConfigError
+from fmomr_jax.falsification import Evaluator, falsify, load_falsify
+
+ROOT = Path(__file__).resolve().parent.parent
+
+SEARCH = {
+    "preset": "nominal",
+    "settings": {"t_final": 0.3},
+    "controller": {"T_x": 0.2, "T_y": 0.1, "T_theta": 0.2},
+    "falsify": {
+        "budget": 64, "seed": 0, "block": 16, "starts": 4, "cmaes_population": 16, "gradient_cost": 3.0,
+        "methods": ["gradient", "cmaes", "sobol", "random"],
+        "vary": {"initial.pose": {"disk": 1.0, "heading": [-0.5, 0.5]},
+                 "limits.torque": {"log_uniform": [1e3, 1e6]}},
+    },
+}
+
+
+def search(**changes):
+    data = copy.deepcopy(SEARCH)
+    data["falsify"].update(changes)
+    return data
+
+
+@pytest.fixture(scope="module")
+def spec():
+    return load_falsify(search())
+
+
+@pytest.fixture(scope="module")
+def evaluator(spec):
+    return Evaluator(spec)
+
+
+@pytest.fixture(scope="module")
+def first(spec):
+    return falsify(spec, progress=False, log=lambda line: None)
+
+
+def numpy_margin(error, bound, band, dt):
+    """rho_i / b recomputed from a recorded error series ``(N, 3)``: min over the samples
+    k with (k + 1) Ts > T_i, and the last sample, of (b - |e_i|)."""
+    n = error.shape[0]
+    k = np.arange(n)
+    out = []
+    for i in range(3):
+        use = ((k + 1) * dt > bound[i]) | (k == n - 1)
+        out.append(np.min(band - np.abs(error[use, i])) / band)
+    return np.array(out)
+
+
+def test_exact_margin_matches_numpy_and_the_hard_verdict(spec, evaluator):
+    rng = np.random.default_rng(7)
+    z = spec.space.from_unit(rng.random((16, spec.space.dim)))
+    out = evaluator.forward(z)
+    params = jax.vmap(lambda zz: spec.space.apply(spec.config.params, zz))(z)
+    settings = spec.config.settings.replace(record=True)
+    result = fm.simulate_batch(params, settings)
+    error = np.asarray(result.series["error"])
+    bound = np.asarray(result.metrics["bound"])
+    for j in range(z.shape[0]):
+        expected = numpy_margin(error[j], bound[j], settings.band, settings.dt)
+        # Two compiled programs (the search block, simulate_batch): equal to rounding.
+        np.testing.assert_allclose(out["margin_axes"][j], expected, rtol=0, atol=1e-9)
+    within = np.asarray(result.metrics["within_bound"]).all(axis=1)
+    assert 0 < within.sum() < within.size  # both verdicts occur in this batch
+    np.testing.assert_array_equal(out["margin"] >= 0, within)
+    settling = np.asarray(result.metrics["settling_time"])
+    expected_time = np.where(np.isnan(settling), -np.inf, bound - settling)
+    np.testing.assert_array_equal(out["time_margin"], expected_time)
+    # The soft min lies below the min, by at most tau log(3 N).
+    tau, n = spec.temperature, settings.n_steps
+    assert np.all(out["smooth_margin"] <= out["margin"] + 1e-12)
+    assert np.all(out["smooth_margin"] >= out["margin"] - tau * math.log(3 * n) - 1e-12)
+
+
+def test_smooth_margin_gradient_matches_finite_differences(spec, evaluator):
+    rng = np.random.default_rng(3)
+    z = spec.space.from_unit(rng.random((spec.starts, spec.space.dim))) * 0.8 + 0.1 * spec.space.centre()
+    out, grads = evaluator.value_and_grad(z)
+    # The same model as the gradient's (smooth saturation), forward only.
+    same_model = Evaluator(spec, settings=evaluator.gradient_settings.replace(checkpoint_segments=0))
+    np.testing.assert_allclose(same_model.forward(z)["smooth_margin"], out["smooth_margin"], rtol=1e-10)
+    h = 1e-6
+    for i in range(spec.space.dim):
+        step = np.zeros_like(z)
+        step[:, i] = h
+        fd = (same_model.forward(z + step)["smooth_margin"] - same_model.forward(z - step)["smooth_margin"]) / (2 * h)
+        np.testing.assert_allclose(grads[:, i], fd, rtol=2e-4, atol=1e-6 * np.max(np.abs(fd)) + 1e-9,
+                                   err_msg=f"coordinate {i}")
+
+
+def test_projection_keeps_every_candidate_in_the_set(spec, first):
+    rng = np.random.default_rng(1)
+    z = rng.normal(0.0, 3.0, (500, spec.space.dim))
+    p = spec.space.project(z)
+    assert spec.space.contains(p).all()
+    np.testing.assert_allclose(spec.space.project(p), p)  # a point of the set is its own projection
+    inside = spec.space.from_unit(rng.random((200, spec.space.dim)))
+    np.testing.assert_allclose(spec.space.project(inside), inside)
+    evaluated = np.column_stack([first.evaluations[f"z[{j}]"] for j in range(spec.space.dim)])
+    assert spec.space.contains(evaluated).all()
+    pose = np.column_stack([first.evaluations[c] for c in ("initial.pose.x", "initial.pose.y")])
+    start = np.array(spec.space.entries[0].centre[:2])
+    assert np.all(np.hypot(*(pose - start).T) <= 1.0 + 1e-12)
+    torque = first.evaluations["limits.torque"]
+    assert np.all((torque >= 1e3 * (1 - 1e-12)) & (torque <= 1e6 * (1 + 1e-12)))
+
+
+def test_search_report_budget_and_reproducibility(spec, first):
+    report = first.report
+    assert set(report) == {"methods", "worst"}
+    assert set(report["worst"]) == {"method", "margin", "inputs"}
+    for name, m in report["methods"].items():
+        assert set(m) == {"best_margin", "budget_to_first_violation", "evaluations", "budget_spent"}
+        assert m["budget_spent"] <= spec.budget + 1e-9
+        rows = first.evaluations["method"] == name
+        assert rows.sum() == m["evaluations"]
+        assert np.all(np.diff(first.evaluations["budget"][rows]) > 0)
+        # The reported best is the lowest margin evaluated, re-simulated in float64 (same model here).
+        assert m["best_margin"] == pytest.approx(first.evaluations["margin"][rows].min(), abs=1e-12)
+        first_violation = np.flatnonzero(first.evaluations["margin"][rows] < 0)
+        if first_violation.size:
+            assert m["budget_to_first_violation"] == first.evaluations["budget"][rows][first_violation[0]]
+    for name in ("cmaes", "sobol", "random"):
+        assert report["methods"][name]["evaluations"] == spec.budget
+    # gradient: a screen of a quarter of the budget, then steps of 4 starts x (3 + 1 hard re-run).
+    assert report["methods"]["gradient"]["evaluations"] == 16 + 4 * ((64 - 16) // 16)
+    assert report["worst"]["margin"] == min(m["best_margin"] for m in report["methods"].values())
+    assert report["worst"]["margin"] < 0  # tight torque limits in the set break the bound
+    assert first.verdict.startswith("bound broken: worst margin")
+    # Same seed, same report; another seed, another report; neither compiles anything again.
+    again = falsify(spec, progress=False, log=lambda line: None)
+    assert again.report == report
+    assert again.search["compilations"] == 0
+    other = falsify(spec, seed=1, progress=False, log=lambda line: None)
+    assert other.search["compilations"] == 0
+    assert other.report != report
+
+
+def test_a_diverging_candidate_is_flagged_ranked_worst_and_leaves_its_batch_alone():
+    data = search(methods=["random"], budget=16)
+    # Under a 1e3 N m limit the first step barely moves the robot: starts beyond 0.6 m (a
+    # component of the world-frame error) are flagged diverged at the first step.
+    data["settings"]["divergence_position"] = 0.6
+    data["limits"] = {"torque": 1e3}
+    data["falsify"]["vary"] = {"initial.pose": {"disk": 1.0, "heading": [-0.5, 0.5]}}
+    spec = load_falsify(data)
+    evaluator = Evaluator(spec)
+    z = spec.space.from_unit(np.random.default_rng(5).random((16, spec.space.dim)))
+    out = evaluator.forward(z)
+    failed = out["status"] != 0
+    assert 0 < failed.sum() < failed.size
+    assert np.all(out["margin"][failed] == M.failed_margin(spec.config.settings))
+    assert np.all(out["margin"][~failed] > M.failed_margin(spec.config.settings))
+    assert np.all(np.isneginf(out["time_margin"][failed]))
+    assert np.all(np.isfinite(out["margin"]))
+    # Each healthy lane has the value it has in a block of healthy lanes only.
+    healthy = z[~failed]
+    alone = evaluator.forward(np.resize(healthy, (16, spec.space.dim)))
+    np.testing.assert_allclose(alone["margin"][: healthy.shape[0]], out["margin"][~failed], rtol=1e-12)
+    result = falsify(spec, progress=False, log=lambda line: None)
+    assert result.report["worst"]["margin"] == M.failed_margin(spec.config.settings)
+
+
+def test_bad_search_tables_fail_in_one_line_before_compiling():
+    cases = [
+        ({"budget": 0}, "falsify.budget = 0 is out of range"),
+        ({"methods": ["gradient", "anneal"]}, "falsify.methods: 'anneal' is unknown"),
+        ({"vary": {"controller.m_x": {"uniform": [0.1, 0.7]}}}, "falsify.vary.controller.m_x: uniform bound"),
+        ({"vary": {"controller.T_y": {"normal": [0.3, 0.1], "within": [0.1, 0.5]}}},
+         "normal is not a bounded set"),
+        ({"vary": {"limits.torque": {"box": [[1.0, 2.0], [3.0, 4.0]]}}}, "falsify.vary.limits.torque: box low"),
+        ({"vary": {"robot.wheels": {"box": [0.0, 1.0]}}}, "falsify.vary.robot.wheels"),
+        ({"vary": {"controller.T_y": {"uniform": [1e-4, 0.4]}}}, "settings.dt = 0.001 is out of range"),
+        ({"budgte": 3}, "did you mean 'budget'"),
+    ]
+    for change, expected in cases:
+        data = copy.deepcopy(SEARCH)
+        if "vary" in change:
+            data["falsify"]["vary"] = change["vary"]
+        else:
+            data["falsify"].update(change)
+        with pytest.raises(ConfigError) as err:
+            load_falsify(data)
+        assert expected in str(err.value), (change, str(err.value))
+        assert "\n" not in str(err.value)
+
+
+def write_search(path, data):
+    import tomli_w
+
+    path.write_text(tomli_w.dumps(data))
+    return path
+
+
+def test_command_line_writes_the_outputs_and_worst_toml_reproduces(tmp_path, capsys, first):
+    source = write_search(tmp_path / "search.toml", search())
+    out = tmp_path / "out"
+    code = cli.main(["falsify", str(source), "--budget", "32", "--methods", "random,gradient", "--out", str(out),
+                     "--no-progress"])
+    assert code == 0
+    lines = capsys.readouterr().out.strip().splitlines()
+    assert lines[-1].startswith(("bound broken: worst margin", "no violation found"))
+    for name in ("evaluations.parquet", "report.json", "search.json", "worst.toml", "budget.png",
+                 "worst_trajectory.png", "worst_errors.png"):
+        assert (out / name).is_file(), name
+    report = json.loads((out / "report.json").read_text())
+    assert list(report["methods"]) == ["random", "gradient"]
+    search_record = json.loads((out / "search.json").read_text())
+    candidate = search_record["candidates"][report["worst"]["method"]]
+    # fmomr simulate --config worst.toml: the same run, the same settling times and verdict.
+    cfg = fm.load_config(config=out / "worst.toml")
+    metrics = fm.simulate(cfg.params, cfg.settings).metrics
+    settling = np.asarray(metrics["settling_time"])
+    np.testing.assert_allclose(settling, [candidate["settling_time"][a] if candidate["settling_time"][a] is not None
+                                          else np.nan for a in fm.AXES], rtol=0, atol=1e-12)
+    assert bool(np.all(np.asarray(metrics["within_bound"]))) == (report["worst"]["margin"] >= 0)
+    # --resume reuses the finished methods: same report.
+    code = cli.main(["falsify", str(source), "--budget", "32", "--methods", "random,gradient", "--out", str(out),
+                     "--no-progress", "--resume"])
+    assert code == 0
+    assert json.loads((out / "report.json").read_text()) == report
+    capsys.readouterr()
+    # A bad table exits 2 with one line.
+    bad = search()
+    bad["falsify"]["screen"] = 1.5
+    code = cli.main(["falsify", str(write_search(tmp_path / "bad.toml", bad))])
+    err = capsys.readouterr().err.strip()
+    assert code == 2 and err.count("\n") == 0 and "falsify.screen = 1.5 is out of range" in err
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", ["holds", "torque_limit", "disturbance"])
+def test_shipped_search_files(name):
+    """(a) no method reports a violation, the margin agrees with the analytic band entry; (b) a
+    rare violation (under 1 in 100 random draws) is found at a fixed seed within the budget;
+    (c) the 16-parameter disturbance breaks the bound."""
+    result = falsify(ROOT / "falsify" / f"{name}.toml", progress=False, log=lambda line: None)
+    methods = result.report["methods"]
+    if name == "holds":
+        assert all(m["budget_to_first_violation"] is None and m["best_margin"] > 0 for m in methods.values())
+        assert all(min(c["time_margin"].values()) > 0 for c in result.search["candidates"].values())
+    elif name == "torque_limit":
+        random_rows = result.evaluations["method"] == "random"
+        assert (result.evaluations["margin"][random_rows] < 0).mean() < 0.01
+        assert result.report["worst"]["margin"] < 0
+    else:
+        assert result.search["dimension"] == 16
+        assert result.report["worst"]["margin"] < 0
