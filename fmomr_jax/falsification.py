@@ -22,7 +22,8 @@ gradient call over the time of one run in the compiled forward block; or the fil
   set's centre with step ``cmaes_sigma`` in normalised coordinates. Each sample is projected
   onto the set and evaluated there; CMA-ES is told margin(project(z)) + |z - project(z)|^2
   (the usual repair with a distance penalty), and its mean is projected after every update.
-- ``gradient``: a random screen of ``screen`` x budget draws, then projected descent with optax
+- ``gradient``: a random screen of at least ``screen`` x budget draws (and whatever the
+  descent's whole steps leave of the budget), then projected descent with optax
   (Adam, ``learning_rate`` in normalised coordinates) on the smooth margin from the ``starts``
   lowest screen points, all starts vmapped in one compiled value-and-gradient call, each
   iterate projected onto the set. When the file has finite limits the gradient runs with
@@ -93,8 +94,8 @@ class FalsifySpec:
     temperature: float = M.DEFAULT_TEMPERATURE
     block: int = 32
     starts: int = 8
-    screen: float = 0.25
-    learning_rate: float = 0.05
+    screen: float = 0.1
+    learning_rate: float = 0.2
     cmaes_population: int = 32
     cmaes_sigma: float = 0.3
     gradient_cost: float | None = None  # None: measure
@@ -192,8 +193,8 @@ def load_falsify(source, sets=(), budget=None, methods=None, seed=None) -> Falsi
         temperature=_float_key(table, "temperature", M.DEFAULT_TEMPERATURE),
         block=_int_key(table, "block", 32, 1),
         starts=_int_key(table, "starts", 8, 1),
-        screen=_float_key(table, "screen", 0.25, 0.0, 1.0),
-        learning_rate=_float_key(table, "learning_rate", 0.05),
+        screen=_float_key(table, "screen", 0.1, 0.0, 1.0),
+        learning_rate=_float_key(table, "learning_rate", 0.2),
         cmaes_population=_int_key(table, "cmaes_population", 32, 2),
         cmaes_sigma=_float_key(table, "cmaes_sigma", 0.3),
         gradient_cost=None if cost == "measure" else cost,
@@ -208,13 +209,15 @@ def load_falsify(source, sets=(), budget=None, methods=None, seed=None) -> Falsi
 # Evaluation: one compiled forward block, one compiled gradient call
 # ---------------------------------------------------------------------------------------------
 
-OUTPUTS = ("margin", "margin_axes", "smooth_margin", "time_margin", "settling_time", "within_bound", "status")
+OUTPUTS = ("margin", "margin_axes", "smooth_margin", "time_margin", "settling_time", "predicted", "within_bound",
+           "status")
 
 
 def _outputs(metrics, margins) -> dict:
     return {"margin": margins["margin"], "margin_axes": margins["margin_axes"],
             "smooth_margin": margins["smooth_margin"], "time_margin": margins["time_margin"],
-            "settling_time": metrics["settling_time"], "within_bound": metrics["within_bound"],
+            "settling_time": metrics["settling_time"], "predicted": metrics["predicted"],
+            "within_bound": metrics["within_bound"],
             "status": metrics["status"]}
 
 
@@ -328,7 +331,7 @@ class Evaluator:
         out, grads = self._gradient(self.base, jnp.asarray(z, self._dtype(self.gradient_settings)))
         return {k: np.asarray(v) for k, v in out.items()}, np.asarray(grads, np.float64)
 
-    def measure_gradient_cost(self, repeats: int = 2) -> float:
+    def measure_gradient_cost(self, repeats: int = 3) -> float:
         """Seconds of one start's value and gradient over seconds of one forward run, each in
         its compiled batch (the best of ``repeats`` timed calls each, after compiling)."""
         rng = np.random.default_rng(0)
@@ -461,7 +464,12 @@ def _gradient(spec, evaluator, log, progress, map_fn, gradient_cost):
     import optax
 
     space, K = spec.space, spec.starts
-    n_screen = min(spec.budget, max(K, int(round(spec.screen * spec.budget))))
+    # Budget: the screen takes at least its share, the descent whole steps of K starts, and the
+    # screen the remainder (so the method spends its budget to within one simulation).
+    step_cost = gradient_cost + (0.0 if evaluator.gradient_is_exact else 1.0)
+    least = min(spec.budget, max(K, int(round(spec.screen * spec.budget))))
+    steps = int((spec.budget - least) // (K * step_cost))
+    n_screen = int(math.floor(spec.budget - steps * K * step_cost + 1e-9))
     z = _draw_uniform(spec, n_screen, "gradient")
     outs = evaluate_chunks(evaluator.forward, _chunks(z, spec.block), map_fn)
     for i, (chunk, out) in enumerate(zip(_chunks(z, spec.block), outs)):
@@ -472,8 +480,6 @@ def _gradient(spec, evaluator, log, progress, map_fn, gradient_cost):
     if order.size < K:  # a budget below the starts: repeat the best points (never evaluated twice)
         order = np.resize(order, K)
     zs = z[order]
-    step_cost = gradient_cost + (0.0 if evaluator.gradient_is_exact else 1.0)
-    steps = int((spec.budget - n_screen) // (K * step_cost))
     optimizer = optax.adam(spec.learning_rate)
     params = jnp.asarray(zs)
     state = optimizer.init(params)

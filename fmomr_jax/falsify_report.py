@@ -109,6 +109,7 @@ class Store:
             "smooth_margin": np.asarray(table["smooth_margin"]),
             "time_margin": np.column_stack([table[f"time_margin.{a}"] for a in AXES]),
             "settling_time": np.column_stack([table[f"settling_time.{a}"] for a in AXES]),
+            "predicted": np.column_stack([table[f"predicted.{a}"] for a in AXES]),
             "within_bound": np.column_stack([table[f"within_bound.{a}"] for a in AXES]),
             "status": np.asarray(table["status"], np.int32),
         }
@@ -126,7 +127,7 @@ def method_columns(log, space) -> dict:
             "violation": t["margin"] < 0}
     for i, a in enumerate(AXES):
         cols[f"margin.{a}"] = t["margin_axes"][:, i]
-    for name in ("time_margin", "settling_time", "within_bound"):
+    for name in ("time_margin", "settling_time", "predicted", "within_bound"):
         for i, a in enumerate(AXES):
             cols[f"{name}.{a}"] = t[name][:, i]
     cols["status"] = t["status"].astype(np.int8)
@@ -185,6 +186,7 @@ def assemble(spec, logs: dict, verifier, gradient_cost, measured, evaluator, tim
             "margin_axes": dict(zip(AXES, checked["margin_axes"][j].tolist())),
             "time_margin": dict(zip(AXES, checked["time_margin"][j].tolist())),
             "settling_time": dict(zip(AXES, checked["settling_time"][j].tolist())),
+            "predicted_band_entry": dict(zip(AXES, checked["predicted"][j].tolist())),
             "within_bound": dict(zip(AXES, [bool(v) for v in checked["within_bound"][j]])),
             "status": STATUS_NAMES[int(checked["status"][j])],
             "inputs": spec.space.inputs(candidates[j]),

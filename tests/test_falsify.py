@@ -143,7 +143,8 @@ def test_search_report_budget_and_reproducibility(spec, first):
             assert m["budget_to_first_violation"] == first.evaluations["budget"][rows][first_violation[0]]
     for name in ("cmaes", "sobol", "random"):
         assert report["methods"][name]["evaluations"] == spec.budget
-    # gradient: a screen of a quarter of the budget, then steps of 4 starts x (3 + 1 hard re-run).
+    # gradient: whole steps of 4 starts x (3 + 1 hard re-run) after a screen of at least a tenth,
+    # which takes the remainder: 64 = 16 + 3 x 16.
     assert report["methods"]["gradient"]["evaluations"] == 16 + 4 * ((64 - 16) // 16)
     assert report["worst"]["margin"] == min(m["best_margin"] for m in report["methods"].values())
     assert report["worst"]["margin"] < 0  # tight torque limits in the set break the bound
