@@ -19,6 +19,7 @@ random's budget to the first violation and at most half of CMA-ES's.
 
 import argparse
 import json
+import math
 import os
 import platform
 import statistics
@@ -39,10 +40,13 @@ def cpu_model() -> str:
 
 
 def summary(values):
-    values = [v for v in values if v is not None]
-    if not values:
-        return {"median": None, "min": None, "max": None, "seeds": 0}
-    return {"median": statistics.median(values), "min": min(values), "max": max(values), "seeds": len(values)}
+    found = [v for v in values if v is not None]
+    # A seed that found nothing counts as beyond the budget: the median over every seed.
+    censored = statistics.median([math.inf if v is None else v for v in values]) if values else None
+    if not found:
+        return {"median": None, "min": None, "max": None, "seeds": 0, "median_all_seeds": censored}
+    return {"median": statistics.median(found), "min": min(found), "max": max(found), "seeds": len(found),
+            "median_all_seeds": censored}
 
 
 def main(argv=None):
@@ -89,11 +93,13 @@ def main(argv=None):
         del png
         print(f"\n{name} (budget {spec.budget}, {spec.space.dim} dimensions, gradient cost median "
               f"{record['files'][name]['gradient_cost']['median']:.3g} simulations):")
-        print(f"{'method':>9} | best margin: median [min, max] | first violation: median [min, max] (seeds)")
+        print(f"{'method':>9} | best margin: median [min, max] | first violation: median of all seeds (none = "
+              f"beyond the budget); median [min, max] of the seeds that found one (how many)")
         for m, s in per_method.items():
             b, f = s["best_margin"], s["budget_to_first_violation"]
-            first = (f"{f['median']:.0f} [{f['min']:.0f}, {f['max']:.0f}] ({s['seeds_with_violation']} of "
-                     f"{args.seeds})" if f["median"] is not None else f"none (0 of {args.seeds})")
+            first = (f"{f['median_all_seeds']:.0f}; {f['median']:.0f} [{f['min']:.0f}, {f['max']:.0f}] "
+                     f"({s['seeds_with_violation']} of {args.seeds})" if f["median"] is not None
+                     else f"none (0 of {args.seeds})")
             print(f"{m:>9} | {b['median']:.4g} [{b['min']:.4g}, {b['max']:.4g}] | {first}")
         print(flush=True)
     record["machine"]["loadavg_end"] = list(os.getloadavg())

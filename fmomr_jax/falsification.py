@@ -93,9 +93,9 @@ class FalsifySpec:
     seed: int = 0
     temperature: float = M.DEFAULT_TEMPERATURE
     block: int = 32
-    starts: int = 8
+    starts: int = 16
     screen: float = 0.1
-    learning_rate: float = 0.2
+    learning_rate: float = 0.4
     cmaes_population: int = 32
     cmaes_sigma: float = 0.3
     gradient_cost: float | None = None  # None: measure
@@ -192,9 +192,9 @@ def load_falsify(source, sets=(), budget=None, methods=None, seed=None) -> Falsi
         seed=_int_key(table, "seed", 0, 0, 2**31),
         temperature=_float_key(table, "temperature", M.DEFAULT_TEMPERATURE),
         block=_int_key(table, "block", 32, 1),
-        starts=_int_key(table, "starts", 8, 1),
+        starts=_int_key(table, "starts", 16, 1),
         screen=_float_key(table, "screen", 0.1, 0.0, 1.0),
-        learning_rate=_float_key(table, "learning_rate", 0.2),
+        learning_rate=_float_key(table, "learning_rate", 0.4),
         cmaes_population=_int_key(table, "cmaes_population", 32, 2),
         cmaes_sigma=_float_key(table, "cmaes_sigma", 0.3),
         gradient_cost=None if cost == "measure" else cost,
@@ -331,27 +331,23 @@ class Evaluator:
         out, grads = self._gradient(self.base, jnp.asarray(z, self._dtype(self.gradient_settings)))
         return {k: np.asarray(v) for k, v in out.items()}, np.asarray(grads, np.float64)
 
-    def measure_gradient_cost(self, repeats: int = 3) -> float:
+    def measure_gradient_cost(self, repeats: int = 5) -> float:
         """Seconds of one start's value and gradient over seconds of one forward run, each in
-        its compiled batch (the best of ``repeats`` timed calls each, after compiling)."""
+        its compiled batch: after compiling, ``repeats`` timed calls of each, interleaved (so
+        that other work on the machine slows both alike), the fastest of each kept."""
         rng = np.random.default_rng(0)
         zf = self.space.from_unit(rng.random((self.spec.block, self.space.dim)))
-        zg = zf[: self.spec.starts] if self.spec.starts <= self.spec.block else \
-            self.space.from_unit(rng.random((self.spec.starts, self.space.dim)))
+        zg = self.space.from_unit(rng.random((self.spec.starts, self.space.dim)))
         self.forward(zf)
         self.value_and_grad(zg)
-
-        def best(fn):
-            times = []
-            for _ in range(repeats):
+        forward_s: list[float] = []
+        gradient_s: list[float] = []
+        for _ in range(repeats):
+            for fn, times in ((lambda: self.forward(zf), forward_s), (lambda: self.value_and_grad(zg), gradient_s)):
                 t0 = time.perf_counter()
                 fn()
                 times.append(time.perf_counter() - t0)
-            return min(times)
-
-        per_forward = best(lambda: self.forward(zf)) / self.spec.block
-        per_gradient = best(lambda: self.value_and_grad(zg)) / self.spec.starts
-        return per_gradient / per_forward
+        return (min(gradient_s) / self.spec.starts) / (min(forward_s) / self.spec.block)
 
 
 def evaluate_chunks(evaluate: Callable, chunks: list, map_fn: Callable = map) -> list:

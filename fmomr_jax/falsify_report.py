@@ -289,8 +289,11 @@ def plot_budget(curves: dict, path, title: str = "Best margin against budget"):
         if len(runs) > 1:
             ax.fill_between(grid, low, high, color=color, alpha=0.2, lw=0)
     ax.axhline(0.0, color="k", lw=0.8, ls="--")
+    # Linear within +-1 band (where "holds" and "barely broken" differ), logarithmic beyond:
+    # a deep violation found by one seed would flatten every other curve on a linear axis.
+    ax.set_yscale("symlog", linthresh=1.0)
     ax.set_xlabel("budget spent [closed-loop simulations]")
-    ax.set_ylabel("best margin so far (rho / b)")
+    ax.set_ylabel("best margin so far (rho / b, symlog)")
     ax.set_title(title)
     ax.legend(fontsize="small")
     fig.tight_layout()

@@ -260,7 +260,12 @@ def test_shipped_search_files(name):
     methods = result.report["methods"]
     if name == "holds":
         assert all(m["budget_to_first_violation"] is None and m["best_margin"] > 0 for m in methods.values())
-        assert all(min(c["time_margin"].values()) > 0 for c in result.search["candidates"].values())
+        for c in result.search["candidates"].values():
+            assert min(c["time_margin"].values()) > 0
+            # The worst starts enter the band within 10 ms of the analytic t_b of (29)-(31): the
+            # inner loop's lag behind the outer law's exact flow (measured: up to 6 ms).
+            for a in fm.AXES:
+                assert c["settling_time"][a] <= c["predicted_band_entry"][a] + 0.01
     elif name == "torque_limit":
         random_rows = result.evaluations["method"] == "random"
         assert (result.evaluations["margin"][random_rows] < 0).mean() < 0.01

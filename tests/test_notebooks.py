@@ -23,4 +23,4 @@ def test_notebook_runs(path, monkeypatch):
 def test_notebooks_exist():
     names = {p.name for p in NOTEBOOKS}
     assert names >= {"00_explore.ipynb", "01_paper_walkthrough.ipynb", "02_settling_bound_monte_carlo.ipynb",
-                     "03_gradient_tuning.ipynb"}
+                     "03_gradient_tuning.ipynb", "04_falsification.ipynb"}
