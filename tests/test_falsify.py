@@ -217,7 +217,7 @@ def write_search(path, data):
 def test_command_line_writes_the_outputs_and_worst_toml_reproduces(tmp_path, capsys, first):
     source = write_search(tmp_path / "search.toml", search())
     out = tmp_path / "out"
-    code = cli.main(["falsify", str(source), "--budget", "32", "--methods", "random,gradient", "--out", str(out),
+    code = cli.main(["falsify", str(source), "--budget", "32", "--methods", "random,lhs,gradient", "--out", str(out),
                      "--no-progress"])
     assert code == 0
     lines = capsys.readouterr().out.strip().splitlines()
@@ -226,7 +226,7 @@ def test_command_line_writes_the_outputs_and_worst_toml_reproduces(tmp_path, cap
                  "worst_trajectory.png", "worst_errors.png"):
         assert (out / name).is_file(), name
     report = json.loads((out / "report.json").read_text())
-    assert list(report["methods"]) == ["random", "gradient"]
+    assert list(report["methods"]) == ["random", "lhs", "gradient"]
     search_record = json.loads((out / "search.json").read_text())
     candidate = search_record["candidates"][report["worst"]["method"]]
     # fmomr simulate --config worst.toml: the same run, the same settling times and verdict.
@@ -237,11 +237,12 @@ def test_command_line_writes_the_outputs_and_worst_toml_reproduces(tmp_path, cap
                                           else np.nan for a in fm.AXES], rtol=0, atol=1e-12)
     assert bool(np.all(np.asarray(metrics["within_bound"]))) == (report["worst"]["margin"] >= 0)
     # --resume reuses the finished methods: same report.
-    code = cli.main(["falsify", str(source), "--budget", "32", "--methods", "random,gradient", "--out", str(out),
+    code = cli.main(["falsify", str(source), "--budget", "32", "--methods", "random,lhs,gradient", "--out", str(out),
                      "--no-progress", "--resume"])
     assert code == 0
     assert json.loads((out / "report.json").read_text()) == report
-    capsys.readouterr()
+    resumed = capsys.readouterr().err
+    assert all(f"{m}: resumed from {out}" in resumed for m in ("random", "lhs", "gradient"))
     # A bad table exits 2 with one line.
     bad = search()
     bad["falsify"]["screen"] = 1.5
