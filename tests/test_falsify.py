@@ -97,16 +97,18 @@ def test_smooth_margin_gradient_matches_finite_differences(spec, evaluator):
     rng = np.random.default_rng(3)
     z = spec.space.from_unit(rng.random((spec.starts, spec.space.dim))) * 0.8 + 0.1 * spec.space.centre()
     out, grads = evaluator.value_and_grad(z)
-    # The same model as the gradient's (smooth saturation), forward only.
-    same_model = Evaluator(spec, settings=evaluator.gradient_settings.replace(checkpoint_segments=0))
-    np.testing.assert_allclose(same_model.forward(z)["smooth_margin"], out["smooth_margin"], rtol=1e-10)
+    # The values of the same compiled call (the gradient's model: smooth saturation) at z +- h.
     h = 1e-6
     for i in range(spec.space.dim):
         step = np.zeros_like(z)
         step[:, i] = h
-        fd = (same_model.forward(z + step)["smooth_margin"] - same_model.forward(z - step)["smooth_margin"]) / (2 * h)
+        up = evaluator.value_and_grad(z + step)[0]["smooth_margin"]
+        down = evaluator.value_and_grad(z - step)[0]["smooth_margin"]
+        fd = (up - down) / (2 * h)
         np.testing.assert_allclose(grads[:, i], fd, rtol=2e-4, atol=1e-6 * np.max(np.abs(fd)) + 1e-9,
                                    err_msg=f"coordinate {i}")
+    # The exact margin of that model lies above its soft min.
+    assert np.all(out["smooth_margin"] <= out["margin"] + 1e-12)
 
 
 def test_projection_keeps_every_candidate_in_the_set(spec, first):
@@ -271,6 +273,9 @@ def test_shipped_search_files(name):
         random_rows = result.evaluations["method"] == "random"
         assert (result.evaluations["margin"][random_rows] < 0).mean() < 0.01
         assert result.report["worst"]["margin"] < 0
+        # Found within a small budget at seed 0 (measured: CMA-ES after 69 simulations).
+        firsts = [m["budget_to_first_violation"] for m in methods.values() if m["budget_to_first_violation"]]
+        assert min(firsts) <= 250
     else:
         assert result.search["dimension"] == 16
         assert result.report["worst"]["margin"] < 0

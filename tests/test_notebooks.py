@@ -7,9 +7,14 @@ import pytest
 from nbclient import NotebookClient
 
 NOTEBOOKS = sorted((Path(__file__).parent.parent / "notebooks").glob("*.ipynb"))
+# Behind the slow marker: its small mode compiles a search of its own (about 40 s on 2 cores),
+# past what the default suite can take; tests/test_falsify.py covers the same code.
+SLOW = {"04_falsification.ipynb"}
+PARAMS = [pytest.param(p, id=p.name, marks=pytest.mark.slow) if p.name in SLOW else pytest.param(p, id=p.name)
+          for p in NOTEBOOKS]
 
 
-@pytest.mark.parametrize("path", NOTEBOOKS, ids=[p.name for p in NOTEBOOKS])
+@pytest.mark.parametrize("path", PARAMS)
 def test_notebook_runs(path, monkeypatch):
     monkeypatch.setenv("FMOMR_SMALL", "1")
     monkeypatch.setenv("MPLBACKEND", "Agg")
