@@ -582,16 +582,26 @@ def falsify(source, *, budget=None, methods=None, seed=None, sets=(), out=None, 
 
     bar = tqdm(total=spec.budget * len(spec.methods), unit="sim", desc="falsify", disable=not progress,
                dynamic_ncols=True, file=sys.stderr)
+    spent = {"done": 0.0, "shown": 0}
+
+    def advance(n):
+        """The bar in whole simulations (a gradient step charges a fraction of one)."""
+        spent["done"] += n
+        step = int(spent["done"] + 1e-9) - spent["shown"]
+        if step:
+            bar.update(step)
+            spent["shown"] += step
+
     try:
         for method in spec.methods:
             done = store.load_method(method, spec.space) if store is not None else None
             if done is not None:
                 logs[method] = done
-                bar.update(done.spent)
+                advance(done.spent)
                 log(f"{method}: resumed from {out}")
                 continue
             started = time.perf_counter()
-            logs[method] = run_method(spec, evaluator, method, gradient_cost or 1.0, bar.update, map_fn)
+            logs[method] = run_method(spec, evaluator, method, gradient_cost or 1.0, advance, map_fn)
             timings[method] = time.perf_counter() - started
             if store is not None:
                 store.save_method(logs[method], spec.space)
