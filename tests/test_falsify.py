@@ -265,10 +265,13 @@ def test_shipped_search_files(name):
         assert all(m["budget_to_first_violation"] is None and m["best_margin"] > 0 for m in methods.values())
         for c in result.search["candidates"].values():
             assert min(c["time_margin"].values()) > 0
-            # The worst starts enter the band within 10 ms of the analytic t_b of (29)-(31): the
-            # inner loop's lag behind the outer law's exact flow (measured: up to 6 ms).
-            for a in fm.AXES:
-                assert c["settling_time"][a] <= c["predicted_band_entry"][a] + 0.01
+        # Every point evaluated enters the band on each axis soon after the later of its own
+        # analytic t_b of (29)-(31) and the heading's (the body frame turns with the heading
+        # until the heading has settled): measured within 22 ms, allowed 30 ms.
+        e = result.evaluations
+        settling = np.column_stack([e[f"settling_time.{a}"] for a in fm.AXES])
+        predicted = np.column_stack([e[f"predicted.{a}"] for a in fm.AXES])
+        assert np.all(settling <= np.maximum(predicted, predicted[:, 2:3]) + 0.03)
     elif name == "torque_limit":
         random_rows = result.evaluations["method"] == "random"
         assert (result.evaluations["margin"][random_rows] < 0).mean() < 0.01
