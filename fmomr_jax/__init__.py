@@ -37,9 +37,9 @@ from .components import (  # noqa: E402
 )
 from .config import Config, ConfigError, load_config  # noqa: E402
 from .controllers import LoopContext, PaperInner, PaperOuter, ProportionalOuter, SlidingModeInner  # noqa: E402
+from .falsification import falsify  # noqa: E402
 from .fuzzy import T1FNN  # noqa: E402
 from .kalman import KalmanFilter  # noqa: E402
-from .falsification import falsify  # noqa: E402
 from .metrics import AXES, STATUS_NAMES, Status  # noqa: E402
 from .params import Params, Settings, get_field, replace  # noqa: E402
 from .predefined_time import ArctanFunction, PaperFunction, PredefinedTimeFunction  # noqa: E402
