@@ -352,8 +352,43 @@ class Evaluator:
 
 def evaluate_chunks(evaluate: Callable, chunks: list, map_fn: Callable = map) -> list:
     """``[evaluate(chunk) for chunk in chunks]`` through ``map_fn``: the chunks (point arrays)
-    are independent, so any executor's map (issue 14: Dask's) can take the place of ``map``."""
+    are independent, so any executor's map (issue 14: Dask's, :func:`executor_map`) can take
+    the place of ``map``."""
     return list(map_fn(evaluate, chunks))
+
+
+_PROCESS_EVALUATORS: dict = {}  # search structure -> this process's Evaluator (a Dask worker's, kept)
+
+
+def forward_chunk(spec: FalsifySpec, piece: tuple):
+    """One executor task: ``piece = (index, z)`` -> ``(index, Evaluator.forward(z))``, in the
+    process that runs it. A worker keeps one :class:`Evaluator` per search, so it compiles the
+    forward block once whatever the number of chunks it is given."""
+    import hashlib
+    import pickle
+
+    key = hashlib.sha256(pickle.dumps((spec.config.data, spec.space, spec.temperature, spec.block))).hexdigest()
+    if key not in _PROCESS_EVALUATORS:
+        _PROCESS_EVALUATORS[key] = Evaluator(spec)
+    index, z = piece
+    return index, _PROCESS_EVALUATORS[key].forward(z)
+
+
+def executor_map(executor, spec: FalsifySpec) -> Callable:
+    """A ``map_fn`` for :func:`falsify` that runs each chunk of points as one
+    :func:`forward_chunk` task of ``executor`` (:mod:`fmomr_jax.executor`), results in chunk
+    order: the random screen and the random, Sobol and Latin-hypercube draws. CMA-ES
+    generations and descent steps depend on the step before and stay in this process."""
+    import functools
+
+    def map_fn(evaluate, chunks):
+        del evaluate  # the worker's own Evaluator of the same search computes it
+        pieces = list(enumerate(chunks))
+        task = functools.partial(forward_chunk, spec)
+        results = dict(out for _, out in executor.map_unordered(task, pieces, label="falsify_points"))
+        return [results[i] for i in range(len(pieces))]
+
+    return map_fn
 
 
 # ---------------------------------------------------------------------------------------------

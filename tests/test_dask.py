@@ -284,3 +284,36 @@ def test_tune_flags_unreachable_scheduler_exit_1_and_missing_dask_exit_2(tmp_pat
         "fmomr tune: error: --executor dask needs Dask, which is not installed: allowed "
         "pip install 'fmomr_jax[dask]' (or --executor local)"]
     assert not out.exists()  # nothing tuned, nothing written
+
+
+def test_falsify_sampling_chunks_as_dask_tasks_give_the_local_report(executor, tmp_path, capsys):
+    """The random and Sobol draws run as forward_chunk tasks on the workers: the same report."""
+    from fmomr_jax.falsification import executor_map, falsify, load_falsify
+
+    data = {"preset": "nominal", "settings": {"t_final": 0.2}, "controller": {"T_x": 0.2, "T_y": 0.1, "T_theta": 0.2},
+            "falsify": {"budget": 48, "seed": 3, "block": 16, "methods": ["sobol", "random"],
+                        "vary": {"initial.pose": {"disk": 1.0, "heading": [-0.5, 0.5]},
+                                 "limits.torque": {"log_uniform": [1e3, 1e6]}}}}
+    spec = load_falsify(data)
+    local = falsify(spec, progress=False, log=lambda line: None)
+    calls = []
+
+    class Counting:  # the module's cluster, counting the tasks it is given
+        name = "dask"
+
+        def map_unordered(self, fn, items, label="fmomr"):
+            items = list(items)
+            calls.append((label, len(items)))
+            return executor.map_unordered(fn, items, label=label)
+
+    remote = falsify(spec, progress=False, log=lambda line: None, map_fn=executor_map(Counting(), spec))
+    assert calls == [("falsify_points", 3), ("falsify_points", 3)]  # 48 points in blocks of 16, per method
+    assert remote.report == local.report
+    np.testing.assert_array_equal(remote.evaluations["margin"], local.evaluations["margin"])
+    # The command line: the flags, and an unreachable scheduler is one line and exit 1.
+    path = tmp_path / "search.toml"
+    path.write_text(tomli_w.dumps(data))
+    assert cli.main(["falsify", str(path), "--no-progress", "--executor", "dask", "--scheduler", "tcp://127.0.0.1:9",
+                     "--connect-timeout", "1"]) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("fmomr falsify: error: cannot reach the Dask scheduler"), err

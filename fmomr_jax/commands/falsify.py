@@ -31,6 +31,9 @@ def register(sub):
                    help="override one config value, VALUE in TOML syntax (repeatable)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("--no-plots", action="store_true", help="skip the PNG figures")
+    from ..executor import add_arguments
+
+    add_arguments(p)  # the random screen and the sampling methods' chunks as Dask tasks
     p.set_defaults(func=run)
 
 
@@ -43,14 +46,24 @@ def run(args) -> int:
     if args.budget is not None and args.budget < 1:
         raise ConfigError(f"--budget = {args.budget} is out of range: allowed an integer >= 1")
     spec = load_falsify(args.file, args.sets, args.budget, args.methods, args.seed)
+    from ..executor import ExecutorError, check_available, from_arguments
 
-    from ..falsification import falsify
+    check_available(args.executor)
+
+    from ..falsification import executor_map, falsify
     from ..sweep_store import OutputError
 
     try:
-        result = falsify(spec, out=args.out, resume=args.resume, progress=not args.no_progress,
-                         plots=not args.no_plots)
+        with from_arguments(args) as executor:
+            if executor.name != "local":
+                print(executor.describe(), flush=True)
+            result = falsify(spec, out=args.out, resume=args.resume, progress=not args.no_progress,
+                             plots=not args.no_plots,
+                             map_fn=map if executor.name == "local" else executor_map(executor, spec))
     except OutputError as err:
+        print(f"fmomr falsify: error: {err} (finished methods are kept: rerun with --resume)", file=sys.stderr)
+        return 1
+    except ExecutorError as err:
         print(f"fmomr falsify: error: {err} (finished methods are kept: rerun with --resume)", file=sys.stderr)
         return 1
     s = result.search
