@@ -308,8 +308,10 @@ def test_falsify_sampling_chunks_as_dask_tasks_give_the_local_report(executor, t
 
     remote = falsify(spec, progress=False, log=lambda line: None, map_fn=executor_map(Counting(), spec))
     assert calls == [("falsify_points", 3), ("falsify_points", 3)]  # 48 points in blocks of 16, per method
-    assert remote.report == local.report
-    np.testing.assert_array_equal(remote.evaluations["margin"], local.evaluations["margin"])
+    assert remote.report == local.report  # its candidates are re-simulated here, in float64
+    # A worker splits a block over its own devices (one here, two in this process): the last bit
+    # of a margin may differ, as for tune's verification tasks (docs/distributed.md).
+    np.testing.assert_allclose(remote.evaluations["margin"], local.evaluations["margin"], rtol=1e-12, atol=1e-12)
     # The command line: the flags, and an unreachable scheduler is one line and exit 1.
     path = tmp_path / "search.toml"
     path.write_text(tomli_w.dumps(data))
