@@ -34,7 +34,7 @@ from .dynamics import inertia_matrix, resolve_uncertainty, wheel_acceleration
 from .fastmath import max_abs, sincos
 from .kinematics import forward_jacobian, inverse_jacobian, rotate_to_body, rotate_to_world, wrap_angle
 from .params import Params, Settings, cast
-from .reference import resolve_reference
+from .reference import reference_function
 
 
 def _matvec(A, x):
@@ -193,8 +193,8 @@ def _step(params: Params, derived: _Derived, settings: Settings, state: LoopStat
     dtype = state.pose.dtype
     t = k.astype(dtype) * dt
     lim = params.limits
-    reference = resolve_reference(settings.reference)
-    pose_d, pose_d_dot = reference(t, params.reference.radius, params.reference.rate)
+    reference = reference_function(params, settings)
+    pose_d, pose_d_dot = reference(t)
 
     # 1. Measurement and filter.
     if settings.noise:
@@ -277,7 +277,7 @@ def _step(params: Params, derived: _Derived, settings: Settings, state: LoopStat
     candidate = LoopState(pose, wheel_speed, compensator, estimate, estimator, measured_velocity,
                           wheel_speed_d, state.status)
     finite = jnp.all(jnp.stack([jnp.all(jnp.isfinite(x)) for x in jax.tree_util.tree_leaves(candidate)]))
-    pose_d_next, _ = reference(t + dt, params.reference.radius, params.reference.rate)
+    pose_d_next, _ = reference(t + dt)
     beyond = (max_abs(pose[:2] - pose_d_next[:2]) > settings.divergence_position) | (
         max_abs(wheel_speed) > settings.divergence_wheel_speed
     )
@@ -332,6 +332,14 @@ def check_components(params: Params, settings: Settings, dtype) -> None:
         if getattr(params, kind) is None:
             raise TypeError(f"params.{kind} is None: allowed an {kind} law (build params with load_config, or "
                             f"give a component: fmomr_jax.components)")
+    if not callable(settings.reference):
+        def reference(part, t):
+            out = part.at(t)
+            if not (isinstance(out, tuple) and len(out) == 2):
+                raise ValueError(f"it returned {_shapes(out)}: expected (pose_d, pose_d_dot), two arrays "
+                                 f"{jnp.dtype(dtype)}[3]")
+            return jnp.stack(out)
+        calls.append(("reference", params.reference, "at(t)", reference, (scalar,), (2, 3)))
     if params.outer is not None:
         calls += [("outer", params.outer, "twist(error, feedforward, context)",
                    lambda law, e, f: law.twist(e, f, context), (v3, v3), (3,)),
@@ -483,8 +491,7 @@ def run_loop(params: Params, settings: Settings, *, extra=None, truncate: bool =
     system = make_system(params, settings)
     params, derived = system.params, system.derived
     state0 = initial_state(params)
-    pose_d0, _ = resolve_reference(settings.reference)(jnp.zeros((), dtype), params.reference.radius,
-                                                       params.reference.rate)
+    pose_d0, _ = reference_function(params, settings)(jnp.zeros((), dtype))
     T = derived.bound
     carry0 = (state0, metrics.init(tracking_error(state0.pose, pose_d0), dtype),
               None if extra is None else extra[0](dtype))

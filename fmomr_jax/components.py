@@ -18,6 +18,7 @@ The kinds a user can replace (:data:`KINDS`), each a base class with the call th
 - :class:`InnerLaw` (``inner``): wheel torques, in place of (20);
 - :class:`Compensator` (``compensator``): an adaptive estimate of the uncertainty added to the
   inner law's torque, in place of the T1FNN (16)-(19);
+- :class:`Reference` (``reference``): the trajectory to track, in place of the circle (37);
 - :class:`Estimator` (``estimator``): the pose fed back to the outer law, from the measured
   pose and velocity, in place of the Kalman filter (21)-(25);
 - :class:`Disturbance` (``disturbance``): an extra torque d(omega, t) on the wheels, added to
@@ -196,6 +197,18 @@ class Compensator(Component):
                                   f"wheel_error, context)")
 
 
+class Reference(Component):
+    """The trajectory to track: in place of the paper's circle (37). Called once per sample
+    (and once more, at t_{k+1}, by the divergence check)."""
+
+    kind: ClassVar[str] = "reference"
+
+    def at(self, t):
+        """``(pose_d, pose_d_dot)`` at time t: (X_d, Y_d, theta_d) in the world frame and its
+        time derivative, each ``Float[Array, "3"]``."""
+        raise NotImplementedError(f"{describe(type(self))} must define at(t)")
+
+
 class Estimator(Component):
     """The position feedback: the pose the outer law sees, estimated from the measured pose and
     velocity once per sample, in place of the Kalman filter (21)-(25). It carries a state (the
@@ -235,5 +248,5 @@ class Disturbance(Component):
         raise NotImplementedError(f"{describe(type(self))} must define torque(wheel_speed, t)")
 
 
-__all__ = ["Compensator", "Component", "Disturbance", "Estimator", "InnerInputs", "InnerLaw", "OuterLaw", "component", "describe",
+__all__ = ["Compensator", "Component", "Disturbance", "Estimator", "Reference", "InnerInputs", "InnerLaw", "OuterLaw", "component", "describe",
            "param", "section_schema", "static"]

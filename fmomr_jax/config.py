@@ -28,7 +28,7 @@ from .fields import show_value as _show
 from .fuzzy import rule_base
 from .kalman import KalmanFilter
 from .presets import preset as load_preset
-from .reference import REFERENCES
+from .reference import REFERENCE_CLASSES
 from .registry import KINDS, lookup
 
 
@@ -56,7 +56,7 @@ SCHEMA: dict[str, dict[str, Field]] = {
         "controller": Field("choice", choices=CONTROLLERS),
         "band": _pos(doc="settling band, in the signal's unit"),
         "uncertainty": Field("choice", choices=tuple(UNCERTAINTY_MODELS)),
-        "reference": Field("choice", choices=tuple(REFERENCES)),
+        "reference": Field("choice", choices=tuple(REFERENCE_CLASSES)),
         "coupling": Field("bool"),
         "filter": Field("bool"),
         "dtype": Field("choice", choices=("float64", "float32")),
@@ -97,10 +97,7 @@ SCHEMA: dict[str, dict[str, Field]] = {
         "pose": Field("vector", size=3, doc="[x, y, theta], m, m, rad"),
         "wheel_speed": Field("vector", size=4, doc="rad/s"),
     },
-    "reference": {
-        "radius": _pos(doc="m"),
-        "rate": Field("float", doc="rad/s (circle, figure8) or m/s (line)"),
-    },
+    "reference": REFERENCE_CLASSES["circle"].schema(),  # radius, rate: every shipped reference's
     # The parts a user may bring (fmomr_jax.components): a registered name or "module:Class".
     # Each one named adds its own section ([outer], ...) made from its fields (schema_for).
     "components": {
@@ -356,6 +353,9 @@ def resolve(preset: str | None = None, file_data: dict | None = None, sets=(), e
     components = _components_table(file_data, sets, base_dir)
     if components:
         file_data["components"] = components
+    for kind in components:
+        if kind in base and kind != "search_path":  # the preset's [reference] is the circle's, not the user's
+            base.pop(kind)
     schema = schema_for(file_data)
     for section in file_data:
         if section not in schema:
@@ -379,7 +379,8 @@ def components_of(cfg: dict) -> dict[str, Any]:
     """The class of each component a config's params hold, by kind (None: absent): the ones
     ``[components]`` names, else the paper's of ``settings.controller`` (``BUNDLES``)."""
     named = component_classes(cfg.get("components"))
-    bundle = {**BUNDLES[cfg["settings"]["controller"]], "estimator": KalmanFilter if cfg["settings"]["filter"] else None}
+    bundle = {**BUNDLES[cfg["settings"]["controller"]], "estimator": KalmanFilter if cfg["settings"]["filter"] else None,
+              "reference": REFERENCE_CLASSES[cfg["settings"]["reference"]]}
     return {kind: named.get(kind, bundle.get(kind)) for kind in KINDS}
 
 
@@ -393,7 +394,7 @@ def build_params(cfg: dict):
         return jnp.asarray(np.asarray(x, float))
 
     named = component_classes(cfg.get("components"))
-    paper_section = {"estimator": "filter"}  # the config's section of a paper component's fields
+    paper_section = {"estimator": "filter", "reference": "reference"}  # the config's section of a paper component
     parts = {kind: None if cls is None else cls.from_section(cfg[kind] if kind in named
                                                              else cfg[paper_section.get(kind, "controller")])
              for kind, cls in components_of(cfg).items()}
@@ -407,7 +408,6 @@ def build_params(cfg: dict):
         ),
         limits=P.LimitParams(**{k: arr(v) for k, v in cfg["limits"].items()}),
         initial=P.InitialParams(**{k: arr(v) for k, v in cfg["initial"].items()}),
-        reference=P.ReferenceParams(**{k: arr(v) for k, v in cfg["reference"].items()}),
         **parts,
     )
 
@@ -418,6 +418,7 @@ def build_settings(cfg: dict):
     s = dict(cfg["settings"])
     s.pop("controller")  # a choice of components: build_params makes them (BUNDLES)
     s.pop("filter")  # the Kalman filter or none: a component too (components_of)
+    s.pop("reference")  # the trajectory: a component as well
     s["noise"] = bool(cfg["noise"]["enabled"])
     return Settings(**s)
 

@@ -234,11 +234,10 @@ def reference_start(cfg_data: dict) -> tuple[float, float, float]:
     """The reference pose at t = 0 for a validated config (the disk's default centre)."""
     import jax.numpy as jnp
 
-    from .reference import resolve_reference
+    from .config import components_of
 
-    ref = resolve_reference(cfg_data["settings"]["reference"])
-    r = cfg_data["reference"]
-    pose, _ = ref(jnp.zeros((), jnp.float64), jnp.float64(r["radius"]), jnp.float64(r["rate"]))
+    reference = components_of(cfg_data)["reference"].from_section(cfg_data["reference"])
+    pose, _ = reference.at(jnp.zeros((), jnp.float64))
     x, y, theta = (float(v) for v in np.asarray(pose))
     return x, y, theta
 

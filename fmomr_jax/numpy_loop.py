@@ -132,8 +132,16 @@ def constants(params, settings) -> LoopConstants:
     if function is not None and type(function).__name__ != "ArctanFunction":
         raise ValueError(f"components.predefined_time = {type(function).__name__} is not implemented by the NumPy "
                          f"loop: allowed 'paper' or 'arctan'")
+    if settings.reference is not None:
+        raise ValueError(f"settings.reference = {settings.reference!r} is not implemented by the NumPy loop: "
+                         f"allowed none (the params' reference)")
+    references = {"Circle": "circle", "Line": "line", "Figure8": "figure8"}  # the JAX loop's, by class name
+    reference = references.get(type(params.reference).__name__)
+    if reference is None:
+        raise ValueError(f"components.reference = {type(params.reference).__name__} is not implemented by the "
+                         f"NumPy loop: allowed {', '.join(map(repr, references.values()))}")
     for name, allowed in CHOICES.items():
-        value = getattr(settings, name)
+        value = reference if name == "reference" else getattr(settings, name)
         if not isinstance(value, str) or value not in allowed:
             raise ValueError(f"settings.{name} = {value!r} is not implemented by the NumPy loop: allowed "
                              f"{', '.join(map(repr, allowed))}")
@@ -177,7 +185,7 @@ def constants(params, settings) -> LoopConstants:
         ref_radius=float(params.reference.radius), ref_rate=float(params.reference.rate),
         divergence_position=settings.divergence_position, divergence_wheel_speed=settings.divergence_wheel_speed,
         controller=controller, discretization=settings.discretization, plant=settings.plant,
-        saturation=settings.saturation, reference=settings.reference, uncertainty=settings.uncertainty,
+        saturation=settings.saturation, reference=reference, uncertainty=settings.uncertainty,
         coupling=bool(settings.coupling), filter=estimator is not None, noise=bool(settings.noise),
         substeps=int(settings.substeps),
         function="paper" if function is None else "arctan",

@@ -61,12 +61,6 @@ class InitialParams:
 
 
 @_pytree
-class ReferenceParams:
-    radius: Any
-    rate: Any
-
-
-@_pytree
 class Params:
     """Every traced value of one closed loop. The laws and the compensator are components
     (:mod:`fmomr_jax.components`), each owning its parameters: the paper's
@@ -77,7 +71,7 @@ class Params:
     noise: NoiseParams
     limits: LimitParams
     initial: InitialParams
-    reference: ReferenceParams
+    reference: Any  # a Reference: Circle (37), Line, Figure8, or a user's
     outer: Any  # an OuterLaw: PaperOuter (11), ProportionalOuter (FP), or a user's
     inner: Any  # an InnerLaw: PaperInner (20), SlidingModeInner (SMC), or a user's
     compensator: Any = None  # a Compensator (the T1FNN (16)-(19)); None: no compensation
@@ -86,8 +80,8 @@ class Params:
     predefined_time: Any = None  # a PredefinedTimeFunction for both loops, fields over (x, y, theta, w); None: h
 
 
-SECTIONS = ("robot", "noise", "limits", "initial", "reference")
-COMPONENTS = ("outer", "inner", "compensator", "estimator", "disturbance", "predefined_time")
+SECTIONS = ("robot", "noise", "limits", "initial")
+COMPONENTS = ("reference", "outer", "inner", "compensator", "estimator", "disturbance", "predefined_time")
 
 
 def _aliases():
@@ -115,7 +109,9 @@ class Settings:
     # settings.controller chooses which of the paper's it makes (controllers.BUNDLES).
     band: float = 0.02
     uncertainty: str | Callable = "paper"  # 'paper' | 'paper_alt' | 'none' | F(omega, t)
-    reference: str | Callable = "circle"  # 'circle' | 'line' | 'figure8' | f(t, r, w)
+    # The reference is a component of Params (the config's settings.reference chooses it); the
+    # Python API may still pass a function f(t, radius, rate) here, with the component's radius, rate.
+    reference: Callable | None = None
     coupling: bool = False  # the w e_y, -w e_x terms of (8)
     # No filter switch: the estimator is a component of Params (the config's settings.filter
     # chooses the Kalman filter or none).
@@ -127,6 +123,12 @@ class Settings:
     divergence_position: float = 1e3  # m of tracking error beyond which a run is diverged
     divergence_wheel_speed: float = 1e6  # rad/s beyond which a run is diverged
     checkpoint_segments: int = 0  # > 0: scan in segments under jax.checkpoint (gradients)
+
+    def __post_init__(self):
+        if self.reference is not None and not callable(self.reference):
+            raise TypeError(f"settings.reference = {self.reference!r}: allowed None or a function f(t, radius, rate); "
+                            f"a named reference is a component of the params (load_config(sets=["
+                            f"'settings.reference={self.reference}']))")
 
     @property
     def n_steps(self) -> int:

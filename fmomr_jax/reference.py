@@ -10,7 +10,12 @@ its time derivative, given time t and the reference parameters (radius r, rate w
 
 from __future__ import annotations
 
+from typing import Any
+
 import jax.numpy as jnp
+
+from .components import Reference, component, param
+from .registry import register
 
 
 def circle(t, radius, rate):
@@ -39,10 +44,62 @@ def figure8(t, radius, rate):
 
 
 REFERENCES = {"circle": circle, "line": line, "figure8": figure8}
+"""The three trajectories as plain functions ``f(t, radius, rate)``."""
 
 
-def resolve_reference(reference):
-    """Map ``settings.reference`` (a name or any jittable ``f(t, radius, rate)``) to a function."""
-    if callable(reference):
-        return reference
-    return REFERENCES[reference]
+def _radius():
+    return param(low=0.0, unit="m")
+
+
+def _rate():
+    return param(doc="rad/s (circle, figure8) or m/s (line)")
+
+
+@register("reference", "circle")
+@component
+class Circle(Reference):
+    """The paper's circle (37): X_d = r sin(w t), Y_d = r cos(w t), theta_d = 0."""
+
+    radius: Any = _radius()
+    rate: Any = _rate()
+
+    def at(self, t):
+        return circle(t, self.radius, self.rate)
+
+
+@register("reference", "line")
+@component
+class Line(Reference):
+    """A straight line at speed w, offset r: X_d = w t, Y_d = r, theta_d = 0."""
+
+    radius: Any = _radius()
+    rate: Any = _rate()
+
+    def at(self, t):
+        return line(t, self.radius, self.rate)
+
+
+@register("reference", "figure8")
+@component
+class Figure8(Reference):
+    """The lemniscate of Gerono: X_d = r sin(w t), Y_d = (r/2) sin(2 w t), theta_d = 0."""
+
+    radius: Any = _radius()
+    rate: Any = _rate()
+
+    def at(self, t):
+        return figure8(t, self.radius, self.rate)
+
+
+REFERENCE_CLASSES = {"circle": Circle, "line": Line, "figure8": Figure8}
+"""``settings.reference`` -> the component the config makes, with ``[reference]`` radius, rate."""
+
+
+def reference_function(params, settings):
+    """``t -> (pose_d, pose_d_dot)`` of the loop: ``params.reference`` (a component), or the
+    Python API's ``settings.reference = f(t, radius, rate)`` with that component's radius and
+    rate."""
+    if callable(settings.reference):
+        r = params.reference
+        return lambda t: settings.reference(t, r.radius, r.rate)
+    return params.reference.at

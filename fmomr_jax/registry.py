@@ -16,7 +16,7 @@ from typing import Any
 
 from .errors import ConfigError, did_you_mean
 
-KINDS = ("outer", "inner", "compensator", "estimator", "disturbance", "predefined_time")
+KINDS = ("reference", "outer", "inner", "compensator", "estimator", "disturbance", "predefined_time")
 """The kinds of component a user can bring, each with its base class (:func:`base_class`)."""
 
 _REGISTRY: dict[str, dict[str, type]] = {kind: {} for kind in KINDS}
@@ -28,7 +28,7 @@ def base_class(kind: str) -> type:
     from .predefined_time import PredefinedTimeFunction
 
     bases = {"outer": components.OuterLaw, "inner": components.InnerLaw, "compensator": components.Compensator,
-             "estimator": components.Estimator,
+             "estimator": components.Estimator, "reference": components.Reference,
              "disturbance": components.Disturbance, "predefined_time": PredefinedTimeFunction}
     if kind not in bases:
         raise ConfigError(f"component kind {kind!r} is unknown: allowed one of {list(KINDS)}{did_you_mean(kind, KINDS)}")

@@ -211,3 +211,48 @@ def test_the_filter_is_an_estimator_component_named_by_the_filter_section():
     with pytest.raises(TypeError, match=r"^components.estimator = test_paper_components:NoGain: estimate\(.*the gain "
                                         r"has shape \(2,\): expected \(3,\)"):
         fm.simulate(dataclasses.replace(off.params, estimator=NoGain()), off.settings)
+
+
+def test_the_reference_is_a_component_a_user_brings_in_a_file(tmp_path):
+    cfg = load_config("paper", sets=["settings.reference=figure8", *SHORT])
+    from fmomr_jax.reference import Figure8
+
+    assert type(cfg.params.reference) is Figure8 and float(cfg.params.reference.radius) == 1.0
+    with pytest.raises(TypeError, match=r"^settings.reference = 'line': allowed None or a function"):
+        fm.Settings(reference="line")
+    (tmp_path / "mylab_ref.py").write_text(textwrap.dedent('''
+        from typing import Any
+        import jax.numpy as jnp
+        import fmomr_jax as fm
+
+        @fm.component
+        class Hold(fm.Reference):
+            """A point to hold, with a heading."""
+            x: Any = fm.param(0.0, unit="m")
+            y: Any = fm.param(0.0, unit="m")
+            heading: Any = fm.param(0.0, unit="rad")
+
+            def at(self, t):
+                pose = jnp.stack([self.x, self.y, self.heading]) + 0.0 * t
+                return pose, jnp.zeros_like(pose)
+
+        @fm.component
+        class Flat(Hold):
+            def at(self, t):
+                return jnp.stack([self.x, self.y, self.heading]) + 0.0 * t
+    '''))
+    config = tmp_path / "hold.toml"
+    config.write_text('preset = "nominal"\n[components]\nreference = "mylab_ref:Hold"\n[reference]\nx = 0.3\ny = -0.2\n'
+                      '[settings]\nt_final = 0.6\n')
+    held = load_config(config=config)
+    assert held.data["reference"] == {"x": 0.3, "y": -0.2, "heading": 0.0}  # the preset's radius and rate dropped
+    result = fm.simulate(held.params, held.settings)
+    np.testing.assert_allclose(np.asarray(result.final_state.pose)[:2], [0.3, -0.2], atol=0.02)
+    moved = fm.simulate(fm.replace(held.params, **{"reference.x": -0.1}), held.settings)  # a traced field
+    np.testing.assert_allclose(np.asarray(moved.final_state.pose)[0], -0.1, atol=0.02)
+    with pytest.raises(fm.ConfigError, match=r"^reference.radius is not a known key"):
+        load_config(config=config, sets=["reference.radius=1.0"])
+    flat = load_config(config=config, sets=["components.reference=mylab_ref:Flat"])
+    with pytest.raises(TypeError, match=r"^components.reference = mylab_ref:Flat: at\(t\) failed: ValueError: it "
+                                        r"returned float64\[3\]: expected \(pose_d, pose_d_dot\)"):
+        fm.simulate(flat.params, flat.settings)
