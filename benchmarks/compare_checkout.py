@@ -44,6 +44,41 @@ def _numpy_loop():
 
 nl = _numpy_loop()
 
+
+def _numpy_inputs(params, settings):
+    """``(params, settings)`` as this tree's NumPy loop reads them. An older checkout's Params
+    (before issue 12's steps 4-6: one ControllerParams, FilterParams and ReferenceParams, the
+    filter and reference named in Settings) are given the component classes' names and fields it
+    reads; the values are the checkout's own."""
+    import dataclasses
+    import types
+
+    if not hasattr(params, "controller"):
+        return params, settings
+    c = params.controller
+
+    def part(name, **fields):
+        return dataclasses.make_dataclass(name, list(fields))(**fields)
+
+    def take(*names):
+        return {n: getattr(c, n) for n in names}
+
+    axes = [f"{g}_{a}" for g in ("T", "m", "sigma") for a in ("x", "y", "theta")]
+    network = settings.controller in ("ptc", "fpfnnsmc")
+    paper = settings.controller in ("ptc", "ptc_no_fnn")
+    new = types.SimpleNamespace(
+        robot=params.robot, noise=params.noise, limits=params.limits, initial=params.initial,
+        outer=part("PaperOuter", **take(*axes)) if paper else
+        part("ProportionalOuter", **take(*axes, "kp_x", "kp_y", "kp_theta")),
+        inner=part("PaperInner", **take("T_w", "m_w", "sigma_w", "k_d")) if paper else
+        part("SlidingModeInner", **take("k_d", "smc_gain", "smc_boundary")),
+        compensator=part("T1FNN", **take("gamma_r", "fnn_centres", "fnn_width")) if network else None,
+        estimator=part("KalmanFilter", Q=params.filter.Q, R=params.filter.R) if settings.filter else None,
+        reference=part({"circle": "Circle", "line": "Line", "figure8": "Figure8"}[settings.reference],
+                       radius=params.reference.radius, rate=params.reference.rate),
+        disturbance=None, predefined_time=getattr(params, "predefined_time", None))
+    return new, dataclasses.replace(settings, reference=None)
+
 if hasattr(fm_batch, "simulate_batch_keyed"):  # the public names (after issue 12's first step)
     simulate_batch_keyed, axes_key = fm_batch.simulate_batch_keyed, fm_batch.axes_key
 else:  # older checkouts
@@ -70,7 +105,7 @@ def main(batch=4096, steps=300, repeats=5):
     compiled = lowered.compile()
     t_done = time.perf_counter()
     jax.block_until_ready(compiled(params))
-    constants = nl.constants(cfg.params, cfg.settings)
+    constants = nl.constants(*_numpy_inputs(cfg.params, cfg.settings))
     jax_times, numpy_times = [], []
     for _ in range(repeats):
         t0 = time.perf_counter()
