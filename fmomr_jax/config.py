@@ -300,6 +300,20 @@ def read_toml(path) -> dict:
         raise ConfigError(f"--config {path} is not valid TOML: {err}") from None
 
 
+def read_job_file(source, section: str, what: str, example: str, allowed: str) -> tuple[dict, dict]:
+    """A job file (a config plus one table, ``[sweep]`` or ``[falsify]``), a path or a dict:
+    ``(data, table)``, or one line naming what is missing. ``what``: how an error names the file
+    ("sweep file"); ``example``: a shipped file; ``allowed``: the table's keys, in words."""
+    if isinstance(source, (str, Path)) and not Path(source).is_file():
+        raise ConfigError(f"{what} {source} does not exist: allowed a TOML file such as {example}")
+    data = read_toml(source) if isinstance(source, (str, Path)) else dict(source)
+    table = data.get(section)
+    if table is None:
+        name = str(source) if isinstance(source, (str, Path)) else what.split()[0]
+        raise ConfigError(f"{name}: no [{section}] table: allowed a config file with [{section}] {allowed}")
+    return data, table
+
+
 def _components_table(file_data: dict, sets, base_dir) -> dict:
     """The ``[components]`` of the file and ``--set components.*``, validated; the search path
     made absolute against the file's directory, and that directory added to it."""

@@ -56,7 +56,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import margin as M
-from .config import Config, read_toml, resolve
+from .config import Config, read_job_file, resolve
 from .errors import ConfigError, did_you_mean
 from .search_space import SearchSpace, parse_space
 
@@ -157,11 +157,8 @@ def load_falsify(source, sets=(), budget=None, methods=None, seed=None) -> Falsi
     Raises:
       ConfigError: one line naming the field, the value and the allowed range.
     """
-    if isinstance(source, (str, Path)) and not Path(source).is_file():
-        raise ConfigError(f"search file {source} does not exist: allowed a TOML file such as "
-                          f"falsify/torque_limit.toml")
-    data = read_toml(source) if isinstance(source, (str, Path)) else dict(source)
-    table = data.get("falsify")
+    data, table = read_job_file(source, "falsify", "search file", "falsify/torque_limit.toml",
+                                "budget, methods, seed and [falsify.vary]")
     name = str(source) if isinstance(source, (str, Path)) else "search"
     if not isinstance(table, dict):
         raise ConfigError(f"{name}: no [falsify] table: allowed a config file with [falsify] budget, methods, "

@@ -55,7 +55,7 @@ from typing import Any
 import numpy as np
 
 from . import distributions as D
-from .config import Config, merge, read_toml, resolve, validate
+from .config import Config, merge, read_job_file, resolve, validate
 from .errors import ConfigError, did_you_mean
 from .metrics import metric_columns
 
@@ -112,14 +112,8 @@ def load_sweep(sweep_file, sets=(), runs=None, chunk=None, seed=None, preset=Non
     Raises:
       ConfigError: one line naming the field, the value and the allowed range.
     """
-    if isinstance(sweep_file, (str, Path)) and not Path(sweep_file).is_file():
-        raise ConfigError(f"sweep file {sweep_file} does not exist: allowed a TOML file such as "
-                          f"sweeps/settling_bound.toml")
-    data = read_toml(sweep_file) if isinstance(sweep_file, (str, Path)) else dict(sweep_file)
-    table = data.get("sweep")
-    if table is None:
-        raise ConfigError(f"{sweep_file if isinstance(sweep_file, (str, Path)) else 'sweep'}: no [sweep] table: "
-                          f"allowed a config file with [sweep] runs, seed, chunk and [sweep.vary]")
+    data, table = read_job_file(sweep_file, "sweep", "sweep file", "sweeps/settling_bound.toml",
+                                "runs, seed, chunk and [sweep.vary]")
     if not isinstance(table, dict):
         raise ConfigError(f"sweep = {table!r} has the wrong type: allowed a table with keys {sorted(SWEEP_KEYS)}")
     for key in table:
