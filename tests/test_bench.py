@@ -1,6 +1,8 @@
 """The benchmark's baselines compute the same closed loop, and ``fmomr bench`` runs (no timings here)."""
 
 import json
+import sys
+from pathlib import Path
 
 import jax
 import jax.numpy as jnp
@@ -185,3 +187,19 @@ def test_uncertainty_models_with_the_vectorised_sincos_equal_libm():
     for name, reference in references.items():
         ours = jax.vmap(lambda w, f=UNCERTAINTY_MODELS[name]: f(w, t))(jnp.asarray(omega))
         np.testing.assert_allclose(ours, reference, rtol=1e-15, atol=1e-13, err_msg=name)
+
+
+def test_every_mutant_of_the_mutation_check_still_applies():
+    """benchmarks/mutation_check.py replaces one exact line per mutant: a refactor that rewrites
+    that line leaves the mutant testing nothing (three had drifted so), so each original text
+    must occur exactly once in its file."""
+    import importlib.util
+
+    root = Path(__file__).resolve().parents[1]
+    spec = importlib.util.spec_from_file_location("mutation_check", root / "benchmarks" / "mutation_check.py")
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module  # its dataclasses look their module up there
+    spec.loader.exec_module(module)
+    drifted = [(m.id, (root / m.file).read_text().count(m.original)) for m in module.MUTANTS
+               if (root / m.file).read_text().count(m.original) != 1]
+    assert not drifted, drifted
