@@ -67,7 +67,9 @@ def _numpy_inputs(params, settings):
     network = settings.controller in ("ptc", "fpfnnsmc")
     paper = settings.controller in ("ptc", "ptc_no_fnn")
     new = types.SimpleNamespace(
-        robot=params.robot, noise=params.noise, limits=params.limits, initial=params.initial,
+        robot=params.robot, limits=params.limits, initial=params.initial,
+        sensor=part("GaussianNoise", position_std=params.noise.position_std, velocity_std=params.noise.velocity_std,
+                    seed=params.noise.seed, enabled=settings.noise),
         outer=part("PaperOuter", **take(*axes)) if paper else
         part("ProportionalOuter", **take(*axes, "kp_x", "kp_y", "kp_theta")),
         inner=part("PaperInner", **take("T_w", "m_w", "sigma_w", "k_d")) if paper else

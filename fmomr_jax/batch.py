@@ -21,8 +21,6 @@ from .registry import KINDS
 # Rank of each leaf in an unbatched Params; the components' come from their fields (_ranks).
 _UNBATCHED_RANK = {
     "robot.damping": 1,
-    "noise.position_std": 1,
-    "noise.velocity_std": 1,
     "limits.twist": 1,
     "limits.wheel_speed": 1,
     "limits.torque": 1,

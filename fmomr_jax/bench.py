@@ -185,7 +185,7 @@ def run_benchmark(cfg, *, batches=DEFAULT_BATCHES, steps=1000, dtypes=("float64"
         try:
             built = nl.constants(cfg.params, settings64)
             if built.noise:  # the NumPy rows time the noise-free loop (they would need JAX's draws)
-                raise ValueError("settings.noise = True is not benchmarked by the NumPy loops: allowed False")
+                raise ValueError("noise.enabled = True is not benchmarked by the NumPy loops: allowed False")
             constants = built
         except ValueError as err:
             log(f"NumPy loops skipped: {err}")

@@ -1,7 +1,7 @@
 """The sampled closed loop: one jitted entry point, one ``lax.scan`` over samples.
 
 Each sample k (t_k = k Ts), in order:
-1. measure the position (with noise if enabled) and estimate it (the Kalman filter (21)-(25),
+1. measure the position and velocity (the sensor: noise if enabled) and estimate the pose (the Kalman filter (21)-(25),
    or none: the measured pose is fed back);
 2. outer law (11) -> commanded twist (twist limit) -> omega_d = J v (1) (wheel-speed limit);
 3. inner law (20) with omega_d' the backward difference over one sample (zero at k = 0)
@@ -112,7 +112,6 @@ class _Derived(NamedTuple):
     inertia: Any
     inertia_inv: Any
     bound: Any  # Float[Array, "3"]: the outer law's settling bound T per axis
-    key: Any
 
 
 def tracking_error(pose, pose_d):
@@ -135,7 +134,6 @@ def _derive(params: Params) -> _Derived:
         inertia=M,
         inertia_inv=jnp.linalg.inv(M),
         bound=settling_bound(params),
-        key=jax.random.key(params.noise.seed),
     )
 
 
@@ -196,19 +194,12 @@ def _step(params: Params, derived: _Derived, settings: Settings, state: LoopStat
     reference = reference_function(params, settings)
     pose_d, pose_d_dot = reference(t)
 
-    # 1. Measurement and filter.
-    if settings.noise:
-        noise = jax.random.normal(jax.random.fold_in(derived.key, k), (2, 3), dtype)
-        position_noise = params.noise.position_std * noise[0]
-        velocity_noise = params.noise.velocity_std * noise[1]
-    else:
-        position_noise = velocity_noise = jnp.zeros(3, dtype)
-    measured = state.pose + position_noise
-    # Measured world velocity: wheel speeds -> twist (2) -> world frame with the estimated heading.
-    sin_est, cos_est = _sincos_at(state.estimate[2], k)
-    measured_velocity = rotate_to_world(sin_est, cos_est, _matvec(derived.Jf, state.wheel_speed))
-    measured_velocity = measured_velocity + velocity_noise
+    # 1. Measurement (the sensor: noise) and estimate (the filter).
     context = LoopContext(dt, settings.discretization, params.predefined_time)
+    # World velocity from the wheel speeds: twist (2) -> world frame with the estimated heading.
+    sin_est, cos_est = _sincos_at(state.estimate[2], k)
+    velocity = rotate_to_world(sin_est, cos_est, _matvec(derived.Jf, state.wheel_speed))
+    measured, measured_velocity = params.sensor.measure(state.pose, velocity, k, context)
     if params.estimator is not None:
         # **Choice**: the prediction over [t_{k-1}, t_k] uses the mean of the velocities measured
         # at both ends (trapezoid, exact for the wheel-speed ramp under a held torque). A
@@ -332,6 +323,13 @@ def check_components(params: Params, settings: Settings, dtype) -> None:
         if getattr(params, kind) is None:
             raise TypeError(f"params.{kind} is None: allowed an {kind} law (build params with load_config, or "
                             f"give a component: fmomr_jax.components)")
+    def sensor(part, p, v):
+        out = part.measure(p, v, jnp.zeros((), jnp.int32), context)
+        if not (isinstance(out, tuple) and len(out) == 2):
+            raise ValueError(f"it returned {_shapes(out)}: expected (measured pose, measured velocity), two arrays "
+                             f"{jnp.dtype(dtype)}[3]")
+        return jnp.stack(out)
+    calls.append(("sensor", params.sensor, "measure(pose, velocity, k, context)", sensor, (v3, v3), (2, 3)))
     if not callable(settings.reference):
         def reference(part, t):
             out = part.at(t)
@@ -432,7 +430,7 @@ def check_user_models(params: Params, settings: Settings, dtype) -> None:
 @dataclasses.dataclass(frozen=True)
 class System:
     """One closed loop, ready to step: its parameters (cast to ``settings.dtype``), its static
-    settings, and the per-run constants computed once (Jacobians, inertia, gains, noise key).
+    settings, and the per-run constants computed once (Jacobians, inertia, the bound).
 
     A pytree: ``params`` and ``derived`` are its leaves, ``settings`` its static structure, so a
     ``System`` passes through ``jit``, ``vmap`` and ``grad`` as one argument. Make one with

@@ -19,6 +19,8 @@ The kinds a user can replace (:data:`KINDS`), each a base class with the call th
 - :class:`Compensator` (``compensator``): an adaptive estimate of the uncertainty added to the
   inner law's torque, in place of the T1FNN (16)-(19);
 - :class:`Reference` (``reference``): the trajectory to track, in place of the circle (37);
+- :class:`Sensor` (``sensor``): the measured pose and velocity, in place of the paper's
+  Gaussian measurement noise;
 - :class:`Estimator` (``estimator``): the pose fed back to the outer law, from the measured
   pose and velocity, in place of the Kalman filter (21)-(25);
 - :class:`Disturbance` (``disturbance``): an extra torque d(omega, t) on the wheels, added to
@@ -43,15 +45,15 @@ _STATIC = "fmomr_static"
 
 
 def param(default: Any = dataclasses.MISSING, *, low: float | None = None, high: float | None = None,
-          low_open: bool = True, high_open: bool = True, size: int = 0, rules: bool = False, unit: str = "",
-          doc: str = ""):
+          low_open: bool = True, high_open: bool = True, size: int = 0, rules: bool = False, integer: bool = False,
+          unit: str = "", doc: str = ""):
     """A traced parameter of a component, with its allowed range and unit.
 
     ``size = n`` makes it a vector of n (a config may give one number for all); ``rules``: a
     (K, 4) rule-base array (K numbers, the same on every input, or K rows of 4); ``default``
     a number (or a tuple of n). Without a default the config must give it.
     """
-    kind = "rules" if rules else "vector" if size else "float"
+    kind = "rules" if rules else "int" if integer else "vector" if size else "float"
     spec = Field(kind, size=size, low=low, high=high, low_open=low_open, high_open=high_open, unit=unit, doc=doc)
     return dataclasses.field(default=default, metadata={_FIELD: spec})
 
@@ -101,7 +103,12 @@ class Component:
         more than that (a rule base made of two fields) overrides it."""
         import numpy as np
 
-        return cls(**{name: jnp.asarray(np.asarray(values[name], float)) for name in cls.schema()})
+        def value(name, field):
+            if field.kind == "int":  # a seed: an int32 leaf (a sweep gives each run its own)
+                return jnp.asarray(int(values[name]), jnp.int32)
+            return jnp.asarray(np.asarray(values[name], float))
+
+        return cls(**{name: value(name, field) for name, field in cls.schema().items()})
 
 
 def section_schema(kind: str, cls) -> dict[str, Field]:
@@ -209,6 +216,24 @@ class Reference(Component):
         raise NotImplementedError(f"{describe(type(self))} must define at(t)")
 
 
+class Sensor(Component):
+    """The measurement: in place of the paper's Gaussian noise on the measured pose and world
+    velocity (MODEL.md). Called once per sample, before the estimator."""
+
+    kind: ClassVar[str] = "sensor"
+
+    def measure(self, pose, velocity, k, context):
+        """``(measured pose, measured velocity)`` at t_k, each ``Float[Array, "3"]``.
+
+        Args:
+          pose: the true world pose (X, Y, theta) at t_k.
+          velocity: the world velocity from the wheel speeds (2), turned with the estimated heading.
+          k: the sample index, an int32 scalar (a noise stream is drawn from it).
+          context: the :class:`~fmomr_jax.controllers.LoopContext`.
+        """
+        raise NotImplementedError(f"{describe(type(self))} must define measure(pose, velocity, k, context)")
+
+
 class Estimator(Component):
     """The position feedback: the pose the outer law sees, estimated from the measured pose and
     velocity once per sample, in place of the Kalman filter (21)-(25). It carries a state (the
@@ -248,5 +273,5 @@ class Disturbance(Component):
         raise NotImplementedError(f"{describe(type(self))} must define torque(wheel_speed, t)")
 
 
-__all__ = ["Compensator", "Component", "Disturbance", "Estimator", "Reference", "InnerInputs", "InnerLaw", "OuterLaw", "component", "describe",
+__all__ = ["Compensator", "Component", "Disturbance", "Estimator", "Reference", "Sensor", "InnerInputs", "InnerLaw", "OuterLaw", "component", "describe",
            "param", "section_schema", "static"]

@@ -30,6 +30,7 @@ from .kalman import KalmanFilter
 from .presets import preset as load_preset
 from .reference import REFERENCE_CLASSES
 from .registry import KINDS, lookup
+from .sensor import GaussianNoise
 
 
 def _name(text) -> str:
@@ -80,13 +81,11 @@ SCHEMA: dict[str, dict[str, Field]] = {
     # controller.T_y is the outer law's T_y, controller.gamma_r the T1FNN's Gamma_r.
     "controller": controller_schema(),
     "filter": KalmanFilter.schema(),  # the Kalman filter's fields: filter.Q is its Q
-    "noise": {
+    "noise": {  # the sensor's fields (noise.seed is its seed), its switch and two aliases
         "enabled": Field("bool"),
-        "position_std": Field("vector", size=3, low=0.0, low_open=False),
+        **GaussianNoise.schema(),
         "position_covariance": Field("vector", size=3, low=0.0, low_open=False),
-        "velocity_std": Field("vector", size=3, low=0.0, low_open=False),
         "velocity_covariance": Field("vector", size=3, low=0.0, low_open=False),
-        "seed": Field("int", low=0, high=2**31 - 1, low_open=False, high_open=False),
     },
     "limits": {
         "twist": Field("vector", size=3, low=0.0, allow_inf=True),
@@ -394,7 +393,7 @@ def components_of(cfg: dict) -> dict[str, Any]:
     ``[components]`` names, else the paper's of ``settings.controller`` (``BUNDLES``)."""
     named = component_classes(cfg.get("components"))
     bundle = {**BUNDLES[cfg["settings"]["controller"]], "estimator": KalmanFilter if cfg["settings"]["filter"] else None,
-              "reference": REFERENCE_CLASSES[cfg["settings"]["reference"]]}
+              "reference": REFERENCE_CLASSES[cfg["settings"]["reference"]], "sensor": GaussianNoise}
     return {kind: named.get(kind, bundle.get(kind)) for kind in KINDS}
 
 
@@ -408,18 +407,13 @@ def build_params(cfg: dict):
         return jnp.asarray(np.asarray(x, float))
 
     named = component_classes(cfg.get("components"))
-    paper_section = {"estimator": "filter", "reference": "reference"}  # the config's section of a paper component
+    # The config's section of each of the paper's components (the laws' is [controller]).
+    paper_section = {"estimator": "filter", "reference": "reference", "sensor": "noise"}
     parts = {kind: None if cls is None else cls.from_section(cfg[kind] if kind in named
                                                              else cfg[paper_section.get(kind, "controller")])
              for kind, cls in components_of(cfg).items()}
-    noise = cfg["noise"]
     return P.Params(
         robot=P.RobotParams(**{k: arr(v) for k, v in cfg["robot"].items()}),
-        noise=P.NoiseParams(
-            position_std=arr(noise["position_std"]),
-            velocity_std=arr(noise["velocity_std"]),
-            seed=jnp.asarray(noise["seed"], jnp.int32),
-        ),
         limits=P.LimitParams(**{k: arr(v) for k, v in cfg["limits"].items()}),
         initial=P.InitialParams(**{k: arr(v) for k, v in cfg["initial"].items()}),
         **parts,
@@ -433,7 +427,6 @@ def build_settings(cfg: dict):
     s.pop("controller")  # a choice of components: build_params makes them (BUNDLES)
     s.pop("filter")  # the Kalman filter or none: a component too (components_of)
     s.pop("reference")  # the trajectory: a component as well
-    s["noise"] = bool(cfg["noise"]["enabled"])
     return Settings(**s)
 
 

@@ -112,7 +112,8 @@ def constants(params, settings) -> LoopConstants:
     reference or uncertainty, float32, a user's component).
     """
     paper = {"outer": ("PaperOuter", "ProportionalOuter"), "inner": ("PaperInner", "SlidingModeInner"),
-             "compensator": ("T1FNN",), "estimator": ("KalmanFilter",), "disturbance": ()}
+             "compensator": ("T1FNN",), "estimator": ("KalmanFilter",), "sensor": ("GaussianNoise",),
+             "disturbance": ()}
     for kind, allowed in paper.items():
         part = getattr(params, kind, None)
         if part is not None and type(part).__name__ not in allowed:
@@ -177,8 +178,8 @@ def constants(params, settings) -> LoopConstants:
         centres=np.atleast_2d(f(c.fnn_centres, float)), widths=np.atleast_2d(f(c.fnn_width, float)),
         Q=f(estimator.Q, float) if estimator is not None else np.full(3, np.nan),
         R=f(estimator.R, float) if estimator is not None else np.full(3, np.nan),
-        position_std=f(params.noise.position_std, float) * np.ones(3),
-        velocity_std=f(params.noise.velocity_std, float) * np.ones(3),
+        position_std=f(params.sensor.position_std, float) * np.ones(3),
+        velocity_std=f(params.sensor.velocity_std, float) * np.ones(3),
         limit_twist=f(params.limits.twist, float) * np.ones(3),
         limit_wheel_speed=f(params.limits.wheel_speed, float) * np.ones(4),
         limit_torque=f(params.limits.torque, float) * np.ones(4),
@@ -186,7 +187,7 @@ def constants(params, settings) -> LoopConstants:
         divergence_position=settings.divergence_position, divergence_wheel_speed=settings.divergence_wheel_speed,
         controller=controller, discretization=settings.discretization, plant=settings.plant,
         saturation=settings.saturation, reference=reference, uncertainty=settings.uncertainty,
-        coupling=bool(settings.coupling), filter=estimator is not None, noise=bool(settings.noise),
+        coupling=bool(settings.coupling), filter=estimator is not None, noise=bool(params.sensor.enabled),
         substeps=int(settings.substeps),
         function="paper" if function is None else "arctan",
         rho2=None if function is None else np.broadcast_to(np.asarray(function.rho2, float), (4,)).copy(),
@@ -664,10 +665,11 @@ def _run_scalar(k: LoopConstants, pose0, n):
 def scalar_unsupported(k: LoopConstants) -> str | None:
     """Why :func:`simulate_scalar` cannot run ``k`` (the first setting outside
     :data:`SCALAR_SUPPORTED`, as one line), or None."""
+    paths = {"noise": "noise.enabled", "function": "components.predefined_time"}  # the config's names
     for name, value in SCALAR_SUPPORTED.items():
         if getattr(k, name) != value:
-            return (f"settings.{name} = {getattr(k, name)!r} is not implemented by the scalar NumPy loop: "
-                    f"allowed {value!r}")
+            return (f"{paths.get(name, 'settings.' + name)} = {getattr(k, name)!r} is not implemented by the scalar "
+                    f"NumPy loop: allowed {value!r}")
     return None
 
 

@@ -37,15 +37,6 @@ class RobotParams:
 
 
 @_pytree
-class NoiseParams:
-    """Injected measurement noise (standard deviations) and its seed."""
-
-    position_std: Any  # Float[Array, "3"], on measured (X, Y, theta)
-    velocity_std: Any  # Float[Array, "3"], on measured world velocity
-    seed: Any  # Int[Array, ""]
-
-
-@_pytree
 class LimitParams:
     """Saturation limits; ``inf`` means none (the default)."""
 
@@ -68,10 +59,10 @@ class Params:
     and its ``[controller]`` section) or a user's."""
 
     robot: RobotParams
-    noise: NoiseParams
     limits: LimitParams
     initial: InitialParams
     reference: Any  # a Reference: Circle (37), Line, Figure8, or a user's
+    sensor: Any  # a Sensor: GaussianNoise (noise, its seed; off unless [noise] enabled), or a user's
     outer: Any  # an OuterLaw: PaperOuter (11), ProportionalOuter (FP), or a user's
     inner: Any  # an InnerLaw: PaperInner (20), SlidingModeInner (SMC), or a user's
     compensator: Any = None  # a Compensator (the T1FNN (16)-(19)); None: no compensation
@@ -80,8 +71,8 @@ class Params:
     predefined_time: Any = None  # a PredefinedTimeFunction for both loops, fields over (x, y, theta, w); None: h
 
 
-SECTIONS = ("robot", "noise", "limits", "initial")
-COMPONENTS = ("reference", "outer", "inner", "compensator", "estimator", "disturbance", "predefined_time")
+SECTIONS = ("robot", "limits", "initial")
+COMPONENTS = ("reference", "sensor", "outer", "inner", "compensator", "estimator", "disturbance", "predefined_time")
 
 
 def _aliases():
@@ -89,9 +80,11 @@ def _aliases():
     the classes whose fields they are)."""
     from .controllers import CONTROLLER_KEYS, PAPER_CLASSES
     from .kalman import KalmanFilter
+    from .sensor import GaussianNoise
 
     return {"controller": (CONTROLLER_KEYS, PAPER_CLASSES),
-            "filter": ({key: "estimator" for key in KalmanFilter.schema()}, (KalmanFilter,))}
+            "filter": ({key: "estimator" for key in KalmanFilter.schema()}, (KalmanFilter,)),
+            "noise": ({key: "sensor" for key in GaussianNoise.schema()}, (GaussianNoise,))}
 
 
 @dataclass(frozen=True)
@@ -115,7 +108,6 @@ class Settings:
     coupling: bool = False  # the w e_y, -w e_x terms of (8)
     # No filter switch: the estimator is a component of Params (the config's settings.filter
     # chooses the Kalman filter or none).
-    noise: bool = False  # inject measurement noise (the [noise] enabled key)
     dtype: str = "float64"
     plant: str = "dynamic"  # 'dynamic' (4) | 'kinematic' (perfect velocity tracking)
     saturation: str = "hard"  # 'hard' clip | 'smooth' L tanh(x/L) (for gradients)

@@ -64,7 +64,7 @@ def test_numpy_loop_equals_jax_under_limits_and_a_frozen_run():
 
 def test_numpy_loop_rejects_what_it_does_not_implement():
     cfg = fm.load_config("paper")  # noise on: the batched loop takes the draws, the scalar loop has no noise
-    with pytest.raises(ValueError, match="settings.noise = True"):
+    with pytest.raises(ValueError, match="noise.enabled = True"):
         nl.simulate_scalar(nl.constants(cfg.params, cfg.settings), np.zeros((1, 3)), 2)
     with pytest.raises(ValueError, match="pass the noise draws"):
         nl.simulate_batched(nl.constants(cfg.params, cfg.settings), np.zeros((1, 3)), 2)
@@ -96,7 +96,7 @@ def test_bench_of_a_noisy_preset_skips_the_numpy_rows_and_says_why(capsys):
                  "float64", "--grad-batch", "0"])
     out = capsys.readouterr().out
     assert code == 0
-    assert "NumPy loops skipped: settings.noise = True is not benchmarked" in out
+    assert "NumPy loops skipped: noise.enabled = True is not benchmarked" in out
     assert "jax    float64  batch      2" in out and "numpy  float64" not in out and "scalar float64" not in out
 
 

@@ -16,8 +16,9 @@ def test_presets_differ_only_where_documented():
     assert paper["settings"]["band"] == 0.05 and nominal["settings"]["band"] == 0.02
     paper["noise"]["enabled"], paper["settings"]["band"] = False, 0.02
     assert paper == nominal
-    s = fm.load_config("paper").settings
-    assert s.dt == 1e-3 and s.t_final == 10.0 and s.discretization == "exact" and s.noise
+    cfg = fm.load_config("paper")
+    s = cfg.settings
+    assert s.dt == 1e-3 and s.t_final == 10.0 and s.discretization == "exact" and cfg.params.sensor.enabled
 
 
 def test_set_values_parse_as_toml():
@@ -95,7 +96,7 @@ def test_rule_bases_become_k_rows_of_four(centres, widths, shape):
 
 def test_noise_covariance_alias():
     cfg = fm.load_config("paper", sets=["noise.position_covariance=0.04"])
-    np.testing.assert_allclose(np.asarray(cfg.params.noise.position_std), [0.2, 0.2, 0.2])
+    np.testing.assert_allclose(np.asarray(cfg.params.sensor.position_std), [0.2, 0.2, 0.2])
 
 
 def test_cli_bad_value_exits_2_with_one_line():

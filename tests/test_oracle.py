@@ -98,7 +98,7 @@ def both_loops(sets, t_final=0.2):
     params = fm.replace(cfg.params, **{"initial.pose": jnp.asarray(POSES), "initial.wheel_speed": jnp.asarray(WHEELS),
                                        "noise.seed": jnp.asarray(SEEDS)})
     ours = fm.simulate_batch(params, cfg.settings)
-    noise = noise_draws(SEEDS, cfg.settings.n_steps) if cfg.settings.noise else None
+    noise = noise_draws(SEEDS, cfg.settings.n_steps) if cfg.params.sensor.enabled else None
     metrics, state = nl.simulate_batched(nl.constants(cfg.params, cfg.settings), POSES, wheel_speeds=WHEELS,
                                          noise=noise)
     return cfg, ours, metrics, state

@@ -256,3 +256,43 @@ def test_the_reference_is_a_component_a_user_brings_in_a_file(tmp_path):
     with pytest.raises(TypeError, match=r"^components.reference = mylab_ref:Flat: at\(t\) failed: ValueError: it "
                                         r"returned float64\[3\]: expected \(pose_d, pose_d_dot\)"):
         fm.simulate(flat.params, flat.settings)
+
+
+@fm.component
+class Exact(fm.Sensor):
+    """A user's sensor: the true pose and velocity, as the noise-free loop measures them."""
+
+    def measure(self, pose, velocity, k, context):
+        zero = jnp.zeros(3, pose.dtype)
+        return pose + zero, velocity + zero
+
+
+@fm.component
+class PoseOnly(Exact):
+    def measure(self, pose, velocity, k, context):
+        return pose
+
+
+def test_the_noise_is_a_sensor_component_named_by_the_noise_section():
+    from fmomr_jax.sensor import GaussianNoise
+
+    noisy = load_config("paper", sets=["noise.enabled=true", *SHORT])
+    p = noisy.params
+    assert type(p.sensor) is GaussianNoise and p.sensor.enabled and p.sensor.seed.dtype == jnp.int32
+    assert fm.params.resolve_path(p, "noise.seed") == "sensor.seed"
+    assert fm.params.config_path(p, "sensor.velocity_std") == "noise.velocity_std"
+    with pytest.raises(TypeError, match="noise"):
+        fm.Settings(noise=True)
+    # Another seed is another noise stream, through the config's name of the field.
+    other = fm.simulate(fm.replace(p, **{"noise.seed": 9}), noisy.settings).metrics
+    assert not np.array_equal(np.asarray(other["iae"]), np.asarray(fm.simulate(p, noisy.settings).metrics["iae"]))
+    # Noise off is the same component, switched off; a user's exact sensor is that loop, bitwise.
+    quiet = load_config("nominal", sets=SHORT)
+    assert type(quiet.params.sensor) is GaussianNoise and not quiet.params.sensor.enabled
+    ours = fm.simulate(dataclasses.replace(quiet.params, sensor=Exact()), quiet.settings).metrics
+    theirs = fm.simulate(quiet.params, quiet.settings).metrics
+    for key, value in theirs.items():
+        np.testing.assert_array_equal(np.asarray(ours[key]), np.asarray(value), err_msg=key)
+    with pytest.raises(TypeError, match=r"^components.sensor = test_paper_components:PoseOnly: measure\(pose, "
+                                        r"velocity, k, context\) failed: ValueError: it returned float64\[3\]"):
+        fm.simulate(dataclasses.replace(quiet.params, sensor=PoseOnly()), quiet.settings)
