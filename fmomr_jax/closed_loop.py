@@ -312,6 +312,20 @@ def _shapes(out):
     return ", ".join(f"{o.dtype}{list(o.shape)}" if hasattr(o, "shape") else type(o).__name__ for o in leaves)
 
 
+def _pair(out, dtype, names: str):
+    """Two (3,) arrays stacked, for the shape check; else the error saying what came back."""
+    if not (isinstance(out, tuple) and len(out) == 2):
+        raise ValueError(f"it returned {_shapes(out)}: expected ({names}), two arrays {jnp.dtype(dtype)}[3]")
+    return jnp.stack(out)
+
+
+def _same_state(state, new, init: str):
+    """A component's next state has its first state's shapes and dtypes (the scan's carry)."""
+    shapes = [jax.tree_util.tree_map(lambda a: (jnp.shape(a), jnp.result_type(a)), x) for x in (state, new)]
+    if shapes[0] != shapes[1]:
+        raise ValueError(f"the next state has shapes {shapes[1]}: expected {init}'s, {shapes[0]}")
+
+
 def check_components(params: Params, settings: Settings, dtype) -> None:
     """Each user component's outputs have the shape and dtype the loop expects; if not, one
     TypeError names the component, the output and the expected shape, at trace time."""
@@ -323,36 +337,22 @@ def check_components(params: Params, settings: Settings, dtype) -> None:
         if getattr(params, kind) is None:
             raise TypeError(f"params.{kind} is None: allowed an {kind} law (build params with load_config, or "
                             f"give a component: fmomr_jax.components)")
-    def sensor(part, p, v):
-        out = part.measure(p, v, jnp.zeros((), jnp.int32), context)
-        if not (isinstance(out, tuple) and len(out) == 2):
-            raise ValueError(f"it returned {_shapes(out)}: expected (measured pose, measured velocity), two arrays "
-                             f"{jnp.dtype(dtype)}[3]")
-        return jnp.stack(out)
-    calls.append(("sensor", params.sensor, "measure(pose, velocity, k, context)", sensor, (v3, v3), (2, 3)))
+    calls.append(("sensor", params.sensor, "measure(pose, velocity, k, context)",
+                  lambda part, p, v: _pair(part.measure(p, v, jnp.zeros((), jnp.int32), context), dtype,
+                                           "measured pose, measured velocity"), (v3, v3), (2, 3)))
     if not callable(settings.reference):
-        def reference(part, t):
-            out = part.at(t)
-            if not (isinstance(out, tuple) and len(out) == 2):
-                raise ValueError(f"it returned {_shapes(out)}: expected (pose_d, pose_d_dot), two arrays "
-                                 f"{jnp.dtype(dtype)}[3]")
-            return jnp.stack(out)
-        calls.append(("reference", params.reference, "at(t)", reference, (scalar,), (2, 3)))
-    if params.outer is not None:
-        calls += [("outer", params.outer, "twist(error, feedforward, context)",
-                   lambda law, e, f: law.twist(e, f, context), (v3, v3), (3,)),
-                  ("outer", params.outer, "settling_bound()", lambda law: law.settling_bound(), (), (3,))]
-    if params.inner is not None:
-        inputs = InnerInputs(v4, v4, v4, v4, jax.ShapeDtypeStruct((4, 4), dtype), v4)
-        calls.append(("inner", params.inner, "torque(inputs, context)",
-                      lambda law, i: law.torque(i, context), (inputs,), (4,)))
+        calls.append(("reference", params.reference, "at(t)",
+                      lambda part, t: _pair(part.at(t), dtype, "pose_d, pose_d_dot"), (scalar,), (2, 3)))
+    inputs = InnerInputs(v4, v4, v4, v4, jax.ShapeDtypeStruct((4, 4), dtype), v4)
+    calls += [("outer", params.outer, "twist(error, feedforward, context)",
+               lambda law, e, f: law.twist(e, f, context), (v3, v3), (3,)),
+              ("outer", params.outer, "settling_bound()", lambda law: law.settling_bound(), (), (3,)),
+              ("inner", params.inner, "torque(inputs, context)", lambda law, i: law.torque(i, context), (inputs,), (4,))]
     if params.compensator is not None:
         def compensate(part, w, e):
             state = part.init(dtype)
             term, new = part.compensate(state, w, e, context)
-            shapes = [jax.tree_util.tree_map(lambda a: (jnp.shape(a), jnp.result_type(a)), x) for x in (state, new)]
-            if shapes[0] != shapes[1]:
-                raise ValueError(f"the next state has shapes {shapes[1]}: expected init(dtype)'s, {shapes[0]}")
+            _same_state(state, new, "init(dtype)")
             return term
         calls.append(("compensator", params.compensator, "compensate(state, wheel_speed, wheel_error, context)",
                       compensate, (v4, v4), (4,)))
@@ -360,9 +360,7 @@ def check_components(params: Params, settings: Settings, dtype) -> None:
         def estimate(part, p, m, v):
             state = part.init(p, dtype)
             out, new, gain = part.estimate(state, p, m, v, jnp.asarray(True), context)
-            shapes = [jax.tree_util.tree_map(lambda a: (jnp.shape(a), jnp.result_type(a)), x) for x in (state, new)]
-            if shapes[0] != shapes[1]:
-                raise ValueError(f"the next state has shapes {shapes[1]}: expected init(pose, dtype)'s, {shapes[0]}")
+            _same_state(state, new, "init(pose, dtype)")
             if jnp.shape(gain) != (3,):
                 raise ValueError(f"the gain has shape {jnp.shape(gain)}: expected (3,)")
             return out

@@ -388,10 +388,11 @@ def resolve(preset: str | None = None, file_data: dict | None = None, sets=(), e
 # ---------------------------------------------------------------------------------------------
 
 
-def components_of(cfg: dict) -> dict[str, Any]:
+def components_of(cfg: dict, named: dict | None = None) -> dict[str, Any]:
     """The class of each component a config's params hold, by kind (None: absent): the ones
-    ``[components]`` names, else the paper's of ``settings.controller`` (``BUNDLES``)."""
-    named = component_classes(cfg.get("components"))
+    ``[components]`` names (``named``: :func:`component_classes` of it, when the caller has
+    it), else the paper's of ``settings.controller`` (``BUNDLES``) and the other settings."""
+    named = component_classes(cfg.get("components")) if named is None else named
     bundle = {**BUNDLES[cfg["settings"]["controller"]], "estimator": KalmanFilter if cfg["settings"]["filter"] else None,
               "reference": REFERENCE_CLASSES[cfg["settings"]["reference"]], "sensor": GaussianNoise}
     return {kind: named.get(kind, bundle.get(kind)) for kind in KINDS}
@@ -411,7 +412,7 @@ def build_params(cfg: dict):
     paper_section = {"estimator": "filter", "reference": "reference", "sensor": "noise"}
     parts = {kind: None if cls is None else cls.from_section(cfg[kind] if kind in named
                                                              else cfg[paper_section.get(kind, "controller")])
-             for kind, cls in components_of(cfg).items()}
+             for kind, cls in components_of(cfg, named).items()}
     return P.Params(
         robot=P.RobotParams(**{k: arr(v) for k, v in cfg["robot"].items()}),
         limits=P.LimitParams(**{k: arr(v) for k, v in cfg["limits"].items()}),

@@ -231,12 +231,3 @@ def controller_schema():
         out.update(cls.schema())
     return out
 
-
-def bundle_of(params) -> str | None:
-    """The ``settings.controller`` whose components ``params`` holds exactly, or None."""
-    kinds = ("outer", "inner", "compensator")
-    held = tuple(type(getattr(params, kind)) if getattr(params, kind) is not None else None for kind in kinds)
-    for name, bundle in BUNDLES.items():
-        if held == tuple(bundle[kind] for kind in kinds):
-            return name
-    return None

@@ -191,16 +191,6 @@ def get_field(params: Params, path: str):
     return getattr(getattr(params, section), key)
 
 
-def field_paths(params: Params) -> list[str]:
-    """All traced field paths of ``params``, ``section.key`` (components by their kind)."""
-    paths = []
-    for section in SECTIONS + COMPONENTS:
-        part = getattr(params, section)
-        if part is not None:
-            paths += [f"{section}.{f.name}" for f in dataclasses.fields(part)]
-    return paths
-
-
 def cast(params: Params, dtype) -> Params:
     """Cast every floating leaf to ``dtype`` (integers, such as the seed, stay)."""
 

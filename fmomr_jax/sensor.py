@@ -7,6 +7,7 @@ run (a sweep gives each run its own seed) that does not depend on how runs are b
 
 from __future__ import annotations
 
+import dataclasses
 from typing import Any
 
 import jax
@@ -39,6 +40,4 @@ class GaussianNoise(Sensor):
 
     @classmethod
     def from_section(cls, values: dict):
-        made = super().from_section(values)
-        return made if values.get("enabled", True) else GaussianNoise(made.position_std, made.velocity_std,
-                                                                      made.seed, enabled=False)
+        return dataclasses.replace(super().from_section(values), enabled=bool(values.get("enabled", True)))

@@ -157,9 +157,7 @@ def _check_corners(spec: SweepSpec):
     from .params import resolve_path
 
     for combo in _static_combinations(spec):
-        base = spec.config.data
-        for path, value in combo.items():
-            base = _section_set(base, path, value)
+        base = _group_data(spec, combo)
         try:
             validate(base)
         except ConfigError as err:
@@ -212,13 +210,18 @@ def plan(spec: SweepSpec):
     return groups, chunks
 
 
-def group_settings(spec: SweepSpec, combo: dict):
-    from .config import build_settings
-
+def _group_data(spec: SweepSpec, combo: dict) -> dict:
+    """The file's config with a group's static values set."""
     data = spec.config.data
     for path, value in combo.items():
         data = _section_set(data, path, value)
-    return build_settings(validate(data))
+    return data
+
+
+def group_settings(spec: SweepSpec, combo: dict):
+    from .config import build_settings
+
+    return build_settings(validate(_group_data(spec, combo)))
 
 
 def group_params(spec: SweepSpec, combo: dict):
@@ -228,10 +231,7 @@ def group_params(spec: SweepSpec, combo: dict):
 
     if not {"settings.controller", "settings.filter"} & set(combo):
         return spec.config.params
-    data = spec.config.data
-    for path, value in combo.items():
-        data = _section_set(data, path, value)
-    return build_params(validate(data))
+    return build_params(validate(_group_data(spec, combo)))
 
 
 # ---------------------------------------------------------------------------------------------
