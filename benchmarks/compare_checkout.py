@@ -48,17 +48,24 @@ nl = _numpy_loop()
 def _numpy_inputs(params, settings):
     """``(params, settings)`` as this tree's NumPy loop reads them. An older checkout's Params
     (before issue 12's steps 4-6: one ControllerParams, FilterParams and ReferenceParams, the
-    filter and reference named in Settings) are given the component classes' names and fields it
+    filter and reference named in Settings; before its plant step: the plant and uncertainty
+    named in Settings) are given the component classes' names and fields it
     reads; the values are the checkout's own."""
     import dataclasses
     import types
 
+    def part(name, **fields):
+        return dataclasses.make_dataclass(name, list(fields))(**fields)
+
+    if not hasattr(params, "plant"):  # before issue 12's plant step: settings.plant and .uncertainty
+        plant = part({"dynamic": "DynamicPlant", "kinematic": "KinematicPlant"}[settings.plant],
+                     uncertainty=settings.uncertainty)
+        if not hasattr(params, "controller"):
+            fields = {f.name: getattr(params, f.name) for f in dataclasses.fields(params)}
+            return types.SimpleNamespace(**fields, plant=plant), settings
     if not hasattr(params, "controller"):
         return params, settings
     c = params.controller
-
-    def part(name, **fields):
-        return dataclasses.make_dataclass(name, list(fields))(**fields)
 
     def take(*names):
         return {n: getattr(c, n) for n in names}
@@ -78,7 +85,7 @@ def _numpy_inputs(params, settings):
         estimator=part("KalmanFilter", Q=params.filter.Q, R=params.filter.R) if settings.filter else None,
         reference=part({"circle": "Circle", "line": "Line", "figure8": "Figure8"}[settings.reference],
                        radius=params.reference.radius, rate=params.reference.rate),
-        disturbance=None, predefined_time=getattr(params, "predefined_time", None))
+        disturbance=None, predefined_time=getattr(params, "predefined_time", None), plant=plant)
     return new, dataclasses.replace(settings, reference=None)
 
 if hasattr(fm_batch, "simulate_batch_keyed"):  # the public names (after issue 12's first step)

@@ -31,6 +31,8 @@ from .components import (  # noqa: E402
     InnerInputs,
     InnerLaw,
     OuterLaw,
+    Plant,
+    PlantInputs,
     Reference,
     Sensor,
     component,
@@ -44,6 +46,7 @@ from .fuzzy import T1FNN  # noqa: E402
 from .kalman import KalmanFilter  # noqa: E402
 from .metrics import AXES, STATUS_NAMES, Status  # noqa: E402
 from .params import Params, Settings, get_field, replace  # noqa: E402
+from .plant import DynamicPlant, KinematicPlant  # noqa: E402
 from .predefined_time import ArctanFunction, PaperFunction, PredefinedTimeFunction  # noqa: E402
 from .registry import register  # noqa: E402
 
@@ -56,10 +59,12 @@ __all__ = [
     "Config",
     "ConfigError",
     "Disturbance",
+    "DynamicPlant",
     "Estimator",
     "InnerInputs",
     "InnerLaw",
     "KalmanFilter",
+    "KinematicPlant",
     "LoopContext",
     "LoopState",
     "OuterLaw",
@@ -67,6 +72,8 @@ __all__ = [
     "PaperInner",
     "PaperOuter",
     "Params",
+    "Plant",
+    "PlantInputs",
     "PredefinedTimeFunction",
     "Reference",
     "ProportionalOuter",

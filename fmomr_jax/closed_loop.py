@@ -25,46 +25,15 @@ from typing import Any, Callable, NamedTuple
 
 import jax
 import jax.numpy as jnp
-from jax import lax
 
 from . import metrics
-from .components import InnerInputs, describe
+from .components import InnerInputs, PlantInputs, describe
 from .controllers import LoopContext, add_coupling, axis_function, saturate
-from .dynamics import inertia_matrix, resolve_uncertainty, wheel_acceleration
-from .fastmath import max_abs, sincos
+from .dynamics import inertia_matrix
+from .fastmath import materialise, matvec, max_abs, sincos, sincos_at
 from .kinematics import forward_jacobian, inverse_jacobian, rotate_to_body, rotate_to_world, wrap_angle
 from .params import Params, Settings, cast
 from .reference import reference_function
-
-
-def _matvec(A, x):
-    """A @ x for a small matrix, written out as a sum of columns: XLA fuses it with its
-    neighbours instead of calling a batched matrix product for a 3x4 or 4x3."""
-    return sum(A[:, j] * x[j] for j in range(A.shape[1]))
-
-
-@jax.custom_jvp
-def _materialise(tree, k):
-    """Identity, computed behind a conditional XLA cannot fold (k >= 0 always holds): the
-    values are written out once instead of being fused into, and recomputed by, every consumer.
-
-    Its derivative is the identity, without the conditional: the tangent and cotangent passes
-    then carry no extra conditionals (each is a few kernels of its own)."""
-    return lax.cond(k >= 0, lambda x: x, lambda x: jax.tree_util.tree_map(lambda a: jnp.full_like(a, jnp.nan), x), tree)
-
-
-@_materialise.defjvp
-def _materialise_jvp(primals, tangents):
-    tree, k = primals
-    return _materialise(tree, k), tangents[0]
-
-
-def _sincos_at(theta, k):
-    """sincos inside the loop body, materialised (the polynomial is cheap enough for XLA to
-    copy into each of its consumers otherwise)."""
-    sc = sincos(theta)
-    return _materialise(sc, k) if jnp.asarray(theta).dtype == jnp.float64 else sc
-
 
 
 class LoopState(NamedTuple):
@@ -142,13 +111,14 @@ def settling_bound(params: Params):
     return jnp.asarray(params.outer.settling_bound(), params.initial.pose.dtype)
 
 
-def plant_uncertainty(params: Params, settings: Settings):
-    """F(omega, t) of (4), plus the :class:`~fmomr_jax.components.Disturbance` when there is one."""
-    uncertainty = resolve_uncertainty(settings.uncertainty)
+def plant_load(params: Params):
+    """The torque F(omega, t) on the wheels: the plant's own forces (the uncertainty of (4)),
+    plus the :class:`~fmomr_jax.components.Disturbance` when there is one."""
+    forces = params.plant.forces
     if params.disturbance is None:
-        return uncertainty
+        return forces
     disturbance = params.disturbance
-    return lambda omega, t: uncertainty(omega, t) + disturbance.torque(omega, t)
+    return lambda omega, t: forces(omega, t) + disturbance.torque(omega, t)
 
 
 def initial_state(params: Params) -> LoopState:
@@ -167,24 +137,6 @@ def initial_state(params: Params) -> LoopState:
     )
 
 
-def _rk4(f, y, t, h, substeps, first=None):
-    """Classical RK4 over [t, t + h] in ``substeps`` equal steps (input held).
-
-    ``first``: f(y, t), when the caller has it already (the first stage of the first substep).
-    """
-    dh = h / substeps
-    for i in range(substeps):
-        ti = t + i * dh
-        k1 = first if i == 0 and first is not None else f(y, ti)
-        k2 = f(jax.tree_util.tree_map(lambda a, b: a + 0.5 * dh * b, y, k1), ti + 0.5 * dh)
-        k3 = f(jax.tree_util.tree_map(lambda a, b: a + 0.5 * dh * b, y, k2), ti + 0.5 * dh)
-        k4 = f(jax.tree_util.tree_map(lambda a, b: a + dh * b, y, k3), ti + dh)
-        y = jax.tree_util.tree_map(
-            lambda a, b1, b2, b3, b4: a + (dh / 6.0) * (b1 + 2 * b2 + 2 * b3 + b4), y, k1, k2, k3, k4
-        )
-    return y
-
-
 def _step(params: Params, derived: _Derived, settings: Settings, state: LoopState, k):
     """One sample of the closed loop. Returns (new state, samples to record/fold)."""
     dt = settings.dt
@@ -195,10 +147,10 @@ def _step(params: Params, derived: _Derived, settings: Settings, state: LoopStat
     pose_d, pose_d_dot = reference(t)
 
     # 1. Measurement (the sensor: noise) and estimate (the filter).
-    context = LoopContext(dt, settings.discretization, params.predefined_time)
+    context = LoopContext(dt, settings.discretization, params.predefined_time, settings.substeps, k)
     # World velocity from the wheel speeds: twist (2) -> world frame with the estimated heading.
-    sin_est, cos_est = _sincos_at(state.estimate[2], k)
-    velocity = rotate_to_world(sin_est, cos_est, _matvec(derived.Jf, state.wheel_speed))
+    sin_est, cos_est = sincos_at(state.estimate[2], k)
+    velocity = rotate_to_world(sin_est, cos_est, matvec(derived.Jf, state.wheel_speed))
     measured, measured_velocity = params.sensor.measure(state.pose, velocity, k, context)
     if params.estimator is not None:
         # **Choice**: the prediction over [t_{k-1}, t_k] uses the mean of the velocities measured
@@ -207,7 +159,7 @@ def _step(params: Params, derived: _Derived, settings: Settings, state: LoopStat
         # lag then destabilises the loop from the paper's own start.
         # The kinematic plant moves with a twist held over the sample, so there the velocity at
         # the end of the interval is exact.
-        span = measured_velocity if settings.plant == "kinematic" else 0.5 * (state.measured_velocity + measured_velocity)
+        span = measured_velocity if params.plant.holds_twist else 0.5 * (state.measured_velocity + measured_velocity)
         estimate, estimator, gain = params.estimator.estimate(state.estimator, state.estimate, measured, span,
                                                               k == 0, context)
     else:
@@ -215,14 +167,14 @@ def _step(params: Params, derived: _Derived, settings: Settings, state: LoopStat
     feedback = estimate
 
     # 2. Outer loop (11).
-    sin_fb, cos_fb = _sincos_at(feedback[2], k)
+    sin_fb, cos_fb = sincos_at(feedback[2], k)
     error_fb = _tracking_error(sin_fb, cos_fb, feedback, pose_d)
     feedforward = jnp.concatenate([rotate_to_body(sin_fb, cos_fb, pose_d_dot[:2]), pose_d_dot[2:]])
     twist = params.outer.twist(error_fb, feedforward, context)
     twist = add_coupling(twist, error_fb) if settings.coupling else twist
     twist = saturate(twist, lim.twist, settings.saturation)
-    wheel_speed_d = saturate(_matvec(derived.J, twist), lim.wheel_speed, settings.saturation)
-    twist, wheel_speed_d = _materialise((twist, wheel_speed_d), k)
+    wheel_speed_d = saturate(matvec(derived.J, twist), lim.wheel_speed, settings.saturation)
+    twist, wheel_speed_d = materialise((twist, wheel_speed_d), k)
 
     # 3. Inner loop (20) with the network term (16)-(18).
     wheel_speed_d_dot = jnp.where(k == 0, jnp.zeros_like(wheel_speed_d),
@@ -237,32 +189,17 @@ def _step(params: Params, derived: _Derived, settings: Settings, state: LoopStat
     torque = params.inner.torque(InnerInputs(wheel_error, state.wheel_speed, wheel_speed_d_dot, network_term,
                                              derived.inertia, params.robot.damping), context)
     torque = saturate(torque, lim.torque, settings.saturation)
-    torque = _materialise(torque, k)
+    torque = materialise(torque, k)
 
-    # 5. Plant over the sample, torque held. The heading's sine and cosine at t_k serve both
-    # the first RK4 stage and the recorded error (each _sincos_at is a kernel of its own).
-    uncertainty_fn = plant_uncertainty(params, settings)
-    y0 = (state.pose, state.wheel_speed)
-    sincos_now = _sincos_at(state.pose[2], k)
-    if settings.plant == "kinematic":
-        # Perfect velocity tracking: the body moves with the commanded twist.
-        def f(y, tau_, heading=None):
-            heading = _sincos_at(y[0][2], k) if heading is None else heading
-            return (rotate_to_world(*heading, twist), jnp.zeros_like(y[1]))
-
-        pose, _ = _rk4(f, y0, t, dt, settings.substeps, first=f(y0, t, sincos_now))
-        wheel_speed = wheel_speed_d
-    else:
-        def f(y, tau_, heading=None):
-            pose_, omega_ = y
-            heading = _sincos_at(pose_[2], k) if heading is None else heading
-            return (
-                rotate_to_world(*heading, _matvec(derived.Jf, omega_)),
-                wheel_acceleration(omega_, torque, tau_, derived.inertia_inv, params.robot.damping,
-                                   uncertainty_fn),
-            )
-
-        pose, wheel_speed = _rk4(f, y0, t, dt, settings.substeps, first=f(y0, t, sincos_now))
+    # 5. Plant over the sample, inputs held (the plant component: (4) by RK4, or kinematic).
+    # The heading's sine and cosine at t_k serve both the first RK4 stage and the recorded
+    # error (each sincos_at is a kernel of its own).
+    load = plant_load(params)
+    sincos_now = sincos_at(state.pose[2], k)
+    pose, wheel_speed = params.plant.advance(
+        state.pose, state.wheel_speed,
+        PlantInputs(torque, twist, wheel_speed_d, t, sincos_now, params.robot, derived.Jf, derived.inertia_inv, load),
+        context)
 
     # 6. Divergence: flag and freeze.
     candidate = LoopState(pose, wheel_speed, compensator, estimate, estimator, measured_velocity,
@@ -296,7 +233,7 @@ def _step(params: Params, derived: _Derived, settings: Settings, state: LoopStat
         "wheel_error": wheel_error,
         "torque": torque,
         "network_term": network_term,
-        "uncertainty": uncertainty_fn(state.wheel_speed, t),
+        "uncertainty": load(state.wheel_speed, t),
         "alive": alive,
         "healthy": healthy,
     }
@@ -329,7 +266,7 @@ def _same_state(state, new, init: str):
 def check_components(params: Params, settings: Settings, dtype) -> None:
     """Each user component's outputs have the shape and dtype the loop expects; if not, one
     TypeError names the component, the output and the expected shape, at trace time."""
-    context = LoopContext(settings.dt, settings.discretization, params.predefined_time)
+    context = LoopContext(settings.dt, settings.discretization, params.predefined_time, settings.substeps)
     v3, v4 = jax.ShapeDtypeStruct((3,), dtype), jax.ShapeDtypeStruct((4,), dtype)
     scalar = jax.ShapeDtypeStruct((), dtype)
     calls: list[tuple[str, Any, str, Callable, tuple, tuple]] = []
@@ -366,6 +303,23 @@ def check_components(params: Params, settings: Settings, dtype) -> None:
             return out
         calls.append(("estimator", params.estimator,
                       "estimate(state, last_estimate, measured, velocity, first, context)", estimate, (v3, v3, v3), (3,)))
+    if params.plant is None:
+        raise TypeError("params.plant is None: allowed a plant (build params with load_config, or give a "
+                        "component: fmomr_jax.plant)")
+
+    def advance(part, p, w, tau, v, wd, t):
+        sin_cos = (jnp.zeros((), dtype), jnp.ones((), dtype))
+        inputs = PlantInputs(tau, v, wd, t, sin_cos, params.robot, jnp.zeros((3, 4), dtype), jnp.eye(4, dtype=dtype),
+                             part.forces)
+        out = part.advance(p, w, inputs, context._replace(k=jnp.zeros((), jnp.int32)))
+        if not (isinstance(out, tuple) and len(out) == 2 and jnp.shape(out[1]) == (4,)
+                and jnp.result_type(out[1]) == jnp.dtype(dtype)):
+            raise ValueError(f"it returned {_shapes(out)}: expected (pose, wheel_speed), {jnp.dtype(dtype)}[3] "
+                             f"and {jnp.dtype(dtype)}[4]")
+        return out[0]
+    calls += [("plant", params.plant, "forces(wheel_speed, t)", lambda part, w, t: part.forces(w, t), (v4, scalar), (4,)),
+              ("plant", params.plant, "advance(pose, wheel_speed, inputs, context)", advance,
+               (v3, v4, v4, v3, v4, scalar), (3,))]
     if params.disturbance is not None:
         calls.append(("disturbance", params.disturbance, "torque(wheel_speed, t)",
                       lambda d, w, t: d.torque(w, t), (v4, scalar), (4,)))
@@ -384,22 +338,25 @@ def check_components(params: Params, settings: Settings, dtype) -> None:
 
 
 def check_user_models(params: Params, settings: Settings, dtype) -> None:
-    """A reference or uncertainty model the user passed as a callable must return what the loop
-    expects; if not, one error names the setting, the function, what it returned and what was
-    expected, at trace time (before XLA sees anything). Shapes only: nothing is computed."""
+    """A reference or uncertainty model the user passed as a callable (``Settings(reference=f)``,
+    ``DynamicPlant(uncertainty=F)``) must return what the loop expects, and so must every
+    component (:func:`check_components`); if not, one error names the setting, the function,
+    what it returned and what was expected, at trace time (before XLA sees anything). Shapes
+    only: nothing is computed."""
 
-    check_components(params, settings, dtype)
-    if not (callable(settings.reference) or callable(settings.uncertainty)):
+    uncertainty = getattr(params.plant, "uncertainty", None)
+    if not (callable(settings.reference) or callable(uncertainty)):
+        check_components(params, settings, dtype)
         return
 
     def show(pairs):
         return ", ".join(f"{d}{list(s)}" for s, d in pairs)
 
-    def check(setting, fn, out, expected):
+    def check(setting, fn, out, expected, where="settings"):
         got = [(tuple(o.shape), str(o.dtype)) for o in (out if isinstance(out, tuple) else (out,))]
         want = [(shape, str(jnp.dtype(dtype))) for shape in expected]
         if got != want:
-            raise TypeError(f"settings.{setting} = {_name_of(fn)} returned ({show(got)}): expected "
+            raise TypeError(f"{where}.{setting} = {_name_of(fn)} returned ({show(got)}): expected "
                             f"({show(want)})")
 
     t = jnp.zeros((), dtype)
@@ -415,13 +372,14 @@ def check_user_models(params: Params, settings: Settings, dtype) -> None:
             raise TypeError(f"settings.reference = {_name_of(settings.reference)} returned {what}: "
                             f"expected (pose_d, pose_d_dot), two arrays {jnp.dtype(dtype)}[3]")
         check("reference", settings.reference, out, [(3,), (3,)])
-    if callable(settings.uncertainty):
+    if callable(uncertainty):
         try:
-            out = jax.eval_shape(settings.uncertainty, jnp.zeros(4, dtype), t)
+            out = jax.eval_shape(uncertainty, jnp.zeros(4, dtype), t)
         except Exception as err:  # noqa: BLE001
-            raise TypeError(f"settings.uncertainty = {_name_of(settings.uncertainty)} failed on (omega, t): "
+            raise TypeError(f"plant.uncertainty = {_name_of(uncertainty)} failed on (omega, t): "
                             f"{type(err).__name__}: {err}") from err
-        check("uncertainty", settings.uncertainty, out, [(4,)])
+        check("uncertainty", uncertainty, out, [(4,)], where="plant")
+    check_components(params, settings, dtype)
 
 
 @functools.partial(jax.tree_util.register_dataclass, data_fields=["params", "derived"], meta_fields=["settings"])

@@ -23,6 +23,8 @@ The kinds a user can replace (:data:`KINDS`), each a base class with the call th
   Gaussian measurement noise;
 - :class:`Estimator` (``estimator``): the pose fed back to the outer law, from the measured
   pose and velocity, in place of the Kalman filter (21)-(25);
+- :class:`Plant` (``plant``): the robot over one sample, in place of the wheel dynamics (4)
+  integrated by RK4 (or the kinematic plant);
 - :class:`Disturbance` (``disturbance``): an extra torque d(omega, t) on the wheels, added to
   the uncertainty F of (4);
 - :class:`~fmomr_jax.predefined_time.PredefinedTimeFunction` (``predefined_time``): the g of
@@ -273,5 +275,44 @@ class Disturbance(Component):
         raise NotImplementedError(f"{describe(type(self))} must define torque(wheel_speed, t)")
 
 
-__all__ = ["Compensator", "Component", "Disturbance", "Estimator", "Reference", "Sensor", "InnerInputs", "InnerLaw", "OuterLaw", "component", "describe",
-           "param", "section_schema", "static"]
+class PlantInputs(NamedTuple):
+    """What the loop gives a :class:`Plant` for one sample: the actuation, held over it, and the
+    robot's constants (computed once per run, outside the scan)."""
+
+    torque: Any  # tau, Float[Array, "4"], after the torque limit
+    twist: Any  # the commanded body twist (v_x, v_y, w_z), Float[Array, "3"], after the twist limit
+    wheel_speed_d: Any  # omega_d = J twist (1), Float[Array, "4"], after the wheel-speed limit
+    t: Any  # t_k, the start of the sample
+    heading: Any  # (sin theta, cos theta) of the true heading at t_k (the first RK4 stage's)
+    robot: Any  # the robot's RobotParams (radius, lx, ly, mass, I_z, I_w, damping)
+    forward_jacobian: Any  # Jf of (2), Float[Array, "3 4"]: body twist = Jf omega
+    inertia_inv: Any  # M^-1 of (3), Float[Array, "4 4"]
+    load: Any  # the torque F(omega, t) on the wheels: the plant's own forces plus the disturbance
+
+
+class Plant(Component):
+    """The robot over one sample: in place of the wheel dynamics (4) integrated by RK4.
+
+    :meth:`advance` moves the true pose and wheel speeds from t_k to t_{k+1} under the held
+    inputs; :meth:`forces` is the plant's own uncertainty F(omega, t) of (4) (the loop adds the
+    disturbance to it and passes the sum as ``inputs.load``; it is recorded as ``uncertainty``).
+    """
+
+    kind: ClassVar[str] = "plant"
+    holds_twist: ClassVar[bool] = False
+    """True for a plant whose body moves with the twist held over the sample (the kinematic
+    one): the estimator's velocity over the sample is then the one measured at its end, not the
+    trapezoid of both ends."""
+
+    def forces(self, wheel_speed, t):
+        """F(omega, t), ``Float[Array, "4"]``: none by default."""
+        return jnp.zeros_like(wheel_speed)
+
+    def advance(self, pose, wheel_speed, inputs: PlantInputs, context):
+        """``(pose, wheel_speed)`` at t_{k+1}, ``Float[Array, "3"]`` and ``Float[Array, "4"]``, from
+        those at t_k; ``context.dt`` is the sample, ``context.substeps`` the integrator's steps."""
+        raise NotImplementedError(f"{describe(type(self))} must define advance(pose, wheel_speed, inputs, context)")
+
+
+__all__ = ["Compensator", "Component", "Disturbance", "Estimator", "InnerInputs", "InnerLaw", "OuterLaw", "Plant",
+           "PlantInputs", "Reference", "Sensor", "component", "describe", "param", "section_schema", "static"]

@@ -27,6 +27,7 @@ from .fields import Field, check_value
 from .fields import show_value as _show
 from .fuzzy import rule_base
 from .kalman import KalmanFilter
+from .plant import PLANT_CLASSES
 from .presets import preset as load_preset
 from .reference import REFERENCE_CLASSES
 from .registry import KINDS, lookup
@@ -61,7 +62,7 @@ SCHEMA: dict[str, dict[str, Field]] = {
         "coupling": Field("bool"),
         "filter": Field("bool"),
         "dtype": Field("choice", choices=("float64", "float32")),
-        "plant": Field("choice", choices=("dynamic", "kinematic")),
+        "plant": Field("choice", choices=tuple(PLANT_CLASSES)),
         "saturation": Field("choice", choices=("hard", "smooth")),
         "record": Field("bool"),
         "divergence_position": _pos(),
@@ -394,7 +395,8 @@ def components_of(cfg: dict, named: dict | None = None) -> dict[str, Any]:
     it), else the paper's of ``settings.controller`` (``BUNDLES``) and the other settings."""
     named = component_classes(cfg.get("components")) if named is None else named
     bundle = {**BUNDLES[cfg["settings"]["controller"]], "estimator": KalmanFilter if cfg["settings"]["filter"] else None,
-              "reference": REFERENCE_CLASSES[cfg["settings"]["reference"]], "sensor": GaussianNoise}
+              "reference": REFERENCE_CLASSES[cfg["settings"]["reference"]], "sensor": GaussianNoise,
+              "plant": PLANT_CLASSES[cfg["settings"]["plant"]]}
     return {kind: named.get(kind, bundle.get(kind)) for kind in KINDS}
 
 
@@ -409,9 +411,15 @@ def build_params(cfg: dict):
 
     named = component_classes(cfg.get("components"))
     # The config's section of each of the paper's components (the laws' is [controller]).
-    paper_section = {"estimator": "filter", "reference": "reference", "sensor": "noise"}
-    parts = {kind: None if cls is None else cls.from_section(cfg[kind] if kind in named
-                                                             else cfg[paper_section.get(kind, "controller")])
+    paper_section = {"estimator": "filter", "reference": "reference", "sensor": "noise", "plant": "plant"}
+
+    def section(kind):
+        values = cfg.get(kind, {}) if kind in named else cfg.get(paper_section.get(kind, "controller"), {})
+        # settings.uncertainty is the reading of F of (4) for a dynamic plant, the paper's or a
+        # user's that derives from it (DynamicPlant.from_section).
+        return {"uncertainty": cfg["settings"]["uncertainty"], **values} if kind == "plant" else values
+
+    parts = {kind: None if cls is None else cls.from_section(section(kind))
              for kind, cls in components_of(cfg, named).items()}
     return P.Params(
         robot=P.RobotParams(**{k: arr(v) for k, v in cfg["robot"].items()}),
@@ -428,6 +436,8 @@ def build_settings(cfg: dict):
     s.pop("controller")  # a choice of components: build_params makes them (BUNDLES)
     s.pop("filter")  # the Kalman filter or none: a component too (components_of)
     s.pop("reference")  # the trajectory: a component as well
+    s.pop("plant")  # the plant, with its uncertainty reading: a component too
+    s.pop("uncertainty")
     return Settings(**s)
 
 

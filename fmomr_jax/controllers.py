@@ -120,11 +120,14 @@ def inner_law(wheel_error, wheel_speed, wheel_speed_d_dot, network_term, inertia
 
 
 class LoopContext(NamedTuple):
-    """What a law may need from the loop beyond its inputs: all static but ``function``."""
+    """What a component may need from the loop beyond its inputs: all static but ``function``
+    and ``k``."""
 
     dt: float  # the sample time Ts
     discretization: str  # settings.discretization: 'exact' | 'explicit'
     function: Any  # the predefined-time function of [components], None for the paper's h
+    substeps: int = 1  # settings.substeps: the plant's integrator steps per sample
+    k: Any = None  # the sample index, an int32 scalar (None outside the loop's step)
 
 
 @register("outer", "paper")

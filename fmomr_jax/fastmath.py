@@ -114,3 +114,37 @@ def max_abs(x):
     propagates), written out as ``n - 1`` elementwise maxima."""
     a = jnp.abs(x)
     return functools.reduce(jnp.maximum, [a[i] for i in range(a.shape[0])])
+
+
+# ---------------------------------------------------------------------------------------------
+# Inside the loop body: materialisation points and small products
+# ---------------------------------------------------------------------------------------------
+
+
+@jax.custom_jvp
+def materialise(tree, k):
+    """Identity, computed behind a conditional XLA cannot fold (k >= 0 always holds): the
+    values are written out once instead of being fused into, and recomputed by, every consumer.
+
+    Its derivative is the identity, without the conditional: the tangent and cotangent passes
+    then carry no extra conditionals (each is a few kernels of its own)."""
+    return lax.cond(k >= 0, lambda x: x, lambda x: jax.tree_util.tree_map(lambda a: jnp.full_like(a, jnp.nan), x), tree)
+
+
+@materialise.defjvp
+def _materialise_jvp(primals, tangents):
+    tree, k = primals
+    return materialise(tree, k), tangents[0]
+
+
+def sincos_at(theta, k):
+    """:func:`sincos` inside the loop body at sample ``k``, materialised in float64 (the
+    polynomial is cheap enough for XLA to copy into each of its consumers otherwise)."""
+    sc = sincos(theta)
+    return materialise(sc, k) if jnp.asarray(theta).dtype == jnp.float64 else sc
+
+
+def matvec(A, x):
+    """A @ x for a small matrix, written out as a sum of columns: XLA fuses it with its
+    neighbours instead of calling a batched matrix product for a 3x4 or 4x3."""
+    return sum(A[:, j] * x[j] for j in range(A.shape[1]))

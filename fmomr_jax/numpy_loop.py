@@ -141,8 +141,15 @@ def constants(params, settings) -> LoopConstants:
     if reference is None:
         raise ValueError(f"components.reference = {type(params.reference).__name__} is not implemented by the "
                          f"NumPy loop: allowed {', '.join(map(repr, references.values()))}")
+    plants = {"DynamicPlant": "dynamic", "KinematicPlant": "kinematic"}  # the JAX loop's, by class name
+    plant = plants.get(type(params.plant).__name__)
+    if plant is None:
+        raise ValueError(f"components.plant = {type(params.plant).__name__} is not implemented by the NumPy loop: "
+                         f"allowed 'dynamic' or 'kinematic'")
+    # The kinematic plant has no forces: its uncertainty reading is never read below.
+    chosen = {"reference": reference, "plant": plant, "uncertainty": getattr(params.plant, "uncertainty", "none")}
     for name, allowed in CHOICES.items():
-        value = reference if name == "reference" else getattr(settings, name)
+        value = chosen[name] if name in chosen else getattr(settings, name)
         if not isinstance(value, str) or value not in allowed:
             raise ValueError(f"settings.{name} = {value!r} is not implemented by the NumPy loop: allowed "
                              f"{', '.join(map(repr, allowed))}")
@@ -185,8 +192,8 @@ def constants(params, settings) -> LoopConstants:
         limit_torque=f(params.limits.torque, float) * np.ones(4),
         ref_radius=float(params.reference.radius), ref_rate=float(params.reference.rate),
         divergence_position=settings.divergence_position, divergence_wheel_speed=settings.divergence_wheel_speed,
-        controller=controller, discretization=settings.discretization, plant=settings.plant,
-        saturation=settings.saturation, reference=reference, uncertainty=settings.uncertainty,
+        controller=controller, discretization=settings.discretization, plant=plant,
+        saturation=settings.saturation, reference=reference, uncertainty=chosen["uncertainty"],
         coupling=bool(settings.coupling), filter=estimator is not None, noise=bool(params.sensor.enabled),
         substeps=int(settings.substeps),
         function="paper" if function is None else "arctan",

@@ -65,6 +65,7 @@ class Params:
     sensor: Any  # a Sensor: GaussianNoise (noise, its seed; off unless [noise] enabled), or a user's
     outer: Any  # an OuterLaw: PaperOuter (11), ProportionalOuter (FP), or a user's
     inner: Any  # an InnerLaw: PaperInner (20), SlidingModeInner (SMC), or a user's
+    plant: Any  # a Plant: DynamicPlant (4) with its uncertainty (38), KinematicPlant, or a user's
     compensator: Any = None  # a Compensator (the T1FNN (16)-(19)); None: no compensation
     estimator: Any = None  # an Estimator (the Kalman filter (21)-(25)); None: the measured pose fed back
     disturbance: Any = None  # a Disturbance added to the uncertainty F of (4)
@@ -72,7 +73,8 @@ class Params:
 
 
 SECTIONS = ("robot", "limits", "initial")
-COMPONENTS = ("reference", "sensor", "outer", "inner", "compensator", "estimator", "disturbance", "predefined_time")
+COMPONENTS = ("reference", "sensor", "outer", "inner", "compensator", "estimator", "plant", "disturbance",
+              "predefined_time")
 
 
 def _aliases():
@@ -101,7 +103,8 @@ class Settings:
     # No controller here: the laws are the components Params holds. The config's
     # settings.controller chooses which of the paper's it makes (controllers.BUNDLES).
     band: float = 0.02
-    uncertainty: str | Callable = "paper"  # 'paper' | 'paper_alt' | 'none' | F(omega, t)
+    # No uncertainty or plant here: the plant is a component of Params (the config's
+    # settings.plant chooses DynamicPlant (4), with settings.uncertainty its F, or KinematicPlant).
     # The reference is a component of Params (the config's settings.reference chooses it); the
     # Python API may still pass a function f(t, radius, rate) here, with the component's radius, rate.
     reference: Callable | None = None
@@ -109,7 +112,6 @@ class Settings:
     # No filter switch: the estimator is a component of Params (the config's settings.filter
     # chooses the Kalman filter or none).
     dtype: str = "float64"
-    plant: str = "dynamic"  # 'dynamic' (4) | 'kinematic' (perfect velocity tracking)
     saturation: str = "hard"  # 'hard' clip | 'smooth' L tanh(x/L) (for gradients)
     record: bool = False  # keep the time series (else metrics only)
     divergence_position: float = 1e3  # m of tracking error beyond which a run is diverged

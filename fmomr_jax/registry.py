@@ -16,7 +16,8 @@ from typing import Any
 
 from .errors import ConfigError, did_you_mean
 
-KINDS = ("reference", "sensor", "outer", "inner", "compensator", "estimator", "disturbance", "predefined_time")
+KINDS = ("reference", "sensor", "outer", "inner", "compensator", "estimator", "plant", "disturbance",
+         "predefined_time")
 """The kinds of component a user can bring, each with its base class (:func:`base_class`)."""
 
 _REGISTRY: dict[str, dict[str, type]] = {kind: {} for kind in KINDS}
@@ -29,7 +30,7 @@ def base_class(kind: str) -> type:
 
     bases = {"outer": components.OuterLaw, "inner": components.InnerLaw, "compensator": components.Compensator,
              "estimator": components.Estimator, "reference": components.Reference,
-             "sensor": components.Sensor,
+             "sensor": components.Sensor, "plant": components.Plant,
              "disturbance": components.Disturbance, "predefined_time": PredefinedTimeFunction}
     if kind not in bases:
         raise ConfigError(f"component kind {kind!r} is unknown: allowed one of {list(KINDS)}{did_you_mean(kind, KINDS)}")

@@ -223,18 +223,23 @@ def test_a_user_model_of_the_wrong_shape_or_dtype_is_one_clear_error_at_trace_ti
     def good_forces(omega, t):
         return 0.5 * omega
 
+    # The uncertainty F(omega, t) is the dynamic plant's (settings.uncertainty in a config).
+    def plant(forces):
+        return fm.replace(cfg.params, plant=fm.DynamicPlant(uncertainty=forces))
+
     cases = [
-        ({"uncertainty": three_forces}, r"settings.uncertainty = .*three_forces returned \(float64\[3\]\): "
-                                        r"expected \(float64\[4\]\)"),
-        ({"uncertainty": float32_forces}, r"returned \(float32\[4\]\): expected \(float64\[4\]\)"),
+        ({"params": plant(three_forces)}, r"plant.uncertainty = .*three_forces returned \(float64\[3\]\): "
+                                          r"expected \(float64\[4\]\)"),
+        ({"params": plant(float32_forces)}, r"returned \(float32\[4\]\): expected \(float64\[4\]\)"),
         ({"reference": reference_without_rate}, r"settings.reference = .*reference_without_rate returned one array "
                                                 r"float64\[3\]: expected \(pose_d, pose_d_dot\), two arrays "
                                                 r"float64\[3\]"),
-        ({"uncertainty": lambda omega, t: omega @ jnp.ones(3)}, r"settings.uncertainty = .*<lambda> failed on "
-                                                                r"\(omega, t\): TypeError: dot_general"),
+        ({"params": plant(lambda omega, t: omega @ jnp.ones(3))}, r"plant.uncertainty = .*<lambda> failed on "
+                                                                  r"\(omega, t\): TypeError: dot_general"),
     ]
     for change, message in cases:
+        params = change.pop("params", cfg.params)
         with pytest.raises(TypeError, match=message):
-            fm.simulate(cfg.params, cfg.settings.replace(**change))
-    m = fm.simulate(cfg.params, cfg.settings.replace(uncertainty=good_forces)).metrics  # a right one runs
+            fm.simulate(params, cfg.settings.replace(**change))
+    m = fm.simulate(plant(good_forces), cfg.settings).metrics  # a right one runs
     assert int(m["status"]) == STATUS_OK

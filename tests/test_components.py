@@ -239,8 +239,8 @@ def test_register_names_a_component_for_configs():
         registered("disturbance").pop("push")
     with pytest.raises(TypeError, match="allowed a subclass of OuterLaw"):
         fm.register("outer", "bad", Push)
-    with pytest.raises(fm.ConfigError, match="component kind 'plant' is unknown"):
-        fm.register("plant", "x", Push)
+    with pytest.raises(fm.ConfigError, match="component kind 'actuator' is unknown"):
+        fm.register("actuator", "x", Push)
 
 
 def test_sweep_and_tuning_take_a_component_field_by_its_path(tmp_path):

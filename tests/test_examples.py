@@ -64,3 +64,25 @@ def test_a_user_disturbance_with_traced_parameters_is_varied_by_a_sweep(tmp_path
     # The largest amplitude moves the loop: its error integral differs from the smallest's.
     iae = table.column("iae.x").to_numpy()
     assert np.all(np.isfinite(iae)) and len(set(iae)) == 6
+
+
+def test_a_user_plant_is_the_paper_plant_at_full_efficiency_and_a_sweep_varies_it(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    out = tmp_path / "sweep"
+    assert cli.main(["sweep", str(EXAMPLES / "plant/sweep.toml"), "--runs", "6", *SHORT,
+                     "--out", str(out), "--no-progress"]) == 0
+    table = pq.read_table(out / "results.parquet")
+    efficiency = table.column("plant.efficiency").to_numpy()
+    assert np.all((efficiency >= 0.001) & (efficiency <= 1.0)) and len(set(efficiency)) == 6
+    # At eta = 1 the user's plant is the paper's loop, bitwise; at 1 % it is another loop.
+    sets = ["settings.t_final=0.3", "settings.uncertainty=paper_alt"]
+    ours = fm.load_config(config=EXAMPLES / "plant/sweep.toml", sets=sets, extra_sections=("sweep",))
+    paper = fm.load_config("nominal", sets=sets)
+    assert type(ours.params.plant).__name__ == "WeakActuators" and ours.params.plant.uncertainty == "paper_alt"
+    full = fm.simulate(ours.params, ours.settings).metrics
+    for key, value in fm.simulate(paper.params, paper.settings).metrics.items():
+        np.testing.assert_array_equal(np.asarray(full[key]), np.asarray(value), err_msg=key)
+    before = fm.simulate._cache_size()
+    weak = fm.simulate(fm.replace(ours.params, **{"plant.efficiency": np.full(4, 0.01)}), ours.settings).metrics
+    assert fm.simulate._cache_size() == before  # a new efficiency is a value: nothing recompiles
+    assert float(weak["iae"][1]) > float(full["iae"][1])

@@ -1,9 +1,9 @@
 import jax.numpy as jnp
 import numpy as np
 
-from fmomr_jax import closed_loop
 from fmomr_jax.dynamics import inertia_matrix, inertia_pattern, resolve_uncertainty, wheel_acceleration
 from fmomr_jax.kinematics import body_to_world, forward_jacobian, inverse_jacobian, world_to_body, wrap_angle
+from fmomr_jax.plant import rk4
 
 R, LX, LY, MASS, IZ, IW = 0.05, 0.16, 0.12, 5.5, 6.921, 6.921
 
@@ -65,10 +65,10 @@ def test_rk4_is_fourth_order_on_the_plant():
 
     y0 = (jnp.array([0.0, 0.0, 0.3]), jnp.array([3.0, -2.0, 1.0, 4.0]))
     h = 0.2
-    exact = closed_loop._rk4(f, y0, 0.0, h, 512)
+    exact = rk4(f, y0, 0.0, h, 512)
     errors = []
     for n in (8, 16, 32):
-        y = closed_loop._rk4(f, y0, 0.0, h, n)
+        y = rk4(f, y0, 0.0, h, n)
         errors.append(float(jnp.max(jnp.abs(jnp.concatenate([y[0] - exact[0], y[1] - exact[1]])))))
     ratios = np.array(errors[:-1]) / np.array(errors[1:])
     assert np.all(ratios > 12) and np.all(ratios < 20), (errors, ratios)

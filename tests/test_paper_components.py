@@ -296,3 +296,42 @@ def test_the_noise_is_a_sensor_component_named_by_the_noise_section():
     with pytest.raises(TypeError, match=r"^components.sensor = test_paper_components:PoseOnly: measure\(pose, "
                                         r"velocity, k, context\) failed: ValueError: it returned float64\[3\]"):
         fm.simulate(dataclasses.replace(quiet.params, sensor=PoseOnly()), quiet.settings)
+
+
+@fm.component
+class Frozen(fm.Plant):
+    """A user's plant: nothing moves (a robot held on its stand)."""
+
+    def advance(self, pose, wheel_speed, inputs, context):
+        return pose + 0.0 * inputs.t, wheel_speed
+
+
+@fm.component
+class PoseOnlyPlant(Frozen):
+    def advance(self, pose, wheel_speed, inputs, context):
+        return pose, wheel_speed[:3]
+
+
+def test_the_plant_is_a_component_chosen_by_settings_plant_with_its_uncertainty():
+    from fmomr_jax.plant import DynamicPlant, KinematicPlant
+
+    dynamic = load_config("nominal", sets=["settings.uncertainty=paper_alt", *SHORT])
+    assert dynamic.params.plant == DynamicPlant(uncertainty="paper_alt") and not DynamicPlant.holds_twist
+    kinematic = load_config("nominal", sets=["settings.plant=kinematic", *SHORT])
+    assert type(kinematic.params.plant) is KinematicPlant and KinematicPlant.holds_twist
+    for key in ("plant", "uncertainty"):
+        with pytest.raises(TypeError, match=key):
+            fm.Settings(**{key: "dynamic"})
+    # The kinematic plant's wheels follow omega_d at once; the dynamic plant's lag behind it.
+    run = fm.simulate(kinematic.params, kinematic.settings.replace(record=True)).series
+    np.testing.assert_array_equal(np.asarray(run["wheel_speed"][1:]), np.asarray(run["wheel_speed_d"][:-1]))
+    # A user's plant replaces it; a new uncertainty reading is a new static structure.
+    held = fm.simulate(dataclasses.replace(dynamic.params, plant=Frozen()), dynamic.settings)
+    np.testing.assert_array_equal(np.asarray(held.final_state.pose), np.asarray(dynamic.params.initial.pose))
+    with pytest.raises(TypeError, match=r"^components.plant = test_paper_components:PoseOnlyPlant: advance\(pose, "
+                                        r"wheel_speed, inputs, context\) failed: ValueError: it returned "
+                                        r"float64\[3\], float64\[3\]: expected \(pose, wheel_speed\), float64\[3\] and float64\[4\]$"):
+        try:
+            fm.simulate(dataclasses.replace(dynamic.params, plant=PoseOnlyPlant()), dynamic.settings)
+        except TypeError as err:  # one line of ours (JAX appends a note on its traceback below it)
+            raise TypeError(str(err).splitlines()[0]) from None
