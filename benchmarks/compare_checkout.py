@@ -34,7 +34,7 @@ from fmomr_jax import batch as fm_batch
 def _numpy_loop():
     """This tree's NumPy loop, by file path: the same baseline whichever checkout is imported
     (older checkouts kept it in benchmarks/, newer ones in the package). It imports NumPy only."""
-    path = Path(__file__).resolve().parents[1] / "fmomr_jax" / "numpy_loop.py"
+    path = Path(__file__).resolve().parents[1] / "fmomr_jax" / "engine" / "numpy_loop.py"
     spec = importlib.util.spec_from_file_location("fmomr_numpy_loop_baseline", path)
     module = importlib.util.module_from_spec(spec)
     sys.modules[spec.name] = module

@@ -25,7 +25,7 @@ def main():
     jax.block_until_ready(compiled(cfg.params))
     t4 = time.perf_counter()
     print(f"import {t1 - t0:.2f} s, trace+lower {t2 - t1:.2f} s, compile {t3 - t2:.2f} s, run {t4 - t3:.2f} s "
-          f"(cache: {fm.cache.directory_in_use()})")
+          f"(cache: {fm.engine.cache.directory_in_use()})")
 
 
 if __name__ == "__main__":

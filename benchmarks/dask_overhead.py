@@ -55,7 +55,7 @@ class Config:
     """One executor on one sweep: warmed up once, then timed once per round."""
 
     def __init__(self, name: str, spec_args: dict, executor, tmp: Path):
-        from fmomr_jax.sweep import load_sweep
+        from fmomr_jax.experiments.sweep import load_sweep
 
         self.name, self.executor, self.tmp = name, executor, tmp
         self.spec = load_sweep(FILE, **spec_args)
@@ -64,7 +64,7 @@ class Config:
         self.cpu_rates: list[float] = []  # run-steps per CPU-second (this process and its workers)
 
     def run(self, tag: str) -> dict:
-        from fmomr_jax.sweep import sweep
+        from fmomr_jax.experiments.sweep import sweep
 
         return sweep(self.spec, out=self.tmp / f"{self.name}-{tag}", progress=False, plots=False,
                      executor=self.executor).summary["timing"]
@@ -106,8 +106,8 @@ def main(argv=None):
     args = parser.parse_args(argv)
 
     import fmomr_jax  # noqa: F401 - one JAX device per core, the compilation cache
-    from fmomr_jax.executor import DaskExecutor, LocalExecutor
-    from fmomr_jax.sweep import load_sweep
+    from fmomr_jax.experiments.executor import DaskExecutor, LocalExecutor
+    from fmomr_jax.experiments.sweep import load_sweep
 
     sets = [f"settings.t_final={args.t_final}"]
     big = {"runs": args.runs, "chunk": args.chunk, "sets": sets}

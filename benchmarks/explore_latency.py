@@ -13,7 +13,7 @@ import os
 import platform
 import statistics
 
-from fmomr_jax.explore import Explorer
+from fmomr_jax.experiments.explore import Explorer
 
 
 def main(argv=None):

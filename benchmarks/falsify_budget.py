@@ -26,8 +26,8 @@ import statistics
 import time
 from pathlib import Path
 
-from fmomr_jax.falsification import falsify, load_falsify
-from fmomr_jax.falsify_report import best_curve, plot_budget
+from fmomr_jax.experiments.falsification import falsify, load_falsify
+from fmomr_jax.experiments.falsify_report import best_curve, plot_budget
 
 ROOT = Path(__file__).resolve().parents[1]
 

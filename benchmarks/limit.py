@@ -39,8 +39,9 @@ import numpy as np
 
 jax.config.update("jax_enable_x64", True)
 
-import fmomr_jax as fm  # noqa: E402 (after x64 is on)
 from fmomr_jax.closed_loop import simulate_unjitted  # noqa: E402
+
+import fmomr_jax as fm  # noqa: E402 (after x64 is on)
 
 TRANSCENDENTAL = {"exp", "exp2", "log", "log1p", "expm1", "sin", "cos", "tan", "atan2", "pow", "tanh", "logistic",
                   "sqrt", "rsqrt", "erf", "atan", "asin", "acos"}

@@ -24,9 +24,9 @@ import jax
 import jax.numpy as jnp
 
 import fmomr_jax as fm
-from fmomr_jax.batch import axes_key, simulate_batch_keyed
-from fmomr_jax.bench import initial_poses
-from fmomr_jax.devices import local_devices
+from fmomr_jax.engine.batch import axes_key, simulate_batch_keyed
+from fmomr_jax.engine.bench import initial_poses
+from fmomr_jax.engine.devices import local_devices
 
 
 def kernel_times(trace_dir):

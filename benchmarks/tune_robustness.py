@@ -22,8 +22,8 @@ from pathlib import Path
 import numpy as np
 
 from fmomr_jax.config import Config, validate
-from fmomr_jax.sweep import sweep
-from fmomr_jax.tuning import load_tuning_file, tune, verification_sweep
+from fmomr_jax.experiments.sweep import sweep
+from fmomr_jax.experiments.tuning import load_tuning_file, tune, verification_sweep
 
 ROOT = Path(__file__).resolve().parents[1]
 

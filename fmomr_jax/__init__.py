@@ -5,26 +5,33 @@ network controller for a Mecanum-wheeled omnidirectional mobile robot (Qin et al
 float64 is the default (the controller's exponentials need it): importing the package turns on
 ``jax_enable_x64``. ``settings.dtype = "float32"`` runs the loop in single precision.
 It also asks JAX for one CPU device per core (unless you chose a count; ``JAX_NUM_CPU_DEVICES=1``
-keeps one), so that batches run on every core: :mod:`fmomr_jax.devices`. And it turns on JAX's
+keeps one), so that batches run on every core: :mod:`fmomr_jax.engine.devices`. And it turns on JAX's
 persistent compilation cache in the user's cache directory (``FMOMR_JAX_CACHE_DIR=off`` keeps it
-off; a cache the user chose for JAX is kept): :mod:`fmomr_jax.cache`.
+off; a cache the user chose for JAX is kept): :mod:`fmomr_jax.engine.cache`.
 """
 
 import jax
 
 jax.config.update("jax_enable_x64", True)
 
-from .devices import use_cpu_cores  # noqa: E402
+from .moved import install as _install_moved_names  # noqa: E402
+
+_install_moved_names()  # the modules' names before the layered layout: fmomr_jax/moved.py
+
+from .engine.devices import use_cpu_cores  # noqa: E402
 
 use_cpu_cores()
 
-from .cache import use_default_cache  # noqa: E402
+from .engine.cache import use_default_cache  # noqa: E402
 
-use_default_cache()  # JAX's persistent compilation cache in the user's cache directory: fmomr_jax/cache.py
+use_default_cache()  # JAX's persistent compilation cache in the user's cache directory: fmomr_jax/engine/cache.py
 
-from .batch import batch_axes, simulate_batch, simulate_initial_conditions  # noqa: E402
-from .closed_loop import LoopState, SimulationResult, System, make_system, simulate, step, tracking_error  # noqa: E402
-from .components import (  # noqa: E402
+from .config import Config, ConfigError, load_config  # noqa: E402
+from .engine.batch import batch_axes, simulate_batch, simulate_initial_conditions  # noqa: E402
+from .engine.closed_loop import LoopState, SimulationResult, System, make_system, simulate, step, tracking_error  # noqa: E402
+from .engine.metrics import AXES, STATUS_NAMES, Status  # noqa: E402
+from .experiments.falsification import falsify  # noqa: E402
+from .model.components import (  # noqa: E402
     Compensator,
     Disturbance,
     Estimator,
@@ -39,15 +46,12 @@ from .components import (  # noqa: E402
     param,
     static,
 )
-from .config import Config, ConfigError, load_config  # noqa: E402
-from .controllers import LoopContext, PaperInner, PaperOuter, ProportionalOuter, SlidingModeInner  # noqa: E402
-from .falsification import falsify  # noqa: E402
-from .fuzzy import T1FNN  # noqa: E402
-from .kalman import KalmanFilter  # noqa: E402
-from .metrics import AXES, STATUS_NAMES, Status  # noqa: E402
+from .model.controllers import LoopContext, PaperInner, PaperOuter, ProportionalOuter, SlidingModeInner  # noqa: E402
+from .model.fuzzy import T1FNN  # noqa: E402
+from .model.kalman import KalmanFilter  # noqa: E402
+from .model.plant import DynamicPlant, KinematicPlant  # noqa: E402
+from .model.predefined_time import ArctanFunction, PaperFunction, PredefinedTimeFunction  # noqa: E402
 from .params import Params, Settings, get_field, replace  # noqa: E402
-from .plant import DynamicPlant, KinematicPlant  # noqa: E402
-from .predefined_time import ArctanFunction, PaperFunction, PredefinedTimeFunction  # noqa: E402
 from .registry import register  # noqa: E402
 
 __version__ = "0.1.0"

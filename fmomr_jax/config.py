@@ -19,19 +19,19 @@ from typing import Any
 
 import numpy as np
 
-from .components import section_schema
-from .controllers import BUNDLES, CONTROLLERS, controller_schema
-from .dynamics import UNCERTAINTY_MODELS
 from .errors import ConfigError, did_you_mean
 from .fields import Field, check_value
 from .fields import show_value as _show
-from .fuzzy import rule_base
-from .kalman import KalmanFilter
-from .plant import PLANT_CLASSES
-from .presets import preset as load_preset
-from .reference import REFERENCE_CLASSES
+from .model.components import section_schema
+from .model.controllers import BUNDLES, CONTROLLERS, controller_schema
+from .model.dynamics import UNCERTAINTY_MODELS
+from .model.fuzzy import rule_base
+from .model.kalman import KalmanFilter
+from .model.plant import PLANT_CLASSES
+from .model.reference import REFERENCE_CLASSES
+from .model.sensor import GaussianNoise
+from .paper.presets import preset as load_preset
 from .registry import KINDS, lookup
-from .sensor import GaussianNoise
 
 
 def _name(text) -> str:
@@ -98,7 +98,7 @@ SCHEMA: dict[str, dict[str, Field]] = {
         "wheel_speed": Field("vector", size=4, doc="rad/s"),
     },
     "reference": REFERENCE_CLASSES["circle"].schema(),  # radius, rate: every shipped reference's
-    # The parts a user may bring (fmomr_jax.components): a registered name or "module:Class".
+    # The parts a user may bring (fmomr_jax.model.components): a registered name or "module:Class".
     # Each one named adds its own section ([outer], ...) made from its fields (schema_for).
     "components": {
         **{kind: Field("component", doc="a registered name or an import path \"module:Class\"") for kind in KINDS},

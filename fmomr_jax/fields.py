@@ -1,7 +1,7 @@
 """One config field's kind, range and unit, and the check of a value against it.
 
 The one validation engine: :data:`fmomr_jax.config.SCHEMA` is made of these, a component's
-parameters declare theirs with :func:`fmomr_jax.components.param`, and the ``[sweep]`` and
+parameters declare theirs with :func:`fmomr_jax.model.components.param`, and the ``[sweep]`` and
 ``[tune]`` tables check their bounds with the same :func:`check_value`. A bad value raises
 :class:`~fmomr_jax.errors.ConfigError` with one line naming the field, the value and the range.
 """

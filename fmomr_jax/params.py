@@ -54,8 +54,8 @@ class InitialParams:
 @_pytree
 class Params:
     """Every traced value of one closed loop. The laws and the compensator are components
-    (:mod:`fmomr_jax.components`), each owning its parameters: the paper's
-    (:data:`~fmomr_jax.controllers.BUNDLES`, made by the config from ``settings.controller``
+    (:mod:`fmomr_jax.model.components`), each owning its parameters: the paper's
+    (:data:`~fmomr_jax.model.controllers.BUNDLES`, made by the config from ``settings.controller``
     and its ``[controller]`` section) or a user's."""
 
     robot: RobotParams
@@ -80,9 +80,9 @@ COMPONENTS = ("reference", "sensor", "outer", "inner", "compensator", "estimator
 def _aliases():
     """The config's sections that name the paper's components' fields: section -> (key -> kind,
     the classes whose fields they are)."""
-    from .controllers import CONTROLLER_KEYS, PAPER_CLASSES
-    from .kalman import KalmanFilter
-    from .sensor import GaussianNoise
+    from .model.controllers import CONTROLLER_KEYS, PAPER_CLASSES
+    from .model.kalman import KalmanFilter
+    from .model.sensor import GaussianNoise
 
     return {"controller": (CONTROLLER_KEYS, PAPER_CLASSES),
             "filter": ({key: "estimator" for key in KalmanFilter.schema()}, (KalmanFilter,)),
@@ -146,7 +146,7 @@ def resolve_path(params: Params, path: str) -> str:
     aliases = _aliases()
     if section not in aliases:
         return path
-    from .components import describe
+    from .model.components import describe
 
     keys, classes = aliases[section]
     kind = keys.get(key)

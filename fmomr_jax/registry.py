@@ -25,8 +25,8 @@ _REGISTRY: dict[str, dict[str, type]] = {kind: {} for kind in KINDS}
 
 def base_class(kind: str) -> type:
     """The class every component of ``kind`` derives from."""
-    from . import components
-    from .predefined_time import PredefinedTimeFunction
+    from .model import components
+    from .model.predefined_time import PredefinedTimeFunction
 
     bases = {"outer": components.OuterLaw, "inner": components.InnerLaw, "compensator": components.Compensator,
              "estimator": components.Estimator, "reference": components.Reference,

@@ -6,7 +6,7 @@ import math
 
 import numpy as np
 
-from .metrics import AXES, STATUS_NAMES, metric_columns
+from .engine.metrics import AXES, STATUS_NAMES, metric_columns
 from .params import Params, config_path
 
 
@@ -68,9 +68,9 @@ def input_columns(params: Params) -> dict:
     ``initial.pose.y``, ``initial.pose.theta``, as in the sweep tables)."""
     import jax
 
-    from .batch import batch_axes
-    from .devices import axes_of_leaves
-    from .distributions import POSE_COLUMNS
+    from .engine.batch import batch_axes
+    from .engine.devices import axes_of_leaves
+    from .experiments.distributions import POSE_COLUMNS
 
     cols = {}
     axes = batch_axes(params)

@@ -11,9 +11,9 @@ import pytest
 from helpers import assert_close_to_scale
 
 import fmomr_jax as fm
-from fmomr_jax import numpy_loop as nl
-from fmomr_jax.bench import initial_poses
 from fmomr_jax.cli import main
+from fmomr_jax.engine import numpy_loop as nl
+from fmomr_jax.engine.bench import initial_poses
 
 STATE = ("pose", "wheel_speed", "compensator", "estimate", "estimator", "status")
 
@@ -118,7 +118,7 @@ def _ulps(ours, reference):
 
 
 def test_vectorised_log_within_one_ulp_of_libm():
-    from fmomr_jax.fastmath import fast_log
+    from fmomr_jax.engine.fastmath import fast_log
 
     rng = np.random.default_rng(0)
     x = np.concatenate([np.exp(rng.uniform(-700, 700, 200_000)), rng.uniform(0.5, 2.0, 200_000),
@@ -135,8 +135,8 @@ def test_vectorised_log_within_one_ulp_of_libm():
 
 
 def test_vectorised_sincos_within_one_ulp_of_libm_and_wrap_equals_atan2():
-    from fmomr_jax.fastmath import sincos
-    from fmomr_jax.kinematics import wrap_angle
+    from fmomr_jax.engine.fastmath import sincos
+    from fmomr_jax.model.kinematics import wrap_angle
 
     rng = np.random.default_rng(1)
     x = np.concatenate([rng.uniform(-4, 4, 200_000), rng.uniform(-1e5, 1e5, 200_000),
@@ -163,7 +163,7 @@ def test_vectorised_sincos_within_one_ulp_of_libm_and_wrap_equals_atan2():
 
 
 def test_written_out_max_abs_equals_jnp_max_and_propagates_nan():
-    from fmomr_jax.fastmath import max_abs
+    from fmomr_jax.engine.fastmath import max_abs
 
     rng = np.random.default_rng(3)
     for n in (1, 2, 3, 4):
@@ -174,7 +174,7 @@ def test_written_out_max_abs_equals_jnp_max_and_propagates_nan():
 
 
 def test_uncertainty_models_with_the_vectorised_sincos_equal_libm():
-    from fmomr_jax.dynamics import UNCERTAINTY_MODELS
+    from fmomr_jax.model.dynamics import UNCERTAINTY_MODELS
 
     omega = np.random.default_rng(2).uniform(-2e4, 2e4, (1000, 4))
     t = 0.7

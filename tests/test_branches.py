@@ -9,8 +9,9 @@ import numpy as np
 import pytest
 
 import fmomr_jax as fm
-from fmomr_jax import kalman, metrics
-from fmomr_jax.controllers import outer_law
+from fmomr_jax.engine import metrics
+from fmomr_jax.model import kalman
+from fmomr_jax.model.controllers import outer_law
 
 TWO_PI = 2.0 * np.pi
 

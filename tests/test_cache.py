@@ -1,5 +1,5 @@
 """JAX's persistent compilation cache, on by default: a second process reuses the first's
-compilation; off, unwritable or the user's own cache all still run (fmomr_jax/cache.py)."""
+compilation; off, unwritable or the user's own cache all still run (fmomr_jax/engine/cache.py)."""
 
 import json
 import os
@@ -11,7 +11,7 @@ import sys
 SNIPPET = """
 import json, time
 import fmomr_jax as fm
-from fmomr_jax.cache import directory_in_use
+from fmomr_jax.engine.cache import directory_in_use
 cfg = fm.load_config("nominal", sets=["settings.t_final=0.05"])
 t0 = time.perf_counter()
 lowered = fm.simulate.lower(cfg.params, cfg.settings)
@@ -27,7 +27,7 @@ print(json.dumps({"trace": t1 - t0, "compile": t2 - t1, "status": status, "dir":
 WHERE = """
 import json
 import fmomr_jax
-from fmomr_jax.cache import directory_in_use
+from fmomr_jax.engine.cache import directory_in_use
 print(json.dumps({"dir": str(directory_in_use())}))
 """
 

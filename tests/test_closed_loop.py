@@ -5,8 +5,8 @@ import pytest
 from helpers import tree_allclose
 
 import fmomr_jax as fm
-from fmomr_jax.metrics import STATUS_OK
-from fmomr_jax.predefined_time import band_entry_time
+from fmomr_jax.engine.metrics import STATUS_OK
+from fmomr_jax.model.predefined_time import band_entry_time
 
 
 def test_paper_preset_default_start_settles_y_before_T():
@@ -172,7 +172,7 @@ def test_uncertainty_readings_run(uncertainty, limits):
 
 
 def test_reference_derivatives_match_finite_differences():
-    from fmomr_jax.reference import REFERENCES
+    from fmomr_jax.model.reference import REFERENCES
 
     for name, ref in REFERENCES.items():
         t = jnp.asarray(0.7)

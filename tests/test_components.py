@@ -1,4 +1,4 @@
-"""Components a user brings (fmomr_jax.components, fmomr_jax.registry): the paper's loop
+"""Components a user brings (fmomr_jax.model.components, fmomr_jax.registry): the paper's loop
 assembled from them gives the same numbers, a user's law is validated, batched and swept by
 its own field names, nothing recompiles on a value change, and a component that returns the
 wrong shape fails with one line at trace time."""
@@ -174,7 +174,7 @@ def test_a_disturbance_adds_to_the_plant_and_zero_changes_nothing():
     pushed = fm.simulate(dataclasses.replace(cfg.params, disturbance=Push(jnp.full(4, 200.0))), cfg.settings)
     assert float(pushed.metrics["iae"][0]) != float(plain["iae"][0])
     # With settings.record the recorded uncertainty is F(omega, t) of (38) + d, at the recorded omega.
-    from fmomr_jax.dynamics import uncertainty_paper
+    from fmomr_jax.model.dynamics import uncertainty_paper
 
     rec = cfg.settings.replace(record=True, t_final=0.01)
     series = fm.simulate(dataclasses.replace(cfg.params, disturbance=Push(jnp.full(4, 200.0))), rec).series
@@ -245,8 +245,8 @@ def test_register_names_a_component_for_configs():
 
 def test_sweep_and_tuning_take_a_component_field_by_its_path(tmp_path):
     from fmomr_jax.config import schema_for
-    from fmomr_jax.sweep import load_sweep, sweep
-    from fmomr_jax.tuning import constraint_for
+    from fmomr_jax.experiments.sweep import load_sweep, sweep
+    from fmomr_jax.experiments.tuning import constraint_for
 
     config = write_law(tmp_path)
     data = {**__import__("tomllib").loads(config.read_text()),

@@ -19,12 +19,12 @@ import tomli_w
 from helpers import assert_tables_identical, tiny_sweep
 
 from fmomr_jax import cli
-from fmomr_jax.sweep import sweep
-from fmomr_jax.sweep_store import OutputError, SweepStore
+from fmomr_jax.experiments.sweep import sweep
+from fmomr_jax.experiments.sweep_store import OutputError, SweepStore
 
 pytest.importorskip("distributed")
 
-from fmomr_jax.executor import DaskExecutor  # noqa: E402
+from fmomr_jax.experiments.executor import DaskExecutor  # noqa: E402
 
 
 def spec_dict(**changes):
@@ -215,7 +215,7 @@ def test_a_task_that_fails_raises_its_error_here_and_nothing_looks_complete(tmp_
 
 def test_tuning_verification_on_the_cluster_gives_the_local_rows(executor):
     import fmomr_jax as fm
-    from fmomr_jax import tuning
+    from fmomr_jax.experiments import tuning
 
     cfg = fm.load_config("nominal", sets=["settings.t_final=0.1", "limits.torque=1e3"])
     spec = tuning.parse_spec({"fields": ["controller.T_y"], "train_runs": 4, "held_out_runs": 7,
@@ -237,7 +237,7 @@ def test_tuning_verification_on_the_cluster_gives_the_local_rows(executor):
 def test_tune_verifies_on_the_cluster_with_the_local_outcome(executor):
     # Slow: two tunings, each compiling its gradient per round (about 30 s each on 2 cores).
     import fmomr_jax as fm
-    from fmomr_jax import tuning
+    from fmomr_jax.experiments import tuning
 
     cfg = fm.load_config("nominal", sets=["settings.t_final=0.1", "limits.torque=1e3"])
     spec = tuning.parse_spec({"fields": ["controller.T_y", "controller.sigma_y"], "steps": 1, "learning_rate": 0.1,
@@ -288,7 +288,7 @@ def test_tune_flags_unreachable_scheduler_exit_1_and_missing_dask_exit_2(tmp_pat
 
 def test_falsify_sampling_chunks_as_dask_tasks_give_the_local_report(executor, tmp_path, capsys):
     """The random and Sobol draws run as forward_chunk tasks on the workers: the same report."""
-    from fmomr_jax.falsification import executor_map, falsify, load_falsify
+    from fmomr_jax.experiments.falsification import executor_map, falsify, load_falsify
 
     data = {"preset": "nominal", "settings": {"t_final": 0.2}, "controller": {"T_x": 0.2, "T_y": 0.1, "T_theta": 0.2},
             "falsify": {"budget": 48, "seed": 3, "block": 16, "methods": ["sobol", "random"],

@@ -1,4 +1,4 @@
-"""A batch split over the local devices (fmomr_jax/devices.py): one CPU device per core, the
+"""A batch split over the local devices (fmomr_jax/engine/devices.py): one CPU device per core, the
 same results as one device (to rounding), gradients through the split, the user's choice kept."""
 
 import os
@@ -12,9 +12,9 @@ import pytest
 from helpers import tree_allclose
 
 import fmomr_jax as fm
-from fmomr_jax import devices
-from fmomr_jax.batch import axes_key, simulate_batch_keyed
-from fmomr_jax.metrics import STATUS_NONFINITE, STATUS_OK
+from fmomr_jax.engine import devices
+from fmomr_jax.engine.batch import axes_key, simulate_batch_keyed
+from fmomr_jax.engine.metrics import STATUS_NONFINITE, STATUS_OK
 
 USER_CHOSE = "JAX_NUM_CPU_DEVICES" in os.environ or "xla_force_host_platform_device_count" in os.environ.get(
     "XLA_FLAGS", "")

@@ -10,7 +10,7 @@ import fmomr_jax as fm
 from fmomr_jax import cli
 
 pytest.importorskip("ipywidgets")
-from fmomr_jax.explore import Explorer  # noqa: E402
+from fmomr_jax.experiments.explore import Explorer  # noqa: E402
 
 SMALL = dict(batch=12, horizon=0.5, debounce_s=0)
 

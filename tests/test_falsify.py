@@ -16,9 +16,9 @@ import pytest
 
 import fmomr_jax as fm
 from fmomr_jax import cli
-from fmomr_jax import margin as M
+from fmomr_jax.engine import margin as M
 from fmomr_jax.errors import ConfigError
-from fmomr_jax.falsification import Evaluator, falsify, load_falsify
+from fmomr_jax.experiments.falsification import Evaluator, falsify, load_falsify
 
 ROOT = Path(__file__).resolve().parent.parent
 

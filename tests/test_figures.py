@@ -8,9 +8,10 @@ import numpy as np
 import pytest
 
 import fmomr_jax as fm
-from fmomr_jax import figures, paper
 from fmomr_jax.cli import main
-from fmomr_jax.metrics import AXES
+from fmomr_jax.engine.metrics import AXES
+from fmomr_jax.paper import claims as paper
+from fmomr_jax.paper import figures
 
 T_FINAL = 0.5
 FILES = [*figures.FIGURES, "table4.md", "table4.csv", "claims.md"]

@@ -4,7 +4,7 @@ import pytest
 import scipy.linalg
 
 import fmomr_jax as fm
-from fmomr_jax import fuzzy, kalman
+from fmomr_jax.model import fuzzy, kalman
 
 
 def paper_rules():
@@ -54,7 +54,7 @@ def test_grid_rule_base_has_625_rules():
 def test_adaptation_drives_estimate_to_a_constant_disturbance():
     """Law (19) on the wheel-error dynamics it was derived for (Lyapunov function (32)):
     M e_w' = -k_d e_w - (F - F_hat), F constant; F_hat = theta^T zeta must converge to F."""
-    from fmomr_jax.dynamics import inertia_matrix
+    from fmomr_jax.model.dynamics import inertia_matrix
 
     M = inertia_matrix(0.05, 0.16, 0.12, 5.5, 6.921, 6.921)
     Minv = jnp.linalg.inv(M)

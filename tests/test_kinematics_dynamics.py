@@ -1,9 +1,9 @@
 import jax.numpy as jnp
 import numpy as np
 
-from fmomr_jax.dynamics import inertia_matrix, inertia_pattern, resolve_uncertainty, wheel_acceleration
-from fmomr_jax.kinematics import body_to_world, forward_jacobian, inverse_jacobian, world_to_body, wrap_angle
-from fmomr_jax.plant import rk4
+from fmomr_jax.model.dynamics import inertia_matrix, inertia_pattern, resolve_uncertainty, wheel_acceleration
+from fmomr_jax.model.kinematics import body_to_world, forward_jacobian, inverse_jacobian, world_to_body, wrap_angle
+from fmomr_jax.model.plant import rk4
 
 R, LX, LY, MASS, IZ, IW = 0.05, 0.16, 0.12, 5.5, 6.921, 6.921
 

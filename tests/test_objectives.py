@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 import fmomr_jax as fm
-from fmomr_jax import objectives as ob
+from fmomr_jax.experiments import objectives as ob
 
 PATHS = ("controller.T_y", "controller.m_y", "controller.sigma_y", "controller.k_d")
 # A short horizon with every term active: errors on all axes, moving wheels, a smooth torque limit

@@ -1,4 +1,4 @@
-"""Every branch of the JAX loop against the NumPy loop (``fmomr_jax.numpy_loop``), an
+"""Every branch of the JAX loop against the NumPy loop (``fmomr_jax.engine.numpy_loop``), an
 independent implementation written from MODEL.md that shares no code with it.
 
 Each case is one static configuration; together they take every value of every setting the
@@ -17,7 +17,7 @@ import pytest
 from helpers import assert_close_to_scale
 
 import fmomr_jax as fm
-from fmomr_jax import numpy_loop as nl
+from fmomr_jax.engine import numpy_loop as nl
 
 TWO_PI = 2.0 * np.pi
 # (X, Y, theta) and wheel speeds; the reference starts at (0, 1, 0) (circle, line, figure 8 alike

@@ -16,7 +16,7 @@ import pytest
 
 import fmomr_jax as fm
 from fmomr_jax.config import load_config
-from fmomr_jax.controllers import BUNDLES
+from fmomr_jax.model.controllers import BUNDLES
 
 SHORT = ["settings.t_final=0.1"]
 
@@ -68,7 +68,7 @@ def test_controller_paths_name_the_owning_component_field():
     assert fm.params.config_path(p, "outer.T_y") == "controller.T_y"
     assert fm.params.config_path(p, "initial.pose") == "initial.pose"
     # A gain that the params' components do not have is an error, not a silent no-op.
-    with pytest.raises(ValueError, match=r"^controller.kp_x: the outer component is fmomr_jax.controllers:PaperOuter;"):
+    with pytest.raises(ValueError, match=r"^controller.kp_x: the outer component is fmomr_jax.model.controllers:PaperOuter;"):
         fm.replace(p, **{"controller.kp_x": 2.0})
     smc = load_config("paper", sets=["settings.controller=smc"]).params
     with pytest.raises(ValueError, match=r"^controller.gamma_r: the compensator component is none;"):
@@ -81,7 +81,7 @@ def test_the_controller_is_a_choice_of_components_not_a_setting_of_the_loop(tmp_
     with pytest.raises(TypeError, match="controller"):
         fm.Settings(controller="smc")
     # A sweep over settings.controller builds each group's params from its own bundle.
-    from fmomr_jax.sweep import sweep
+    from fmomr_jax.experiments.sweep import sweep
 
     path = tmp_path / "controllers.toml"
     path.write_text('preset = "nominal"\n[settings]\nt_final = 0.6\n[sweep]\nruns = 4\nseed = 1\n'
@@ -97,7 +97,7 @@ def test_the_controller_is_a_choice_of_components_not_a_setting_of_the_loop(tmp_
     bad = path.read_text() + '"controller.kp_x" = { uniform = [1.0, 2.0] }\n'
     path.write_text(bad)
     with pytest.raises(fm.ConfigError, match=r"^sweep.vary.controller.kp_x: the outer component is "
-                                             r"fmomr_jax.controllers:PaperOuter"):
+                                             r"fmomr_jax.model.controllers:PaperOuter"):
         sweep(str(path), progress=False, plots=False, log=lambda *_: None)
 
 
@@ -215,7 +215,7 @@ def test_the_filter_is_an_estimator_component_named_by_the_filter_section():
 
 def test_the_reference_is_a_component_a_user_brings_in_a_file(tmp_path):
     cfg = load_config("paper", sets=["settings.reference=figure8", *SHORT])
-    from fmomr_jax.reference import Figure8
+    from fmomr_jax.model.reference import Figure8
 
     assert type(cfg.params.reference) is Figure8 and float(cfg.params.reference.radius) == 1.0
     with pytest.raises(TypeError, match=r"^settings.reference = 'line': allowed None or a function"):
@@ -274,7 +274,7 @@ class PoseOnly(Exact):
 
 
 def test_the_noise_is_a_sensor_component_named_by_the_noise_section():
-    from fmomr_jax.sensor import GaussianNoise
+    from fmomr_jax.model.sensor import GaussianNoise
 
     noisy = load_config("paper", sets=["noise.enabled=true", *SHORT])
     p = noisy.params
@@ -313,7 +313,7 @@ class PoseOnlyPlant(Frozen):
 
 
 def test_the_plant_is_a_component_chosen_by_settings_plant_with_its_uncertainty():
-    from fmomr_jax.plant import DynamicPlant, KinematicPlant
+    from fmomr_jax.model.plant import DynamicPlant, KinematicPlant
 
     dynamic = load_config("nominal", sets=["settings.uncertainty=paper_alt", *SHORT])
     assert dynamic.params.plant == DynamicPlant(uncertainty="paper_alt") and not DynamicPlant.holds_twist

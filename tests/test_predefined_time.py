@@ -5,7 +5,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from fmomr_jax.predefined_time import band_entry_time, exact_rate, explicit_rate, h, h_inverse, phi
+from fmomr_jax.model.predefined_time import band_entry_time, exact_rate, explicit_rate, h, h_inverse, phi
 
 M, SIGMA, T = 0.2, 0.2, 0.5
 

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
-from fmomr_jax.predefined_time import (
+from fmomr_jax.model.predefined_time import (
     PREDEFINED_TIME_FUNCTIONS,
     ArctanFunction,
     PaperFunction,

@@ -21,7 +21,7 @@ def test_main_job_sweep_holds_the_bound_everywhere(tmp_path):
     """The README's main job, 10,000 runs over 10 s: the measured verdict is 10,000 of 10,000."""
     from pathlib import Path
 
-    from fmomr_jax.sweep import sweep
+    from fmomr_jax.experiments.sweep import sweep
 
     root = Path(__file__).parent.parent
     result = sweep(root / "sweeps" / "settling_bound.toml", out=tmp_path / "run", progress=False)

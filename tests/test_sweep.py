@@ -18,10 +18,10 @@ from helpers import TINY_SWEEP, assert_tables_identical, tiny_sweep
 
 import fmomr_jax as fm
 from fmomr_jax import cli
-from fmomr_jax import distributions as D
-from fmomr_jax.predefined_time import band_entry_time
-from fmomr_jax.sweep import BlockRunner, load_sweep, plan, run_config, sweep
-from fmomr_jax.sweep_plots import analytic_curves, violation_map_data
+from fmomr_jax.experiments import distributions as D
+from fmomr_jax.experiments.sweep import BlockRunner, load_sweep, plan, run_config, sweep
+from fmomr_jax.experiments.sweep_plots import analytic_curves, violation_map_data
+from fmomr_jax.model.predefined_time import band_entry_time
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -193,7 +193,7 @@ def test_device_count_does_not_change_results(reference_table, tmp_path):
     out = tmp_path / "four.parquet"
     code = (
         "import sys, json, pyarrow.parquet as pq, jax\n"
-        "from fmomr_jax.sweep import sweep\n"
+        "from fmomr_jax.experiments.sweep import sweep\n"
         "assert len(jax.local_devices()) == 4, jax.local_devices()\n"
         "r = sweep(json.loads(sys.argv[1]), chunk=9, progress=False)\n"
         "pq.write_table(r.table, sys.argv[2])\n"
@@ -343,7 +343,7 @@ def _synthetic_table(settling_y, floor_y, status):
 
 
 def test_summary_warns_when_the_band_is_below_three_noise_floors_and_verdict_names_the_worst():
-    from fmomr_jax.sweep_summary import summarize, verdict
+    from fmomr_jax.experiments.sweep_summary import summarize, verdict
 
     data = tiny()
     data["preset"] = "paper"  # noise on, band 0.05

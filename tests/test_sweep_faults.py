@@ -20,9 +20,10 @@ import tomli_w
 from helpers import assert_tables_identical, tiny_sweep
 
 import fmomr_jax as fm
-from fmomr_jax import cli, sweep_store
-from fmomr_jax.sweep import BlockRunner, load_sweep, run_config, sweep
-from fmomr_jax.sweep_store import OutputError
+from fmomr_jax import cli
+from fmomr_jax.experiments import sweep_store
+from fmomr_jax.experiments.sweep import BlockRunner, load_sweep, run_config, sweep
+from fmomr_jax.experiments.sweep_store import OutputError
 
 
 def spec_dict(**sweep_changes):

@@ -10,8 +10,9 @@ import numpy as np
 import pytest
 
 import fmomr_jax as fm
-from fmomr_jax import cli, tuning
+from fmomr_jax import cli
 from fmomr_jax.config import ConfigError
+from fmomr_jax.experiments import tuning
 
 
 def test_constraints_follow_the_schema_dt_and_user_bounds():
@@ -94,7 +95,7 @@ def test_per_run_combination_without_clipping_equals_the_exact_gradient():
 
 @pytest.mark.parametrize("aggregate", ["mean", "cvar"])
 def test_run_gradients_are_clipped_then_weighted_by_the_aggregate(aggregate):
-    from fmomr_jax import objectives
+    from fmomr_jax.experiments import objectives
 
     objective = objectives.Objective(aggregate=aggregate, cvar_alpha=0.5)
     losses = jnp.array([1.0, 3.0, 2.0, 4.0])
@@ -160,7 +161,7 @@ def test_cli_writes_the_outputs_and_tuned_toml_loads_back(tmp_path, capsys):
     assert int(m["status"]) == 0
     assert cli.main(["simulate", "--config", str(out / "tuned.toml")]) == 0
 
-    from fmomr_jax.sweep import load_sweep
+    from fmomr_jax.experiments.sweep import load_sweep
 
     check = load_sweep(out / "sweep_tuned.toml")  # the verification sweep: tuned values, hard limits
     assert check.config.data["controller"]["T_y"] == pytest.approx(report["fields"]["controller.T_y"]["tuned"])

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from fmomr_jax.sweep import sweep
+from fmomr_jax.experiments.sweep import sweep
 
 HERE = Path(__file__).resolve().parent
 

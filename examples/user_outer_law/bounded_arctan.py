@@ -5,7 +5,7 @@ Sanchez-Torres et al. (2018) / Jimenez-Rodriguez et al. (2020), per axis,
 
 whose error reaches 0 at t* = T g(|e0|) < T from any e0, with g(r) = (2/pi) arctan(r^(alpha/2))
 (d/dt g(|e|) is exactly -1/T). Under ``settings.discretization = "exact"`` (the default) the
-law is sampled exactly with the package's :func:`~fmomr_jax.predefined_time.exact_rate_from`
+law is sampled exactly with the package's :func:`~fmomr_jax.model.predefined_time.exact_rate_from`
 and this g and its inverse; under ``"explicit"`` it is held over each sample as written, and
 chatters about e = 0 with amplitude about (Ts/T)^(2/alpha).
 
@@ -20,7 +20,7 @@ from typing import Any
 import jax.numpy as jnp
 
 import fmomr_jax as fm
-from fmomr_jax.predefined_time import exact_rate_from
+from fmomr_jax.model.predefined_time import exact_rate_from
 
 
 @fm.component

@@ -1,0 +1,116 @@
+"""Batching: ``vmap`` the closed loop over parameter sets and initial conditions together.
+
+A batched :class:`~fmomr_jax.params.Params` has a leading batch axis on the fields that vary
+and none elsewhere; the ``in_axes`` pytree is inferred by comparing each leaf's rank with the
+unbatched layout (brax-style: ``None`` except on the swept fields).
+"""
+
+from __future__ import annotations
+
+import functools
+
+import jax
+import jax.numpy as jnp
+
+from ..model.components import section_schema
+from ..params import Params, Settings, replace
+from ..registry import KINDS
+from .closed_loop import SimulationResult, simulate_unjitted
+from .devices import batch_sizes, local_devices, map_over_devices
+
+# Rank of each leaf in an unbatched Params; the components' come from their fields (_ranks).
+_UNBATCHED_RANK = {
+    "robot.damping": 1,
+    "limits.twist": 1,
+    "limits.wheel_speed": 1,
+    "limits.torque": 1,
+    "initial.pose": 1,
+    "initial.wheel_speed": 1,
+}
+
+
+def _ranks(params: Params) -> dict[str, int]:
+    """Unbatched rank of every field that is not a scalar, the components' from their schema."""
+    ranks = dict(_UNBATCHED_RANK)
+    for kind in KINDS:  # the component fields of Params, named as their kinds
+        part = getattr(params, kind)
+        if part is not None:
+            ranks.update({f"{kind}.{k}": f.rank for k, f in section_schema(kind, type(part)).items()})
+    return ranks
+
+
+def batch_axes(params: Params):
+    """``in_axes`` for ``vmap``: 0 on leaves with one more axis than unbatched, else None."""
+    ranks = _ranks(params)
+
+    def axis(path, leaf):
+        name = ".".join(str(getattr(p, "name", p)) for p in path)
+        rank = ranks.get(name, 0)
+        ndim = jnp.ndim(leaf)
+        if ndim == rank:
+            return None
+        if ndim == rank + 1:
+            return 0
+        raise ValueError(f"{name} has shape {jnp.shape(leaf)}: expected rank {rank} (or {rank + 1} batched)")
+
+    return jax.tree_util.tree_map_with_path(axis, params)
+
+
+def batch_size(params: Params) -> int:
+    sizes = batch_sizes(params, batch_axes(params))
+    if len(sizes) > 1:
+        raise ValueError(f"batched fields disagree on the batch size: {sorted(sizes)}")
+    return sizes.pop() if sizes else 1
+
+
+class AxesKey(tuple):
+    """A hashable stand-in for an in_axes pytree (jit needs static args hashable)."""
+
+    def __new__(cls, leaves, treedef):
+        obj = super().__new__(cls, (leaves, treedef))
+        return obj
+
+    @classmethod
+    def of(cls, axes) -> "AxesKey":
+        leaves, treedef = jax.tree_util.tree_flatten(axes, is_leaf=lambda x: x is None)
+        return cls(tuple(leaves), treedef)
+
+    def tree(self):
+        leaves, treedef = self
+        return jax.tree_util.tree_unflatten(treedef, list(leaves))
+
+
+def axes_key(params: Params) -> AxesKey:
+    """The static key of ``params``'s batch layout (:func:`batch_axes`), for :func:`simulate_batch_keyed`."""
+    return AxesKey.of(batch_axes(params))
+
+
+@functools.partial(jax.jit, static_argnames=("settings", "axes_key", "devices"))
+def simulate_batch_keyed(params, settings, axes_key, devices=None):
+    """The jitted batch loop behind :func:`simulate_batch`, for ahead-of-time use:
+    ``simulate_batch_keyed.lower(params, settings, axes_key(params), devices).compile()``.
+
+    With ``devices`` (a tuple of two or more) the batch is split over them.
+    """
+    axes = axes_key.tree()
+    return map_over_devices(jax.vmap(lambda p: simulate_unjitted(p, settings), in_axes=(axes,)), params, axes, devices)
+
+
+def simulate_batch(params: Params, settings: Settings) -> SimulationResult:
+    """Simulate a batch: every field with a leading batch axis is mapped over, the rest shared.
+
+    One compiled function per (settings, set of batched fields, batch size); values never
+    recompile. The batch is split over ``jax.local_devices()`` (one CPU device per core, see
+    :mod:`fmomr_jax.engine.devices`).
+    """
+    batch_size(params)  # shape check before compiling
+    return simulate_batch_keyed(params, settings, axes_key(params), local_devices())
+
+
+def simulate_initial_conditions(params: Params, settings: Settings, poses, wheel_speeds=None) -> SimulationResult:
+    """The common case: N initial poses ``Float[Array, "N 3"]``, one parameter set."""
+    poses = jnp.asarray(poses)
+    changes = {"initial.pose": poses}
+    if wheel_speeds is not None:
+        changes["initial.wheel_speed"] = jnp.asarray(wheel_speeds)
+    return simulate_batch(replace(params, **changes), settings)

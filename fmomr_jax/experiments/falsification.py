@@ -1,0 +1,657 @@
+"""Falsification of the predefined settling bound (issue 13): search a set for its worst case.
+
+A search file is a config file plus a ``[falsify]`` table::
+
+    [falsify]
+    budget = 2000            # closed-loop simulations of the file's horizon, per method
+    methods = ["gradient", "cmaes", "sobol", "random"]
+    seed = 0
+    [falsify.vary]           # the searched set (fmomr_jax.experiments.search_space)
+    initial.pose = { disk = 1.0, heading = [-0.5, 0.5] }
+
+Each method minimises the robustness margin rho of :mod:`fmomr_jax.engine.margin` (rho < 0: the bound
+is broken) over the set, with the same budget, counted in forward equivalents: one closed-loop
+simulation of the file's horizon costs 1, one gradient evaluation costs ``gradient_cost``
+(measured once per search: the time of one start's value and gradient in the compiled
+gradient call over the time of one run in the compiled forward block; or the file's number).
+
+- ``random``: uniform draws from the set (the disk uniform by area), seed stream 1.
+- ``sobol``: a scrambled Sobol sequence (``scipy.stats.qmc``), mapped onto the set the same way;
+  ``lhs``: a Latin hypercube, likewise.
+- ``cmaes``: CMA-ES (evosax's ``CMA_ES``), one generation per compiled batch, started at the
+  set's centre with step ``cmaes_sigma`` in normalised coordinates. Each sample is projected
+  onto the set and evaluated there; CMA-ES is told margin(project(z)) + |z - project(z)|^2
+  (the usual repair with a distance penalty), and its mean is projected after every update.
+- ``gradient``: a random screen of at least ``screen`` x budget draws (and whatever the
+  descent's whole steps leave of the budget), then projected descent with optax
+  (Adam, ``learning_rate`` in normalised coordinates) on the smooth margin from the ``starts``
+  lowest screen points, all starts vmapped in one compiled value-and-gradient call, each
+  iterate projected onto the set. When the file has finite limits the gradient runs with
+  smooth saturation (a hard clip has no gradient while active) and each iterate is
+  re-simulated with the hard limits (1 more forward run per start and step); without limits
+  the two models are the same run and the gradient pass gives the exact margin too.
+
+Every evaluation records the exact margin of the file's model (hard limits); every candidate a
+method reports (its lowest margin) is re-simulated in float64 with the hard limits, and the
+report carries those values. The random screen, the draws of ``random`` and ``sobol`` and the
+CMA-ES generations run as chunks of one width through :func:`evaluate_chunks`, whose ``map_fn``
+is where a parallel executor (issue 14's Dask) plugs in: the chunks are independent.
+
+One compiled forward function (width ``block``) and one compiled gradient function (width
+``starts``) serve a whole search: values never recompile (:attr:`Evaluator.compilations`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ..config import Config, read_job_file, resolve
+from ..engine import margin as M
+from ..errors import ConfigError, did_you_mean
+from .search_space import SearchSpace, parse_space
+
+METHODS = ("gradient", "cmaes", "sobol", "lhs", "random")
+DEFAULT_METHODS = ("gradient", "cmaes", "sobol", "random")
+_STREAMS = {"random": 1, "sobol": 2, "lhs": 3, "cmaes": 4, "gradient": 5}
+
+FALSIFY_KEYS = {
+    "budget": "closed-loop simulations per method, an integer >= 1",
+    "methods": f"a list of methods, each one of {list(METHODS)}",
+    "seed": "an integer, 0 <= seed < 2**31",
+    "vary": "a table of field = set",
+    "description": "free text",
+    "temperature": "tau of the smooth margin, a number > 0 (normalised units)",
+    "block": "lanes of the compiled forward batch, an integer >= 1",
+    "starts": "gradient starts, vmapped together, an integer >= 1",
+    "screen": "share of the gradient budget spent on the random screen, 0 < screen < 1",
+    "learning_rate": "Adam's step in normalised coordinates, a number > 0",
+    "cmaes_population": "CMA-ES population, an integer >= 2",
+    "cmaes_sigma": "CMA-ES initial step in normalised coordinates, a number > 0",
+    "gradient_cost": "\"measure\" or the cost of one gradient evaluation in forward runs, a number > 0",
+    "smooth_saturation": "true or false: gradients with smooth limits (verdicts always hard)",
+}
+
+
+@dataclass(frozen=True)
+class FalsifySpec:
+    """A validated search: the config, the set and the ``[falsify]`` options."""
+
+    config: Config
+    space: SearchSpace
+    budget: int = 1000
+    methods: tuple = DEFAULT_METHODS
+    seed: int = 0
+    temperature: float = M.DEFAULT_TEMPERATURE
+    block: int = 32
+    starts: int = 16
+    screen: float = 0.1
+    learning_rate: float = 0.4
+    cmaes_population: int = 32
+    cmaes_sigma: float = 0.3
+    gradient_cost: float | None = None  # None: measure
+    smooth_saturation: bool = True
+    table: dict = field(default_factory=dict)
+    source: str = ""
+
+    def identity(self) -> dict:
+        """What a resumed search must share with the interrupted one."""
+        return {"config": self.config.data, "falsify": _plain(self.table), "budget": self.budget,
+                "methods": list(self.methods), "seed": self.seed}
+
+
+def _plain(x):
+    if isinstance(x, dict):
+        return {str(k): _plain(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_plain(v) for v in x]
+    return x
+
+
+def _bad(key, value):
+    raise ConfigError(f"falsify.{key} = {value!r} is out of range: allowed {FALSIFY_KEYS[key]}")
+
+
+def _int_key(table, key, default, low, high=None):
+    v = table.get(key, default)
+    if isinstance(v, bool) or not isinstance(v, int) or v < low or (high is not None and v >= high):
+        _bad(key, v)
+    return v
+
+
+def _float_key(table, key, default, low=0.0, high=None):
+    v = table.get(key, default)
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v <= low or \
+            (high is not None and v >= high):
+        _bad(key, v)
+    return float(v)
+
+
+def parse_methods(value) -> tuple:
+    """``["gradient", "cmaes"]`` or ``"gradient,cmaes"`` -> a tuple of known method names."""
+    items = [m.strip() for m in value.split(",")] if isinstance(value, str) else value
+    if not (isinstance(items, (list, tuple)) and items and all(isinstance(m, str) for m in items)):
+        _bad("methods", value)
+    for m in items:
+        if m not in METHODS:
+            raise ConfigError(f"falsify.methods: {m!r} is unknown: allowed one of {list(METHODS)}"
+                              f"{did_you_mean(m, METHODS)}")
+    if len(set(items)) != len(items):
+        raise ConfigError(f"falsify.methods = {list(items)} names a method twice: allowed each method once")
+    return tuple(items)
+
+
+def load_falsify(source, sets=(), budget=None, methods=None, seed=None) -> FalsifySpec:
+    """Read and validate a search file (path or dict) before anything compiles; ``budget``,
+    ``methods`` and ``seed`` override the ``[falsify]`` table, ``sets`` the config.
+
+    Raises:
+      ConfigError: one line naming the field, the value and the allowed range.
+    """
+    data, table = read_job_file(source, "falsify", "search file", "falsify/torque_limit.toml",
+                                "budget, methods, seed and [falsify.vary]")
+    name = str(source) if isinstance(source, (str, Path)) else "search"
+    if not isinstance(table, dict):
+        raise ConfigError(f"{name}: no [falsify] table: allowed a config file with [falsify] budget, methods, "
+                          f"seed and [falsify.vary]")
+    for key in table:
+        if key not in FALSIFY_KEYS:
+            raise ConfigError(f"falsify.{key} is not a known key: allowed {sorted(FALSIFY_KEYS)}"
+                              f"{did_you_mean(key, FALSIFY_KEYS)}")
+    table = dict(table)
+    for key, value in (("budget", budget), ("methods", methods), ("seed", seed)):
+        if value is not None:
+            table[key] = value
+    base_dir = Path(source).parent if isinstance(source, (str, Path)) else None
+    cfg_data = {k: v for k, v in data.items() if k != "falsify"}
+    config = Config(resolve(None, cfg_data, sets, base_dir=base_dir))
+    config.data["settings"]["record"] = False
+    cost = table.get("gradient_cost", "measure")
+    if cost != "measure":
+        cost = _float_key(table, "gradient_cost", 1.0)
+    smooth = table.get("smooth_saturation", True)
+    if not isinstance(smooth, bool):
+        _bad("smooth_saturation", smooth)
+    spec = FalsifySpec(
+        config=config,
+        space=parse_space(table.get("vary", {}), config.data),
+        budget=_int_key(table, "budget", 1000, 1),
+        methods=parse_methods(table.get("methods", list(DEFAULT_METHODS))),
+        seed=_int_key(table, "seed", 0, 0, 2**31),
+        temperature=_float_key(table, "temperature", M.DEFAULT_TEMPERATURE),
+        block=_int_key(table, "block", 32, 1),
+        starts=_int_key(table, "starts", 16, 1),
+        screen=_float_key(table, "screen", 0.1, 0.0, 1.0),
+        learning_rate=_float_key(table, "learning_rate", 0.4),
+        cmaes_population=_int_key(table, "cmaes_population", 32, 2),
+        cmaes_sigma=_float_key(table, "cmaes_sigma", 0.3),
+        gradient_cost=None if cost == "measure" else cost,
+        smooth_saturation=smooth,
+        table=table,
+        source=str(source) if isinstance(source, (str, Path)) else "",
+    )
+    return spec
+
+
+# ---------------------------------------------------------------------------------------------
+# Evaluation: one compiled forward block, one compiled gradient call
+# ---------------------------------------------------------------------------------------------
+
+OUTPUTS = ("margin", "margin_axes", "smooth_margin", "time_margin", "settling_time", "predicted", "within_bound",
+           "status")
+
+
+def _outputs(metrics, margins) -> dict:
+    return {"margin": margins["margin"], "margin_axes": margins["margin_axes"],
+            "smooth_margin": margins["smooth_margin"], "time_margin": margins["time_margin"],
+            "settling_time": metrics["settling_time"], "predicted": metrics["predicted"],
+            "within_bound": metrics["within_bound"],
+            "status": metrics["status"]}
+
+
+def has_limits(spec: FalsifySpec) -> bool:
+    """Whether a finite limit can act (in the file, or because a limit is searched)."""
+    limits = spec.config.data["limits"]
+    finite = any(math.isfinite(v) for values in limits.values() for v in values)
+    return finite or any(e.path.startswith("limits.") for e in spec.space.entries)
+
+
+_COMPILED: dict = {}  # (what, settings, space, temperature, width, devices, params layout) -> compiled
+
+
+class Evaluator:
+    """The compiled functions of one search: ``forward(z)`` over a block of points and
+    ``value_and_grad(z)`` over the gradient starts. Each is compiled once per process (ahead of
+    time, so a wrong shape raises instead of compiling again); :attr:`compilations` counts the
+    compilations this evaluator caused."""
+
+    def __init__(self, spec: FalsifySpec, settings=None, devices=None):
+        from ..engine.devices import local_devices
+        from .objectives import default_segments
+
+        self.spec = spec
+        self.space = spec.space
+        self.settings = (settings or spec.config.settings).replace(record=False)
+        self.base = spec.config.params
+        self.devices = tuple(devices) if devices is not None else local_devices()
+        gradient_settings = self.settings.replace(checkpoint_segments=default_segments(self.settings.n_steps))
+        if spec.smooth_saturation and has_limits(spec):
+            gradient_settings = gradient_settings.replace(saturation="smooth")
+        self.gradient_settings = gradient_settings
+        #: the gradient pass runs the file's own model: its exact margin is the verdict.
+        self.gradient_is_exact = gradient_settings.saturation == self.settings.saturation
+        self.compilations = 0
+        self.compile_s = 0.0
+        self._forward: Callable | None = None
+        self._gradient: Callable | None = None
+
+    def _run(self, settings):
+        space, temperature = self.space, self.spec.temperature
+
+        def one(base, z):
+            metrics, margins = M.run_margin(space.apply(base, z), settings, temperature)
+            return _outputs(metrics, margins)
+
+        return one
+
+    def _compile(self, what: str, settings, width: int, fn):
+        """The compiled ``fn(base, z)`` for ``width`` points, from the process-wide cache: a
+        second search of the same structure (other values, another seed) compiles nothing."""
+        sample = jnp.zeros((width, self.space.dim), self._dtype(settings))
+        key = (what, settings, self.space, self.spec.temperature, width, self.devices,
+               jax.tree_util.tree_structure(self.base),
+               tuple((np.shape(x), np.asarray(x).dtype.str) for x in jax.tree_util.tree_leaves(self.base)))
+        if key not in _COMPILED:
+            t0 = time.perf_counter()
+            _COMPILED[key] = jax.jit(fn).lower(self.base, sample).compile()
+            self.compile_s += time.perf_counter() - t0
+            self.compilations += 1
+        return _COMPILED[key]
+
+    def _dtype(self, settings):
+        return jnp.dtype(settings.dtype)
+
+    def forward(self, z) -> dict:
+        """Outputs for points ``Float[ndarray, "n dim"]``, run in blocks of ``spec.block`` lanes
+        (the last padded with copies of its last point, dropped): ``{name: ndarray (n, ...)}``."""
+        from ..engine.devices import map_over_devices
+
+        z = np.asarray(z, np.float64)
+        width = self.spec.block
+        if self._forward is None:
+            one = self._run(self.settings)
+            devices = self.devices
+
+            def block(base, zs):
+                return map_over_devices(jax.vmap(lambda zz: one(base, zz)), zs, 0, devices)
+
+            self._forward = self._compile("forward", self.settings, width, block)
+        parts = []
+        for start in range(0, z.shape[0], width):
+            index = np.minimum(np.arange(start, start + width), z.shape[0] - 1)
+            out = self._forward(self.base, jnp.asarray(z[index], self._dtype(self.settings)))
+            valid = min(width, z.shape[0] - start)
+            parts.append({k: np.asarray(v)[:valid] for k, v in out.items()})
+        return {k: np.concatenate([p[k] for p in parts]) for k in OUTPUTS}
+
+    def value_and_grad(self, z):
+        """``(outputs, gradient of each start's smooth margin)`` for ``Float[ndarray, "starts dim"]``.
+
+        The starts are independent: the gradient of their sum is each one's own gradient. A
+        non-finite gradient entry (a failed run's frozen lane) is set to 0: that start stays.
+        """
+        from ..engine.devices import map_over_devices
+
+        z = np.asarray(z, np.float64)
+        if self._gradient is None:
+            one = self._run(self.gradient_settings)
+            devices = self.devices
+
+            def total(zs, base):
+                out = map_over_devices(jax.vmap(lambda zz: one(base, zz)), zs, 0, devices)
+                return jnp.sum(out["smooth_margin"]), out
+
+            def call(base, zs):
+                (_, out), grads = jax.value_and_grad(total, has_aux=True)(zs, base)
+                return out, jnp.where(jnp.isfinite(grads), grads, jnp.zeros_like(grads))
+
+            self._gradient = self._compile("gradient", self.gradient_settings, self.spec.starts, call)
+        out, grads = self._gradient(self.base, jnp.asarray(z, self._dtype(self.gradient_settings)))
+        return {k: np.asarray(v) for k, v in out.items()}, np.asarray(grads, np.float64)
+
+    def measure_gradient_cost(self, repeats: int = 5) -> float:
+        """Seconds of one start's value and gradient over seconds of one forward run, each in
+        its compiled batch: after compiling, ``repeats`` timed calls of each, interleaved (so
+        that other work on the machine slows both alike), the fastest of each kept."""
+        rng = np.random.default_rng(0)
+        zf = self.space.from_unit(rng.random((self.spec.block, self.space.dim)))
+        zg = self.space.from_unit(rng.random((self.spec.starts, self.space.dim)))
+        self.forward(zf)
+        self.value_and_grad(zg)
+        forward_s: list[float] = []
+        gradient_s: list[float] = []
+        for _ in range(repeats):
+            for fn, times in ((lambda: self.forward(zf), forward_s), (lambda: self.value_and_grad(zg), gradient_s)):
+                t0 = time.perf_counter()
+                fn()
+                times.append(time.perf_counter() - t0)
+        return (min(gradient_s) / self.spec.starts) / (min(forward_s) / self.spec.block)
+
+
+def evaluate_chunks(evaluate: Callable, chunks: list, map_fn: Callable = map) -> list:
+    """``[evaluate(chunk) for chunk in chunks]`` through ``map_fn``: the chunks (point arrays)
+    are independent, so any executor's map (issue 14: Dask's, :func:`executor_map`) can take
+    the place of ``map``."""
+    return list(map_fn(evaluate, chunks))
+
+
+_PROCESS_EVALUATORS: dict = {}  # search structure -> this process's Evaluator (a Dask worker's, kept)
+
+
+def forward_chunk(spec: FalsifySpec, piece: tuple):
+    """One executor task: ``piece = (index, z)`` -> ``(index, Evaluator.forward(z))``, in the
+    process that runs it. A worker keeps one :class:`Evaluator` per search, so it compiles the
+    forward block once whatever the number of chunks it is given."""
+    import hashlib
+    import pickle
+
+    key = hashlib.sha256(pickle.dumps((spec.config.data, spec.space, spec.temperature, spec.block))).hexdigest()
+    if key not in _PROCESS_EVALUATORS:
+        _PROCESS_EVALUATORS[key] = Evaluator(spec)
+    index, z = piece
+    return index, _PROCESS_EVALUATORS[key].forward(z)
+
+
+def executor_map(executor, spec: FalsifySpec) -> Callable:
+    """A ``map_fn`` for :func:`falsify` that runs each chunk of points as one
+    :func:`forward_chunk` task of ``executor`` (:mod:`fmomr_jax.experiments.executor`), results in chunk
+    order: the random screen and the random, Sobol and Latin-hypercube draws. CMA-ES
+    generations and descent steps depend on the step before and stay in this process."""
+    import functools
+
+    def map_fn(evaluate, chunks):
+        del evaluate  # the worker's own Evaluator of the same search computes it
+        pieces = list(enumerate(chunks))
+        task = functools.partial(forward_chunk, spec)
+        results = dict(out for _, out in executor.map_unordered(task, pieces, label="falsify_points"))
+        return [results[i] for i in range(len(pieces))]
+
+    return map_fn
+
+
+# ---------------------------------------------------------------------------------------------
+# The methods
+# ---------------------------------------------------------------------------------------------
+
+
+@dataclass
+class MethodLog:
+    """Every point one method evaluated, in order, with the budget spent when it was."""
+
+    method: str
+    z: list = field(default_factory=list)
+    outputs: list = field(default_factory=list)
+    budget: list = field(default_factory=list)  # cumulative budget after each point
+    step: list = field(default_factory=list)  # generation, descent step, or chunk
+    spent: float = 0.0
+
+    def add(self, z, outputs: dict, cost_each: float, step: int):
+        z = np.asarray(z, np.float64)
+        n = z.shape[0]
+        self.z.append(z)
+        self.outputs.append(outputs)
+        self.budget.append(self.spent + cost_each * np.arange(1, n + 1))
+        self.step.append(np.full(n, step, np.int64))
+        self.spent += cost_each * n
+
+    def table(self) -> dict:
+        """``{"z", "budget", "step", output names...}``, concatenated."""
+        out = {"z": np.concatenate(self.z), "budget": np.concatenate(self.budget), "step": np.concatenate(self.step)}
+        for k in OUTPUTS:
+            out[k] = np.concatenate([o[k] for o in self.outputs])
+        return out
+
+
+def _key(spec: FalsifySpec, method: str) -> int:
+    return int(np.random.SeedSequence([spec.seed, _STREAMS[method]]).generate_state(1)[0])
+
+
+def _draw_uniform(spec: FalsifySpec, n: int, method: str, offset: int = 0) -> np.ndarray:
+    """n points uniform over the set from the method's own stream (points ``offset..``)."""
+    rng = np.random.default_rng([spec.seed, _STREAMS[method]])
+    u = rng.random((offset + n, spec.space.dim))[offset:]
+    return spec.space.from_unit(u)
+
+
+def _chunks(z: np.ndarray, width: int) -> list:
+    return [z[i:i + width] for i in range(0, z.shape[0], width)]
+
+
+def _sample_method(spec, evaluator, method, log, progress, map_fn):
+    n = spec.budget
+    if method == "random":
+        z = _draw_uniform(spec, n, "random")
+    else:
+        import warnings
+
+        from scipy.stats import qmc
+
+        d = spec.space.dim
+        engine = qmc.Sobol(d, scramble=True, seed=_key(spec, method)) if method == "sobol" else \
+            qmc.LatinHypercube(d, seed=_key(spec, method))
+        with warnings.catch_warnings():  # Sobol's balance wants a power of 2; the budget decides n
+            warnings.simplefilter("ignore", UserWarning)
+            z = spec.space.from_unit(engine.random(n))
+    for i, (chunk, out) in enumerate(zip(_chunks(z, spec.block),
+                                         evaluate_chunks(evaluator.forward, _chunks(z, spec.block), map_fn))):
+        log.add(chunk, out, 1.0, i)
+        progress(chunk.shape[0])
+
+
+def _cmaes(spec, evaluator, log, progress):
+    from evosax.algorithms import CMA_ES
+
+    space, lam = spec.space, spec.cmaes_population
+    generations = spec.budget // lam
+    rest = spec.budget - generations * lam
+    key = jax.random.key(_key(spec, "cmaes"))
+    with jax.numpy_dtype_promotion("standard"):  # evosax mixes bools and floats
+        es = CMA_ES(population_size=lam, solution=jnp.zeros(space.dim))
+        params = es.default_params.replace(std_init=spec.cmaes_sigma)
+        key, k0 = jax.random.split(key)
+        state = es.init(k0, jnp.asarray(space.centre()), params)
+        for g in range(generations):
+            key, k_ask, k_tell = jax.random.split(key, 3)
+            population, state = es.ask(k_ask, state, params)
+            z = np.asarray(population, np.float64)
+            projected = space.project(z)
+            out = evaluator.forward(projected)
+            log.add(projected, out, 1.0, g)
+            progress(lam)
+            fitness = out["margin"] + np.sum((z - projected) ** 2, axis=1)
+            state, _ = es.tell(k_tell, population, jnp.asarray(fitness), state, params)
+            state = state.replace(mean=jnp.asarray(space.project(np.asarray(state.mean))))
+        if rest:  # the budget's remainder: samples of the last distribution
+            key, k_ask = jax.random.split(key)
+            population, _ = es.ask(k_ask, state, params)
+            projected = space.project(np.asarray(population, np.float64)[:rest])
+            log.add(projected, evaluator.forward(projected), 1.0, generations)
+            progress(rest)
+
+
+def _gradient(spec, evaluator, log, progress, map_fn, gradient_cost):
+    import optax
+
+    space, K = spec.space, spec.starts
+    # Budget: the screen takes at least its share, the descent whole steps of K starts, and the
+    # screen the remainder (so the method spends its budget to within one simulation).
+    step_cost = gradient_cost + (0.0 if evaluator.gradient_is_exact else 1.0)
+    least = min(spec.budget, max(K, int(round(spec.screen * spec.budget))))
+    steps = int((spec.budget - least) // (K * step_cost))
+    n_screen = int(math.floor(spec.budget - steps * K * step_cost + 1e-9))
+    z = _draw_uniform(spec, n_screen, "gradient")
+    outs = evaluate_chunks(evaluator.forward, _chunks(z, spec.block), map_fn)
+    for i, (chunk, out) in enumerate(zip(_chunks(z, spec.block), outs)):
+        log.add(chunk, out, 1.0, -1 - i)  # negative steps: the screen's chunks
+        progress(chunk.shape[0])
+    screen_margin = np.concatenate([o["margin"] for o in outs])
+    order = np.argsort(screen_margin, kind="stable")[:K]
+    if order.size < K:  # a budget below the starts: repeat the best points (never evaluated twice)
+        order = np.resize(order, K)
+    zs = z[order]
+    optimizer = optax.adam(spec.learning_rate)
+    params = jnp.asarray(zs)
+    state = optimizer.init(params)
+    for step in range(steps):
+        out, grads = evaluator.value_and_grad(np.asarray(params))
+        if not evaluator.gradient_is_exact:
+            hard = evaluator.forward(np.asarray(params))
+            hard["smooth_margin"] = out["smooth_margin"]  # the smooth model's, which the descent follows
+            out = hard
+        log.add(np.asarray(params), out, step_cost, step)
+        progress(K * step_cost)
+        with jax.numpy_dtype_promotion("standard"):
+            updates, state = optimizer.update(jnp.asarray(grads), state, params)
+            params = jnp.asarray(space.project(np.asarray(optax.apply_updates(params, updates))))
+
+
+def run_method(spec: FalsifySpec, evaluator: Evaluator, method: str, gradient_cost: float = 1.0,
+               progress: Callable = lambda n: None, map_fn: Callable = map) -> MethodLog:
+    """One method at the spec's budget: its :class:`MethodLog`."""
+    log = MethodLog(method)
+    if method in ("random", "sobol", "lhs"):
+        _sample_method(spec, evaluator, method, log, progress, map_fn)
+    elif method == "cmaes":
+        _cmaes(spec, evaluator, log, progress)
+    elif method == "gradient":
+        _gradient(spec, evaluator, log, progress, map_fn, gradient_cost)
+    else:  # pragma: no cover - parse_methods rejects others
+        raise AssertionError(method)
+    return log
+
+
+# ---------------------------------------------------------------------------------------------
+# The search
+# ---------------------------------------------------------------------------------------------
+
+
+@dataclass
+class FalsifyResult:
+    """What :func:`falsify` returns: the report (``report.json``'s content), the search's
+    record (``search.json``), every evaluation (a dict of columns) and the verdict line."""
+
+    report: dict
+    search: dict
+    evaluations: dict
+    verdict: str
+    out: Path | None = None
+    logs: dict = field(default_factory=dict)
+
+
+def exact_settings(spec: FalsifySpec):
+    """The file's settings in float64 with the hard limits: the model of every verdict."""
+    return spec.config.settings.replace(dtype="float64", saturation="hard", record=False, checkpoint_segments=0)
+
+
+def verify(spec: FalsifySpec, z) -> dict:
+    """Re-simulate points ``Float[ndarray, "n dim"]`` in float64 with the hard limits: the exact
+    margin and the hard metrics (``{name: ndarray (n, ...)}``, as :meth:`Evaluator.forward`).
+    When the file's model is already that, this is the search's own compiled block."""
+    return Evaluator(spec, settings=exact_settings(spec)).forward(z)
+
+
+def falsify(source, *, budget=None, methods=None, seed=None, sets=(), out=None, resume=False, progress=True,
+            map_fn: Callable = map, log=None, plots=True) -> FalsifyResult:
+    """Search the set of a search file for the worst case of the predefined settling bound.
+
+    Args:
+      source: a search file (TOML path), its content as a dict, or a :class:`FalsifySpec`.
+      budget, methods, seed: override the ``[falsify]`` table (``methods``: a list or "a,b").
+      sets: ``SECTION.KEY=VALUE`` overrides of the config.
+      out: write ``evaluations.parquet``, ``report.json``, ``search.json``, ``worst.toml``,
+        ``budget.png``, ``worst_trajectory.png`` and ``worst_errors.png`` here.
+      resume: in ``out``, reuse the methods an interrupted search finished.
+      progress: a progress bar on stderr (budget spent, all methods together).
+      map_fn: how independent chunks of points are evaluated (:func:`evaluate_chunks`).
+      log: a function taking one line of text (default: print to stderr).
+
+    Returns:
+      :class:`FalsifyResult`.
+
+    Raises:
+      ConfigError: a bad search file, before anything compiles.
+    """
+    from . import falsify_report as R
+
+    log = log or (lambda line: print(line, file=sys.stderr))
+    spec = source if isinstance(source, FalsifySpec) else load_falsify(source, sets, budget, methods, seed)
+    if isinstance(source, FalsifySpec) and (budget is not None or methods is not None or seed is not None):
+        spec = dataclasses.replace(spec, budget=budget or spec.budget,
+                                   methods=parse_methods(methods) if methods is not None else spec.methods,
+                                   seed=spec.seed if seed is None else seed)
+    store = R.Store(out, spec.identity(), resume) if out is not None else None
+    evaluator = Evaluator(spec)
+    t0 = time.perf_counter()
+    logs: dict[str, MethodLog] = {}
+    timings: dict[str, float] = {}
+    gradient_cost = spec.gradient_cost
+    measured = None
+    if "gradient" in spec.methods and gradient_cost is None:
+        stored = store.load_cost() if store is not None else None
+        gradient_cost = measured = stored if stored is not None else evaluator.measure_gradient_cost()
+        if store is not None:
+            store.save_cost(measured)
+    from tqdm.auto import tqdm
+
+    bar = tqdm(total=spec.budget * len(spec.methods), unit="sim", desc="falsify", disable=not progress,
+               dynamic_ncols=True, file=sys.stderr)
+    spent = {"done": 0.0, "shown": 0}
+
+    def advance(n):
+        """The bar in whole simulations (a gradient step charges a fraction of one)."""
+        spent["done"] += n
+        step = int(spent["done"] + 1e-9) - spent["shown"]
+        if step:
+            bar.update(step)
+            spent["shown"] += step
+
+    try:
+        for method in spec.methods:
+            done = store.load_method(method, spec.space) if store is not None else None
+            if done is not None:
+                logs[method] = done
+                advance(done.spent)
+                log(f"{method}: resumed from {out}")
+                continue
+            started = time.perf_counter()
+            logs[method] = run_method(spec, evaluator, method, gradient_cost or 1.0, advance, map_fn)
+            timings[method] = time.perf_counter() - started
+            if store is not None:
+                store.save_method(logs[method], spec.space)
+    finally:
+        bar.close()
+    wall = time.perf_counter() - t0
+    # The reported candidates in float64 with the hard limits: the search's own compiled block
+    # when that is already the file's model, else one more compilation.
+    checker = Evaluator(spec, settings=exact_settings(spec))
+    result = R.assemble(spec, logs, checker.forward, gradient_cost, measured, evaluator, timings, wall)
+    result.search["compilations"] += checker.compilations
+    result.search["compile_s"] += checker.compile_s
+    if store is not None:
+        R.write_outputs(result, spec, store, plots=plots)
+        result.out = Path(out)
+    return result
+
+
+__all__ = ["DEFAULT_METHODS", "Evaluator", "FalsifyResult", "FalsifySpec", "METHODS", "MethodLog", "evaluate_chunks",
+           "falsify", "load_falsify", "parse_methods", "run_method", "verify"]
+

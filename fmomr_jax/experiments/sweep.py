@@ -1,0 +1,620 @@
+"""Monte Carlo sweeps: thousands of closed loops in vmapped, sharded chunks, resumable.
+
+A sweep file is a config file (``preset``, ``[settings]``, ``[controller]``, ... as for
+``fmomr simulate``) plus a ``[sweep]`` table::
+
+    preset = "nominal"
+    [settings]
+    t_final = 10.0
+    [sweep]
+    runs = 10000     # run ids 0 .. runs - 1
+    seed = 0         # every sampled value and noise seed derives from (seed, run id)
+    chunk = 1024     # runs per chunk file (the unit of writing and resuming)
+    block = 256      # lanes per device in one compiled call (see Determinism)
+    [sweep.vary]
+    initial.pose = { disk = 2.0, heading = [-1.5707963, 1.5707963] }
+
+(distributions: :mod:`fmomr_jax.experiments.distributions`).
+
+**Plan.** Static fields (``settings.*``, choice/grid only) split the runs into groups, one
+compiled function each; each group's run ids, ascending, are cut into chunks of ``chunk`` runs.
+A chunk runs as blocks of ``block x devices`` lanes (the last one padded with copies of a real
+run, dropped afterwards); metrics are folded in the scan carry, no time series are kept.
+
+**Determinism.** A run's inputs depend on (seed, run id) only. Its outputs are bitwise
+reproducible because every run always executes as one lane of a compiled batch of exactly
+``block`` lanes per device: XLA's CPU code differs in the last bit between batch widths (measured:
+the same 7 runs as a batch of 7 and inside a batch of 40 differed by up to 5.6e-17 in
+``floor_peak``), not between lanes of one width (docs/sweeps.md). Changing ``block`` may change the last bits; chunk size and device
+count do not.
+
+**Devices.** The batch axis is sharded over all local devices with a 1-D ``jax.sharding.Mesh``;
+on a CPU, ``import fmomr_jax`` makes one device per core (:mod:`fmomr_jax.engine.devices`;
+``JAX_NUM_CPU_DEVICES=N`` chooses another count). Several processes (``jax.distributed`` or a job array) share a sweep directory on a common
+filesystem: process p of P computes the chunks k with k mod P == p; process 0 merges once
+every chunk is there (after a barrier under ``jax.distributed``; else rerun with ``--resume``).
+
+**Executors.** By default this process computes every chunk. With a Dask executor
+(:mod:`fmomr_jax.experiments.executor`, ``--executor dask``) each chunk is one task, :func:`chunk_task`:
+a worker computes it, writes it through the same store (so the directory must be one the
+workers can reach) and returns a few numbers; this process merges as before. A worker keeps
+its compiled functions between tasks (one compilation per static group and worker).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import platform
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..config import Config, merge, read_job_file, resolve, validate
+from ..engine.metrics import metric_columns
+from ..errors import ConfigError, did_you_mean
+from . import distributions as D
+
+SWEEP_KEYS = {
+    "runs": "number of runs, an integer >= 1",
+    "seed": "an integer, 0 <= seed < 2**31",
+    "chunk": "runs per chunk file, an integer >= 1",
+    "block": "lanes per device per compiled call, an integer >= 1",
+    "vary": "a table of field = distribution",
+    "description": "free text",
+}
+DEFAULTS = {"runs": 1000, "seed": 0, "chunk": 1024, "block": 256}
+
+
+@dataclass(frozen=True)
+class SweepSpec:
+    """A validated sweep: the base config, the distributions and the sweep's sizes."""
+
+    config: Config
+    distributions: tuple
+    runs: int
+    seed: int
+    chunk: int
+    block: int
+    table: dict = field(default_factory=dict)  # the [sweep] table as written (after overrides)
+    source: str = ""
+
+    @property
+    def static(self):
+        return [d for d in self.distributions if d.static]
+
+    @property
+    def traced(self):
+        return [d for d in self.distributions if not d.static]
+
+    def identity(self) -> dict:
+        """What a resumed sweep must share with the interrupted one."""
+        return {"config": self.config.data, "vary": {d.path: d.spec for d in self.distributions},
+                "runs": self.runs, "seed": self.seed, "chunk": self.chunk, "block": self.block}
+
+
+def _int(name, value, low, high=None):
+    if isinstance(value, bool) or not isinstance(value, int) or value < low or (high is not None and value >= high):
+        raise ConfigError(f"sweep.{name} = {value!r} is out of range: allowed {SWEEP_KEYS[name]}")
+    return value
+
+
+def load_sweep(sweep_file, sets=(), runs=None, chunk=None, seed=None, preset=None) -> SweepSpec:
+    """Read and validate a sweep file (path or dict) before anything compiles.
+
+    ``sets`` are ``--set SECTION.KEY=VALUE`` overrides of the fixed config; ``runs``, ``chunk``
+    and ``seed`` override the ``[sweep]`` table.
+
+    Raises:
+      ConfigError: one line naming the field, the value and the allowed range.
+    """
+    data, table = read_job_file(sweep_file, "sweep", "sweep file", "sweeps/settling_bound.toml",
+                                "runs, seed, chunk and [sweep.vary]")
+    if not isinstance(table, dict):
+        raise ConfigError(f"sweep = {table!r} has the wrong type: allowed a table with keys {sorted(SWEEP_KEYS)}")
+    for key in table:
+        if key not in SWEEP_KEYS:
+            raise ConfigError(f"sweep.{key} is not a known key: allowed {sorted(SWEEP_KEYS)}"
+                              f"{did_you_mean(key, SWEEP_KEYS)}")
+    table = {**DEFAULTS, **table}
+    for name, value in (("runs", runs), ("chunk", chunk), ("seed", seed)):
+        if value is not None:
+            table[name] = value
+    _int("runs", table["runs"], 1, 2**32)
+    _int("seed", table["seed"], 0, 2**31)
+    _int("chunk", table["chunk"], 1)
+    _int("block", table["block"], 1)
+    data = {k: v for k, v in data.items() if k != "sweep"}
+    base_dir = Path(sweep_file).parent if isinstance(sweep_file, (str, Path)) else None
+    config = Config(resolve(preset, data, sets, base_dir=base_dir))
+    config.data["settings"]["record"] = False  # sweeps keep metrics only
+    dists = tuple(D.parse_vary(table.get("vary", {}), config.data))
+    spec = SweepSpec(config, dists, table["runs"], table["seed"], table["chunk"], table["block"],
+                     {k: v for k, v in table.items()}, str(sweep_file) if isinstance(sweep_file, (str, Path)) else "")
+    _check_corners(spec)
+    return spec
+
+
+def _static_combinations(spec: SweepSpec):
+    """Every combination of the static values (a superset of the groups a plan can have)."""
+    import itertools
+
+    paths = [d.path for d in spec.static]
+    return [dict(zip(paths, values)) for values in itertools.product(*[d.values for d in spec.static])]
+
+
+def _section_set(cfg: dict, path: str, value) -> dict:
+    section, key = path.split(".")
+    return merge(cfg, {section: {key: value}})
+
+
+def _check_corners(spec: SweepSpec):
+    """Validate the config at each static value x each end of every traced range (dt < T, ...)."""
+    from ..params import resolve_path
+
+    for combo in _static_combinations(spec):
+        base = _group_data(spec, combo)
+        try:
+            validate(base)
+        except ConfigError as err:
+            raise ConfigError(f"sweep.vary {combo}: {err}") from None
+        params = group_params(spec, combo)
+        for d in spec.traced:
+            try:  # a gain of a component the group's params do not hold (controller.kp_x under ptc)
+                resolve_path(params, d.path)
+            except ValueError as err:
+                raise ConfigError(f"sweep.vary.{err}") from None
+            ends = {"uniform": d.args, "log_uniform": d.args, "normal": d.within or (), "choice": d.values,
+                    "grid": d.values}.get(d.kind, ())
+            for value in ends:
+                try:
+                    validate(_section_set(base, d.path, value))
+                except ConfigError as err:
+                    raise ConfigError(f"sweep.vary.{d.path} = {value}: {err}") from None
+
+
+# ---------------------------------------------------------------------------------------------
+# Plan
+# ---------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Chunk:
+    index: int
+    group: int
+    run_ids: np.ndarray = dataclasses.field(compare=False)
+
+
+def plan(spec: SweepSpec):
+    """(groups: list of static-value dicts, chunks: list of :class:`Chunk`), deterministic."""
+    ids = np.arange(spec.runs, dtype=np.int64)
+    if spec.static:
+        # Every grid takes part in the cartesian product, static or not: sample them together.
+        values = D.sample([d for d in spec.distributions if d.static or d.kind == "grid"], spec.runs, spec.seed)
+        keys = list(zip(*[values[d.path] for d in spec.static]))
+        order: dict[tuple, int] = {}
+        group_of = np.array([order.setdefault(k, len(order)) for k in keys], np.int64)
+        groups = [dict(zip([d.path for d in spec.static], k)) for k in order]
+    else:
+        group_of = np.zeros(spec.runs, np.int64)
+        groups = [{}]
+    chunks: list[Chunk] = []
+    for g in range(len(groups)):
+        members = ids[group_of == g]
+        for start in range(0, members.size, spec.chunk):
+            chunks.append(Chunk(len(chunks), g, members[start:start + spec.chunk]))
+    return groups, chunks
+
+
+def _group_data(spec: SweepSpec, combo: dict) -> dict:
+    """The file's config with a group's static values set."""
+    data = spec.config.data
+    for path, value in combo.items():
+        data = _section_set(data, path, value)
+    return data
+
+
+def group_settings(spec: SweepSpec, combo: dict):
+    from ..config import build_settings
+
+    return build_settings(validate(_group_data(spec, combo)))
+
+
+def group_params(spec: SweepSpec, combo: dict):
+    """The base params of a group: the file's, or, when the group names another
+    ``settings.controller`` or ``settings.filter``, the ones made of its components."""
+    from ..config import build_params
+
+    if not {"settings.controller", "settings.filter"} & set(combo):
+        return spec.config.params
+    return build_params(validate(_group_data(spec, combo)))
+
+
+# ---------------------------------------------------------------------------------------------
+# Running a chunk
+# ---------------------------------------------------------------------------------------------
+
+
+_COMPILED: dict = {}  # (settings, batched fields, lanes, devices) -> compiled; shared by sweeps in a process
+
+
+class BlockRunner:
+    """Runs batched params in fixed-width blocks, sharded over the local devices.
+
+    Every call of the compiled function sees ``block x devices`` lanes, each device ``block``
+    (bitwise reproducibility, see the module docstring). One compilation per settings.
+    """
+
+    def __init__(self, block: int, devices=None):
+        import jax
+        from jax.sharding import NamedSharding, PartitionSpec
+
+        from ..engine.devices import batch_mesh
+
+        self.devices = list(devices) if devices is not None else jax.local_devices()
+        self.block = block
+        self.lanes = block * len(self.devices)
+        mesh = batch_mesh(self.devices)
+        self.sharded = NamedSharding(mesh, PartitionSpec("batch"))
+        self.replicated = NamedSharding(mesh, PartitionSpec())
+        self.compile_s = 0.0
+        self.compilations = 0
+
+    def _place(self, params, axes, index):
+        import jax
+
+        def put(leaf, axis):
+            if leaf is None:  # an absent component: nothing to place
+                return None
+            leaf = np.asarray(leaf)
+            if axis == 0:
+                return jax.device_put(leaf[index], self.sharded)
+            return jax.device_put(leaf, self.replicated)
+
+        return jax.tree_util.tree_map(put, params, axes, is_leaf=lambda x: x is None)
+
+    def __call__(self, params, n: int, settings, on_block=None) -> dict[str, np.ndarray]:
+        import jax
+
+        from ..engine.batch import AxesKey, batch_axes, simulate_batch_keyed
+
+        axes = batch_axes(params)
+        key = AxesKey.of(axes)
+        parts = []
+        for start in range(0, n, self.lanes):
+            index = np.minimum(np.arange(start, start + self.lanes), n - 1)  # pad with the last real run
+            placed = self._place(params, axes, index)
+            cache_key = (settings, key, self.lanes, tuple(self.devices))
+            if cache_key not in _COMPILED:
+                t0 = time.perf_counter()
+                _COMPILED[cache_key] = simulate_batch_keyed.lower(placed, settings, key, tuple(self.devices)).compile()
+                self.compile_s += time.perf_counter() - t0
+                self.compilations += 1
+            result = _COMPILED[cache_key](placed)
+            metrics = jax.tree_util.tree_map(np.asarray, result.metrics)
+            valid = min(self.lanes, n - start)
+            parts.append({k: v[:valid] for k, v in metrics.items()})
+            if on_block is not None:
+                on_block(valid)
+        return {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
+
+
+def run_chunk(spec: SweepSpec, chunk: Chunk, settings, runner: BlockRunner, on_block=None, group=None):
+    """One chunk -> a pyarrow Table, one row per run, ordered by run id.
+
+    ``group``: the chunk's static values (checked against the samples), ``settings`` built from them.
+    """
+    import jax.numpy as jnp
+    import pyarrow as pa
+
+    from ..params import replace
+
+    ids = chunk.run_ids
+    group = group or {}
+    samples = D.sample(spec.distributions, ids.size, spec.seed, run_ids=ids)
+    seeds = D.run_seeds(spec.seed, ids.size, run_ids=ids)
+    params = D.apply(group_params(spec, group), samples)
+    params = replace(params, **{"noise.seed": jnp.asarray(seeds, jnp.int32)})
+    for path, value in group.items():  # the compiled settings are the ones the rows will name
+        if not all(v == value for v in samples[path]):
+            raise AssertionError(f"chunk {chunk.index}: {path} differs from its group's {value}")
+    metrics = runner(params, ids.size, settings, on_block)
+    cols = {"run_id": ids, "noise_seed": seeds}
+    for name, values in D.columns(samples).items():
+        values = np.asarray(values)
+        if values.dtype == object:  # static values: keep their own type (float, int, str, bool)
+            values = np.array(values.tolist())
+        cols[name] = values
+    cols.update(metric_columns(metrics))
+    return pa.table({k: pa.array(v) for k, v in cols.items()})
+
+
+_RUNNERS: dict = {}  # block -> BlockRunner over this process's devices: a Dask worker's, kept between tasks
+
+
+def process_runner(block: int) -> BlockRunner:
+    """This process's :class:`BlockRunner` for ``block`` (its compiled functions are shared
+    process-wide through the compiled cache, so a worker compiles each static group once)."""
+    if block not in _RUNNERS:
+        _RUNNERS[block] = BlockRunner(block)
+    return _RUNNERS[block]
+
+
+def chunk_task(spec: SweepSpec, out: str, groups: list, chunk: Chunk) -> dict:
+    """Compute ``chunk`` and write it into the sweep directory ``out``: one executor task.
+
+    Runs in any process that can reach ``out`` (a Dask worker). Returns what the merging
+    process needs for its timing: runs, run-steps, this task's compile time and compilations,
+    and which process did it.
+    """
+    import os
+    import socket
+
+    from .sweep_store import SweepStore
+
+    runner = process_runner(spec.block)
+    compile_s, compilations = runner.compile_s, runner.compilations
+    settings = group_settings(spec, groups[chunk.group])
+    table = run_chunk(spec, chunk, settings, runner, group=groups[chunk.group])
+    SweepStore(out, spec.identity(), resume=True).write_chunk(chunk.index, table)
+    return {"index": chunk.index, "runs": int(chunk.run_ids.size), "run_steps": int(chunk.run_ids.size) * settings.n_steps,
+            "compile_s": runner.compile_s - compile_s, "compilations": runner.compilations - compilations,
+            "worker": f"{socket.gethostname()}:{os.getpid()}", "devices": len(runner.devices)}
+
+
+# ---------------------------------------------------------------------------------------------
+# The whole sweep
+# ---------------------------------------------------------------------------------------------
+
+
+@dataclass
+class SweepResult:
+    """What :func:`sweep` returns. ``table``: a pyarrow Table, one row per run (read lazily from
+    ``out/results.parquet`` when the sweep wrote one); ``summary``: summary.json's content (None
+    on a process that does not merge); ``verdict``: the one-line verdict."""
+
+    rows: Any  # the in-memory table, or None when it lives in out/results.parquet
+    summary: dict | None
+    out: Path | None
+    verdict: str = ""
+
+    @property
+    def table(self):
+        if self.rows is None and self.out is not None and (self.out / "results.parquet").exists():
+            import pyarrow.parquet as pq
+
+            return pq.read_table(self.out / "results.parquet")
+        return self.rows
+
+
+def _progress(total, enabled):
+    from tqdm.auto import tqdm
+
+    return tqdm(total=total, unit="run", desc="sweep", disable=not enabled, dynamic_ncols=True,
+                file=sys.stderr, smoothing=0.1)
+
+
+def reproducibility(spec: SweepSpec, devices) -> dict:
+    import jax
+    import pyarrow
+
+    from .. import __version__
+
+    return {
+        "source": spec.source,
+        "config": spec.config.data,
+        "sweep": {k: v for k, v in spec.table.items()},
+        "seed": spec.seed,
+        "fmomr_jax": __version__,
+        "jax": jax.__version__,
+        "jaxlib": getattr(jax.lib, "__version__", None) or __import__("jaxlib").__version__,
+        "numpy": np.__version__,
+        "pyarrow": pyarrow.__version__,
+        "python": platform.python_version(),
+        "platform": platform.platform(),
+        "devices": [str(d) for d in devices],
+        "block": spec.block,
+        "command": " ".join(sys.argv) if sys.argv and sys.argv[0] else "",
+    }
+
+
+def sweep(sweep_file, *, runs=None, chunk=None, seed=None, sets=(), out=None, resume=False, progress=True,
+          devices=None, process_index=None, process_count=None, plots=True, log=None, executor=None) -> SweepResult:
+    """Run a sweep; with ``out`` write chunks, ``results.parquet``, ``summary.json`` and plots.
+
+    Args:
+      sweep_file: a sweep TOML path or the same content as a dict.
+      runs, chunk, seed: override the file's ``[sweep]`` table.
+      sets: ``SECTION.KEY=VALUE`` overrides of the fixed config.
+      out: output directory (None: keep everything in memory, nothing written, no resume).
+      resume: finish the sweep in ``out``, reusing its valid chunks.
+      progress: show a progress bar (runs done, runs/s, ETA) on stderr.
+      devices: the devices to shard over (default: all local devices).
+      process_index, process_count: this process's share of the chunks (default:
+        ``jax.process_index()``, ``jax.process_count()``).
+      log: a function taking one line of text (default: print to stderr).
+      executor: where the chunks run (:mod:`fmomr_jax.experiments.executor`); default: this process.
+        A Dask executor needs ``out``: its workers write the chunks there.
+
+    Returns:
+      :class:`SweepResult`; ``table`` holds this process's chunks unless it merged them all.
+
+    Raises:
+      ConfigError: a bad sweep file, before anything compiles.
+      OutputError: ``out`` cannot be written (finished chunks are kept; rerun with resume).
+      ExecutorError: the cluster could not finish (finished chunks are kept; rerun with resume).
+    """
+    import jax
+    import pyarrow as pa
+
+    from .sweep_store import SweepStore
+
+    log = log or (lambda line: print(line, file=sys.stderr))
+    spec = sweep_file if isinstance(sweep_file, SweepSpec) else load_sweep(sweep_file, sets, runs, chunk, seed)
+    remote = executor is not None and executor.name != "local"
+    if remote and out is None:
+        raise ConfigError(f"--executor {executor.name} needs --out DIR: its workers write the chunks there "
+                          f"(a directory every worker can reach)")
+    groups, chunks = plan(spec)
+    settings = [group_settings(spec, g) for g in groups]
+    store = SweepStore(out, spec.identity(), resume).open() if out is not None else None
+    pindex = jax.process_index() if process_index is None else process_index
+    pcount = jax.process_count() if process_count is None else process_count
+    runner = BlockRunner(spec.block, devices)
+
+    # With a store, finished chunks live on disk only (memory stays flat in the number of runs).
+    done, tables, todo = set(), {}, []
+    for c in chunks:
+        if store is not None and resume:
+            table, why = store.load_chunk(c.index, c.run_ids)
+            if table is not None:
+                done.add(c.index)
+                continue
+            if why != "missing":
+                log(f"chunk {c.index}: {why}; recomputing")
+        if c.index % pcount == pindex:
+            todo.append(c)
+    if done:
+        log(f"resuming: {len(done)} of {len(chunks)} chunks already done")
+
+    t0 = time.perf_counter()
+    computed_runs = computed_steps = 0
+    bar = _progress(sum(c.run_ids.size for c in todo), progress)
+    compile_by_worker: dict[str, float] = {}  # remote: seconds compiling per worker process
+    remote_compilations = 0
+    try:
+        if remote:
+            # One task per chunk; the bar and the counts follow the tasks as they finish.
+            import functools
+
+            task = functools.partial(chunk_task, spec, str(out), groups)
+            for c, info in executor.map_unordered(task, todo, label="sweep_chunk"):
+                done.add(c.index)
+                computed_runs += info["runs"]
+                computed_steps += info["run_steps"]
+                remote_compilations += info["compilations"]
+                compile_by_worker[info["worker"]] = compile_by_worker.get(info["worker"], 0.0) + info["compile_s"]
+                bar.update(info["runs"])
+                elapsed = time.perf_counter() - t0
+                bar.set_postfix_str(f"{computed_steps / max(elapsed, 1e-9):.3g} run-steps/s", refresh=False)
+        else:
+            for c in todo:
+                s = settings[c.group]
+                table = run_chunk(spec, c, s, runner, on_block=bar.update, group=groups[c.group])
+                if store is not None:
+                    store.write_chunk(c.index, table)
+                else:
+                    tables[c.index] = table
+                done.add(c.index)
+                computed_runs += c.run_ids.size
+                computed_steps += c.run_ids.size * s.n_steps
+                elapsed = time.perf_counter() - t0
+                bar.set_postfix_str(f"{computed_steps / max(elapsed, 1e-9):.3g} run-steps/s", refresh=False)
+    finally:
+        bar.close()
+    wall = time.perf_counter() - t0
+    # Workers compile side by side: the longest any of them spent is what compiling cost the wall time.
+    compile_s = max(compile_by_worker.values(), default=0.0) if remote else runner.compile_s
+    timing = {"wall_s": wall, "compile_s": compile_s,
+              "compilations": remote_compilations if remote else runner.compilations,
+              "groups": len(groups), "runs_computed": computed_runs,
+              "run_steps_computed": computed_steps,
+              "run_steps_per_s": computed_steps / (wall - compile_s) if wall > compile_s else None,
+              "run_steps_per_s_with_compile": computed_steps / wall if wall > 0 else None,
+              "executor": executor.describe() if remote else "local"}
+    if remote:
+        timing["workers"] = len(compile_by_worker)  # the worker processes that computed a chunk
+
+    if pcount > 1 and process_count is None:
+        from jax.experimental import multihost_utils
+
+        multihost_utils.sync_global_devices("fmomr_jax.experiments.sweep: chunks written")
+    if store is not None and pindex == 0 and len(done) < len(chunks):
+        # Other processes' chunks may have landed meanwhile.
+        done |= {c.index for c in chunks if c.index not in done and store.load_chunk(c.index, c.run_ids)[0] is not None}
+    if pindex != 0 or len(done) < len(chunks):
+        if store is not None:
+            log(f"process {pindex} of {pcount}: wrote {len(todo)} chunks; {len(chunks) - len(done)} of "
+                f"{len(chunks)} not there yet: when every process is done, rerun with --resume on one process to merge")
+        merged = pa.concat_tables([tables[i] for i in sorted(tables)]) if tables else None
+        return SweepResult(merged, None, Path(out) if out is not None else None)
+
+    from .sweep_summary import summarize, verdict
+
+    if store is None:
+        results = pa.concat_tables([tables[i] for i in sorted(tables)])
+        summary = summarize(results, spec, timing, reproducibility(spec, runner.devices))
+        return SweepResult(results, summary, None, verdict(summary))
+
+    # Rows in chunk order (= run id order unless static fields vary: then by group, run id within).
+    digest = store.merge([c.index for c in chunks], "results.parquet")
+    # Read back only what the summary and plots use: memory stays flat in the number of runs.
+    from .sweep_summary import needed_columns
+
+    results = store.read("results.parquet", columns=needed_columns(store.schema("results.parquet").names))
+    summary = summarize(results, spec, timing, reproducibility(spec, runner.devices))
+    summary["results_sha256"] = digest
+    if summary["worst"] is not None:
+        import tomli_w
+
+        worst_id = summary["worst"]["inputs"]["run_id"]
+        store.write("worst_run.toml", tomli_w.dumps(run_config(spec, results, worst_id)).encode())
+        summary["worst"]["reproduce"] = f"fmomr simulate --config {Path(out) / 'worst_run.toml'}"
+    if plots:
+        from . import sweep_plots
+
+        for name, png in sweep_plots.all_plots(results, spec).items():
+            store.write(name, png)
+    import json
+
+    # Written last: a directory with summary.json is complete.
+    store.write("summary.json", (json.dumps(_jsonable(summary), indent=2) + "\n").encode())
+    return SweepResult(None, summary, Path(out), verdict(summary))
+
+
+def run_config(spec: SweepSpec, table, run_id: int) -> dict:
+    """The full config of one run of a finished sweep (``fmomr simulate --config`` reproduces it).
+
+    Inputs are exact (TOML floats round-trip); outputs can differ from the sweep's in the last
+    bits, since a single run is not a lane of a ``block``-wide batch.
+    """
+    ids = table.column("run_id").to_numpy()
+    row = int(np.flatnonzero(ids == run_id)[0])
+
+    def cell(name):
+        value = table.column(name)[row].as_py()
+        return value
+
+    data = spec.config.data
+    for d in spec.distributions:
+        if d.path == "initial.pose":
+            value = [cell(c) for c in D.POSE_COLUMNS]
+        else:
+            value = cell(d.path)
+        data = _section_set(data, d.path, value)
+    data = _section_set(data, "noise.seed", cell("noise_seed"))
+    return validate(data)
+
+
+def _jsonable(x):
+    if isinstance(x, dict):
+        return {str(k): _jsonable(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_jsonable(v) for v in x]
+    if isinstance(x, (np.integer,)):
+        return int(x)
+    if isinstance(x, (np.floating, float)):
+        return None if not math.isfinite(float(x)) else float(x)
+    if isinstance(x, np.bool_):
+        return bool(x)
+    if isinstance(x, np.ndarray):
+        return _jsonable(x.tolist())
+    return x
+
+
+__all__ = ["BlockRunner", "Chunk", "SweepResult", "SweepSpec", "chunk_task", "load_sweep", "plan", "process_runner",
+           "run_chunk", "sweep"]

@@ -1,0 +1,318 @@
+"""Components: the parts of the closed loop a user brings in a file of their own.
+
+A component is a frozen dataclass registered as a JAX pytree (the pattern of diffrax's terms
+and brax's environments, without a framework: :doc:`docs/architecture.md` says why). Its
+parameters, declared with :func:`param`, are traced leaves: vmapped over by a sweep,
+differentiated by the tuner, changed without recompiling. Its options, declared with
+:func:`static`, are part of the pytree's structure: a change compiles once more. The class
+itself is static too, so one compiled loop serves every value of a component's parameters.
+
+A parameter's range and unit are where the config's validation comes from: the section of a
+component (``[outer]`` for the outer law) is checked by the same engine as the built-in ones
+(:mod:`fmomr_jax.fields`), and its fields are valid ``--set``, ``[sweep.vary]`` and
+``[tune] fields`` paths.
+
+The kinds a user can replace (:data:`KINDS`), each a base class with the call the loop makes:
+
+- :class:`OuterLaw` (``outer``): body twist from the body-frame error, in place of (11);
+- :class:`InnerLaw` (``inner``): wheel torques, in place of (20);
+- :class:`Compensator` (``compensator``): an adaptive estimate of the uncertainty added to the
+  inner law's torque, in place of the T1FNN (16)-(19);
+- :class:`Reference` (``reference``): the trajectory to track, in place of the circle (37);
+- :class:`Sensor` (``sensor``): the measured pose and velocity, in place of the paper's
+  Gaussian measurement noise;
+- :class:`Estimator` (``estimator``): the pose fed back to the outer law, from the measured
+  pose and velocity, in place of the Kalman filter (21)-(25);
+- :class:`Plant` (``plant``): the robot over one sample, in place of the wheel dynamics (4)
+  integrated by RK4 (or the kinematic plant);
+- :class:`Disturbance` (``disturbance``): an extra torque d(omega, t) on the wheels, added to
+  the uncertainty F of (4);
+- :class:`~fmomr_jax.model.predefined_time.PredefinedTimeFunction` (``predefined_time``): the g of
+  both predefined-time laws in place of the paper's h.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Any, ClassVar, NamedTuple, dataclass_transform
+
+import jax
+import jax.numpy as jnp
+
+from ..fields import Field
+
+_FIELD = "fmomr_field"
+_STATIC = "fmomr_static"
+
+
+def param(default: Any = dataclasses.MISSING, *, low: float | None = None, high: float | None = None,
+          low_open: bool = True, high_open: bool = True, size: int = 0, rules: bool = False, integer: bool = False,
+          unit: str = "", doc: str = ""):
+    """A traced parameter of a component, with its allowed range and unit.
+
+    ``size = n`` makes it a vector of n (a config may give one number for all); ``rules``: a
+    (K, 4) rule-base array (K numbers, the same on every input, or K rows of 4); ``default``
+    a number (or a tuple of n). Without a default the config must give it.
+    """
+    kind = "rules" if rules else "int" if integer else "vector" if size else "float"
+    spec = Field(kind, size=size, low=low, high=high, low_open=low_open, high_open=high_open, unit=unit, doc=doc)
+    return dataclasses.field(default=default, metadata={_FIELD: spec})
+
+
+def static(default: Any = dataclasses.MISSING, *, doc: str = ""):
+    """A static option of a component (hashable: a string, a number, a tuple): part of the
+    compiled structure, so a change compiles once more. Not settable from a config file."""
+    return dataclasses.field(default=default, metadata={_STATIC: doc})
+
+
+@dataclass_transform(frozen_default=True, field_specifiers=(param, static, dataclasses.field))
+def component(cls):
+    """Make ``cls`` a frozen dataclass and a JAX pytree: :func:`param` fields (and undecorated
+    ones) are its traced leaves, :func:`static` fields its structure."""
+    cls = dataclasses.dataclass(frozen=True)(cls)
+    fields = dataclasses.fields(cls)
+    statics = [f.name for f in fields if _STATIC in f.metadata]
+    data = [f.name for f in fields if _STATIC not in f.metadata]
+    return jax.tree_util.register_dataclass(cls, data_fields=data, meta_fields=statics)
+
+
+class Component:
+    """Base of every component: its parameters' schema and defaults, from its fields."""
+
+    kind: ClassVar[str] = ""
+
+    @classmethod
+    def schema(cls) -> dict[str, Field]:
+        """The config field of each traced parameter (a plain field: any finite number)."""
+        return {f.name: f.metadata.get(_FIELD, Field("float")) for f in dataclasses.fields(cls)  # type: ignore[arg-type]
+                if _STATIC not in f.metadata}
+
+    @classmethod
+    def defaults(cls) -> dict[str, Any]:
+        """Default of each traced parameter that has one."""
+        out = {}
+        for f in dataclasses.fields(cls):  # type: ignore[arg-type]
+            if _STATIC in f.metadata or f.default is dataclasses.MISSING:
+                continue
+            out[f.name] = list(f.default) if isinstance(f.default, tuple) else f.default
+        return out
+
+    @classmethod
+    def from_section(cls, values: dict):
+        """An instance from its validated config section (``{name: value}``, extra keys
+        ignored): each traced parameter a float64 array. A component whose parameters need
+        more than that (a rule base made of two fields) overrides it."""
+        import numpy as np
+
+        def value(name, field):
+            if field.kind == "int":  # a seed: an int32 leaf (a sweep gives each run its own)
+                return jnp.asarray(int(values[name]), jnp.int32)
+            return jnp.asarray(np.asarray(values[name], float))
+
+        return cls(**{name: value(name, field) for name, field in cls.schema().items()})
+
+
+def section_schema(kind: str, cls) -> dict[str, Field]:
+    """The config section of a component of ``kind``: its fields. A predefined-time function
+    serves both loops, so each of its parameters is a vector over (x, y, theta, w)."""
+    fields = cls.schema()
+    if kind == "predefined_time":
+        fields = {k: dataclasses.replace(f, kind="vector", size=4, doc=(f.doc + "; over x, y, theta, w").lstrip("; "))
+                  for k, f in fields.items()}
+    return fields
+
+
+def describe(cls) -> str:
+    """``module:Class``, how an error names a component."""
+    return f"{cls.__module__}:{cls.__qualname__}"
+
+
+class OuterLaw(Component):
+    """The position loop: in place of (11).
+
+    The loop calls :meth:`twist` once per sample with the body-frame error of the filtered
+    feedback and the reference's velocity in the body frame; it then adds the coupling terms
+    (when ``settings.coupling``) and applies the twist and wheel-speed limits.
+    """
+
+    kind: ClassVar[str] = "outer"
+
+    def twist(self, error, feedforward, context):
+        """Commanded body twist (v_x, v_y, w_z), ``Float[Array, "3"]``.
+
+        Args:
+          error: body-frame error (e_x, e_y, e_theta), ``Float[Array, "3"]``.
+          feedforward: reference velocity in the body frame, ``Float[Array, "3"]``.
+          context: :class:`~fmomr_jax.model.controllers.LoopContext`: ``dt`` (Ts, a Python float),
+            ``discretization`` and the loop's predefined-time ``function`` (None: the paper's h).
+        """
+        raise NotImplementedError(f"{describe(type(self))} must define twist(error, feedforward, context)")
+
+    def settling_bound(self):
+        """The settling bound per axis (x, y, theta) that the metrics verify (``bound``,
+        ``within_bound``): by default the fields ``T_x``, ``T_y``, ``T_theta``; a law
+        without them returns its own (``inf``: no promise)."""
+        names = ("T_x", "T_y", "T_theta")
+        if not all(hasattr(self, n) for n in names):
+            raise TypeError(f"{describe(type(self))} has no fields T_x, T_y, T_theta: define "
+                            f"settling_bound(self) returning the bound per axis, Float[Array, \"3\"]")
+        return jnp.stack([jnp.asarray(getattr(self, n)) for n in names])
+
+    def band_entry_time(self, e0, band, context):
+        """The predicted time to enter the band from e0, per axis (``predicted``); NaN by
+        default (the law makes no prediction)."""
+        del band, context
+        return jnp.full_like(e0, math.nan)
+
+
+class InnerInputs(NamedTuple):
+    """What the loop gives an :class:`InnerLaw` each sample (all ``Float[Array, "4"]`` but M)."""
+
+    wheel_error: Any  # e_w = omega_d - omega
+    wheel_speed: Any  # omega
+    wheel_speed_d_dot: Any  # omega_d', backward difference over one sample (0 at k = 0)
+    network_term: Any  # the T1FNN's F_hat (16)-(18) when the controller adapts it, else 0
+    inertia: Any  # M of (3), Float[Array, "4 4"]
+    damping: Any  # D of (4), its diagonal
+
+
+class InnerLaw(Component):
+    """The wheel-speed loop: in place of (20). The loop applies the torque limit after it."""
+
+    kind: ClassVar[str] = "inner"
+
+    def torque(self, inputs: InnerInputs, context):
+        """Wheel torques tau, ``Float[Array, "4"]``, from :class:`InnerInputs` and the
+        :class:`~fmomr_jax.model.controllers.LoopContext`."""
+        raise NotImplementedError(f"{describe(type(self))} must define torque(inputs, context)")
+
+
+class Compensator(Component):
+    """An adaptive estimate F_hat of the wheels' uncertainty, added to the inner law's torque:
+    in place of the T1FNN (16)-(19). It carries a state (the T1FNN's weights theta), started by
+    :meth:`init` and advanced once per sample by :meth:`compensate`."""
+
+    kind: ClassVar[str] = "compensator"
+
+    def init(self, dtype):
+        """The state at t = 0 (a pytree of arrays of ``dtype``)."""
+        raise NotImplementedError(f"{describe(type(self))} must define init(dtype)")
+
+    def compensate(self, state, wheel_speed, wheel_error, context):
+        """``(F_hat, next state)``: the term added to the torque at t_k, ``Float[Array, "4"]``,
+        from the state at t_k, and the state after the sample's adaptation."""
+        raise NotImplementedError(f"{describe(type(self))} must define compensate(state, wheel_speed, "
+                                  f"wheel_error, context)")
+
+
+class Reference(Component):
+    """The trajectory to track: in place of the paper's circle (37). Called once per sample
+    (and once more, at t_{k+1}, by the divergence check)."""
+
+    kind: ClassVar[str] = "reference"
+
+    def at(self, t):
+        """``(pose_d, pose_d_dot)`` at time t: (X_d, Y_d, theta_d) in the world frame and its
+        time derivative, each ``Float[Array, "3"]``."""
+        raise NotImplementedError(f"{describe(type(self))} must define at(t)")
+
+
+class Sensor(Component):
+    """The measurement: in place of the paper's Gaussian noise on the measured pose and world
+    velocity (MODEL.md). Called once per sample, before the estimator."""
+
+    kind: ClassVar[str] = "sensor"
+
+    def measure(self, pose, velocity, k, context):
+        """``(measured pose, measured velocity)`` at t_k, each ``Float[Array, "3"]``.
+
+        Args:
+          pose: the true world pose (X, Y, theta) at t_k.
+          velocity: the world velocity from the wheel speeds (2), turned with the estimated heading.
+          k: the sample index, an int32 scalar (a noise stream is drawn from it).
+          context: the :class:`~fmomr_jax.model.controllers.LoopContext`.
+        """
+        raise NotImplementedError(f"{describe(type(self))} must define measure(pose, velocity, k, context)")
+
+
+class Estimator(Component):
+    """The position feedback: the pose the outer law sees, estimated from the measured pose and
+    velocity once per sample, in place of the Kalman filter (21)-(25). It carries a state (the
+    filter's covariance), started by :meth:`init` and advanced by :meth:`estimate`."""
+
+    kind: ClassVar[str] = "estimator"
+
+    def init(self, pose, dtype):
+        """The state at t = 0, from the start pose (a pytree of arrays of ``dtype``)."""
+        raise NotImplementedError(f"{describe(type(self))} must define init(pose, dtype)")
+
+    def estimate(self, state, last_estimate, measured, velocity, first, context):
+        """``(estimate, next state, gain)`` at t_k.
+
+        Args:
+          state: the estimator's state after t_{k-1}.
+          last_estimate: the estimate at t_{k-1} (the start pose at k = 0), ``Float[Array, "3"]``.
+          measured: the measured pose at t_k, ``Float[Array, "3"]``.
+          velocity: the measured world velocity over [t_{k-1}, t_k], ``Float[Array, "3"]``.
+          first: a boolean scalar, true at k = 0 (there is no interval before it).
+          context: the :class:`~fmomr_jax.model.controllers.LoopContext`.
+
+        ``gain`` is recorded (``kalman_gain``); an estimator without one returns ones.
+        """
+        raise NotImplementedError(f"{describe(type(self))} must define estimate(state, last_estimate, measured, "
+                                  f"velocity, first, context)")
+
+
+class Disturbance(Component):
+    """An external torque on the wheels, d(omega, t), added to the uncertainty F of (4):
+    M omega' + D omega + F(omega, t) + d(omega, t) = tau. Evaluated at every RK4 stage."""
+
+    kind: ClassVar[str] = "disturbance"
+
+    def torque(self, wheel_speed, t):
+        """d(omega, t), ``Float[Array, "4"]``."""
+        raise NotImplementedError(f"{describe(type(self))} must define torque(wheel_speed, t)")
+
+
+class PlantInputs(NamedTuple):
+    """What the loop gives a :class:`Plant` for one sample: the actuation, held over it, and the
+    robot's constants (computed once per run, outside the scan)."""
+
+    torque: Any  # tau, Float[Array, "4"], after the torque limit
+    twist: Any  # the commanded body twist (v_x, v_y, w_z), Float[Array, "3"], after the twist limit
+    wheel_speed_d: Any  # omega_d = J twist (1), Float[Array, "4"], after the wheel-speed limit
+    t: Any  # t_k, the start of the sample
+    heading: Any  # (sin theta, cos theta) of the true heading at t_k (the first RK4 stage's)
+    robot: Any  # the robot's RobotParams (radius, lx, ly, mass, I_z, I_w, damping)
+    forward_jacobian: Any  # Jf of (2), Float[Array, "3 4"]: body twist = Jf omega
+    inertia_inv: Any  # M^-1 of (3), Float[Array, "4 4"]
+    load: Any  # the torque F(omega, t) on the wheels: the plant's own forces plus the disturbance
+
+
+class Plant(Component):
+    """The robot over one sample: in place of the wheel dynamics (4) integrated by RK4.
+
+    :meth:`advance` moves the true pose and wheel speeds from t_k to t_{k+1} under the held
+    inputs; :meth:`forces` is the plant's own uncertainty F(omega, t) of (4) (the loop adds the
+    disturbance to it and passes the sum as ``inputs.load``; it is recorded as ``uncertainty``).
+    """
+
+    kind: ClassVar[str] = "plant"
+    holds_twist: ClassVar[bool] = False
+    """True for a plant whose body moves with the twist held over the sample (the kinematic
+    one): the estimator's velocity over the sample is then the one measured at its end, not the
+    trapezoid of both ends."""
+
+    def forces(self, wheel_speed, t):
+        """F(omega, t), ``Float[Array, "4"]``: none by default."""
+        return jnp.zeros_like(wheel_speed)
+
+    def advance(self, pose, wheel_speed, inputs: PlantInputs, context):
+        """``(pose, wheel_speed)`` at t_{k+1}, ``Float[Array, "3"]`` and ``Float[Array, "4"]``, from
+        those at t_k; ``context.dt`` is the sample, ``context.substeps`` the integrator's steps."""
+        raise NotImplementedError(f"{describe(type(self))} must define advance(pose, wheel_speed, inputs, context)")
+
+
+__all__ = ["Compensator", "Component", "Disturbance", "Estimator", "InnerInputs", "InnerLaw", "OuterLaw", "Plant",
+           "PlantInputs", "Reference", "Sensor", "component", "describe", "param", "section_schema", "static"]

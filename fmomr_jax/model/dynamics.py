@@ -1,0 +1,78 @@
+"""Wheel dynamics: inertia (3), plant (4) and the uncertainty term F of (38).
+
+    M omega' + D omega + F(omega, t) = tau                                  (4)
+    M = I_w I_4 + Jf^T diag(m_r, m_r, I_z) Jf                               (3)
+
+Building M from the forward kinematics gives exactly the paper's pattern: diagonal
+Y + Xi + I_w and off-diagonals -Y, Xi - Y, Y with Y = I_z R^2 / (16 L^2), Xi = m_r R^2 / 8.
+**Choice** (docs/model.md): the paper's single I_omega is split into the yaw inertia I_z
+(inside Y) and the wheel inertia I_w (on the diagonal), both 6.921 kg m^2 by default.
+"""
+
+from __future__ import annotations
+
+from typing import Callable
+
+import jax.numpy as jnp
+
+from ..engine.fastmath import sincos
+from .kinematics import forward_jacobian
+
+
+def inertia_matrix(radius, lx, ly, mass, I_z, I_w):
+    """Inertia matrix M of (3), ``Float[Array, "4 4"]``, symmetric positive definite."""
+    Jf = forward_jacobian(radius, lx, ly)
+    body_inertia = jnp.stack([mass, mass, I_z])
+    return I_w * jnp.eye(4, dtype=Jf.dtype) + Jf.T @ (body_inertia[:, None] * Jf)
+
+
+def inertia_pattern(radius, lx, ly, mass, I_z, I_w):
+    """The paper's closed form of (3), written entry by entry (used to check ``inertia_matrix``)."""
+    L = lx + ly
+    Y = I_z * radius**2 / (16.0 * L**2)
+    Xi = mass * radius**2 / 8.0
+    d = Y + Xi + I_w
+    return jnp.array(
+        [
+            [d, -Y, Xi - Y, Y],
+            [-Y, d, Y, Xi - Y],
+            [Xi - Y, Y, d, -Y],
+            [Y, Xi - Y, -Y, d],
+        ]
+    )
+
+
+def uncertainty_paper(wheel_speed, t):
+    """Uncertainty (38), reading chosen by default: [15 sin w1, 20 cos w2 + 0.6 t, 3 w3, 2 w4]."""
+    w = wheel_speed
+    return jnp.stack([15.0 * sincos(w[0])[0], 20.0 * sincos(w[1])[1] + 0.6 * t, 3.0 * w[2], 2.0 * w[3]])
+
+
+def uncertainty_paper_alt(wheel_speed, t):
+    """Uncertainty (38), alternative parse: [15 sin w1, 20 cos w2 + 0.6 t^3, w3^2, w4]."""
+    w = wheel_speed
+    return jnp.stack([15.0 * sincos(w[0])[0], 20.0 * sincos(w[1])[1] + 0.6 * t**3, w[2] ** 2, w[3]])
+
+
+def uncertainty_none(wheel_speed, t):
+    """No uncertainty: F = 0."""
+    return jnp.zeros_like(wheel_speed)
+
+
+UNCERTAINTY_MODELS: dict[str, Callable] = {
+    "paper": uncertainty_paper,
+    "paper_alt": uncertainty_paper_alt,
+    "none": uncertainty_none,
+}
+
+
+def resolve_uncertainty(uncertainty) -> Callable:
+    """Map ``settings.uncertainty`` (a name or any jittable ``F(omega, t)``) to a function."""
+    if callable(uncertainty):
+        return uncertainty
+    return UNCERTAINTY_MODELS[uncertainty]
+
+
+def wheel_acceleration(wheel_speed, torque, t, inertia_inv, damping, uncertainty_fn):
+    """omega' = M^-1 (tau - D omega - F(omega, t)), from (4)."""
+    return inertia_inv @ (torque - damping * wheel_speed - uncertainty_fn(wheel_speed, t))

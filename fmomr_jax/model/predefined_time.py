@@ -1,0 +1,302 @@
+"""The predefined-time function and its two discretizations, (6), (10), (29)-(31).
+
+With 0 < m < 1/2 and sigma > 0, on the error magnitude a = |e|:
+
+    h(a)   = 1 - exp(-a^(2m) / (2 sigma^2))                         (10), g applied to a^m
+    phi(e) = sign(e) / h'(a) = sign(e) (sigma^2 / m) a^(1-2m) exp(a^(2m) / (2 sigma^2))
+
+The nominal law e' = -phi(e)/T makes h(|e(t)|) fall at exactly rate 1/T, so e reaches 0
+at t* = T h(|e0|) < T for every e0 (the predefined bound), and enters the band |e| <= b at
+t_b(e0) = T (h(|e0|) - h(b)).
+
+Sampling (MODEL.md section 8). The literal gain grows like exp(a^(2m)/(2 sigma^2)) (about
+e^12.5 at |e| = 1 for m = sigma = 0.2) and blows up under forward Euler. The default
+``exact`` discretization replaces phi(e)/T by the rate that carries the nominal error along
+its exact continuous solution over one sample Ts:
+
+    u    = sign(e) h^-1( max(h(|e|) - Ts/T, 0) ),   rate = (e - u) / Ts,
+    h^-1(y) = (-2 sigma^2 ln(1 - y))^(1/(2m)),
+
+with ln(1 - h(|e|) + Ts/T) = logaddexp(-|e|^(2m)/(2 sigma^2), ln(Ts/T)) so nothing overflows.
+Reference: Jimenez-Rodriguez et al., "Consistent Discretization of a Class of
+Predefined-Time Stable Systems", IFAC 2020 (arXiv 2001.08318).
+
+All functions here are elementwise and safe to differentiate at e = 0 (the double-``where``
+pattern keeps NaN out of the unselected branch's gradient).
+
+**The family.** h is one predefined-time function g (g(0) = 0, increasing, g < 1); the second
+half of this module works for any: :func:`exact_step` (the exact sample of the nominal system),
+:func:`exact_rate_from`, :func:`phi_from` (the literal gain by autodiff), :func:`numeric_inverse`
+(for a g given without its inverse), and the classes :class:`PaperFunction` (h, with the fast
+rate above) and :class:`ArctanFunction` ((2/pi) arctan r)^(1 - rho2)), registered by name in
+:data:`PREDEFINED_TIME_FUNCTIONS`.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any, ClassVar
+
+import jax
+import jax.numpy as jnp
+
+from ..engine.fastmath import fast_log
+from .components import Component, component, param
+
+
+def _safe_positive(a):
+    """(mask, a with the non-positive entries replaced by 1) for NaN-free gradients."""
+    mask = a > 0
+    return mask, jnp.where(mask, a, jnp.ones_like(a))
+
+
+def h(a, m, sigma):
+    """h(a) = 1 - exp(-a^(2m) / (2 sigma^2)) of (10) on a = |e| >= 0; h(0) = 0, h(inf) = 1."""
+    mask, a_safe = _safe_positive(a)
+    value = -jnp.expm1(-(a_safe ** (2.0 * m)) / (2.0 * sigma**2))
+    return jnp.where(mask, value, jnp.zeros_like(value))
+
+
+def h_inverse(y, m, sigma):
+    """h^-1(y) = (-2 sigma^2 ln(1 - y))^(1/(2m)) for y in [0, 1)."""
+    mask, y_safe = _safe_positive(y)
+    value = (-2.0 * sigma**2 * jnp.log1p(-y_safe)) ** (1.0 / (2.0 * m))
+    return jnp.where(mask, value, jnp.zeros_like(value))
+
+
+def phi(e, m, sigma):
+    """phi(e) = sign(e) (sigma^2/m) |e|^(1-2m) exp(|e|^(2m) / (2 sigma^2)), the gain of (6)."""
+    a = jnp.abs(e)
+    mask, a_safe = _safe_positive(a)
+    value = (sigma**2 / m) * a_safe ** (1.0 - 2.0 * m) * jnp.exp(a_safe ** (2.0 * m) / (2.0 * sigma**2))
+    return jnp.where(mask, jnp.sign(e) * value, jnp.zeros_like(value))
+
+
+def settling_time(e0, T, m, sigma):
+    """Nominal time to reach zero from e0: t* = T h(|e0|) < T (:meth:`PaperFunction.settling_time`)."""
+    return PaperFunction(m, sigma).settling_time(e0, T)
+
+
+def band_entry_time(e0, band, T, m, sigma):
+    """Nominal time to enter |e| <= band from e0: t_b = T (h(|e0|) - h(band)), 0 if inside
+    (:meth:`PaperFunction.band_entry_time`)."""
+    return PaperFunction(m, sigma).band_entry_time(e0, band, T)
+
+
+def explicit_rate(e, T, m, sigma, dt=None):
+    """The literal law's rate phi(e)/T ('explicit' discretization: held over the sample).
+
+    ``dt`` is accepted for a common signature with :func:`exact_rate` and unused.
+    """
+    del dt
+    return phi(e, m, sigma) / T
+
+
+def exact_rate(e, T, m, sigma, dt):
+    """Exact-flow rate (e - u)/Ts that moves e along the nominal solution for one sample.
+
+    Properties (tested): after ceil(T h(|e0|)/Ts) samples the nominal error is exactly 0;
+    |rate| <= |e|/Ts; rate -> phi(e)/T as Ts -> 0; finite for any finite e in float32/64.
+    """
+    a = jnp.abs(e)
+    mask_a, a_safe = _safe_positive(a)
+    # Powers through one shared log each (a^(2m) = exp(2m ln a)), the vectorised log/exp above.
+    z = jnp.exp((2.0 * m) * fast_log(a_safe)) / (2.0 * sigma**2)
+    # ln(1 - h(a) + Ts/T) = logaddexp(-z, ln(Ts/T)) without forming exp(+z) or 1 - h; the
+    # log(1 + t), t in [0, 1], is off by at most an ulp of 1 against log1p, negligible beside
+    # the larger term (|ln(Ts/T)| >= ln 2 since Ts < T).
+    log_step = fast_log(dt / T)
+    top = jnp.maximum(-z, log_step)
+    log_remaining = top + fast_log(1.0 + jnp.exp(-jnp.abs(z + log_step)))
+    y = -2.0 * sigma**2 * log_remaining  # = h^-1 argument in "z units"; > 0 iff h(a) > Ts/T
+    mask_y, y_safe = _safe_positive(y)
+    u = jnp.where(mask_y, jnp.exp(fast_log(y_safe) / (2.0 * m)), jnp.zeros_like(y))
+    u = jnp.where(mask_a, jnp.minimum(u, a_safe), jnp.zeros_like(u))
+    return jnp.sign(e) * (a - u) / dt
+
+
+RATES = {"exact": exact_rate, "explicit": explicit_rate}
+
+
+# ---------------------------------------------------------------------------------------------
+# Predefined-time functions as a family
+# ---------------------------------------------------------------------------------------------
+#
+# A predefined-time function g on the error magnitude r = |e| >= 0 has g(0) = 0, is increasing
+# and stays below 1. The nominal law e' = -(1/T) sign(e) / g'(|e|) makes g(|e(t)|) fall at rate
+# exactly 1/T, so e reaches 0 at t* = T g(|e0|) < T: the predefined bound, whatever e0. The
+# paper's h is one such g; any other is swept, tuned and verified the same way. Sampled exactly
+# (MODEL.md section 8), one sample of the nominal system is
+#
+#     e_{k+1} = sign(e_k) g^-1( max(g(|e_k|) - Ts/T, 0) )                       (exact_step)
+#
+# and the exact-flow rate is (e_k - e_{k+1}) / Ts.
+
+
+def exact_step(g, g_inverse, e, T, dt):
+    """The nominal error one sample later, sign(e) g^-1(max(g(|e|) - Ts/T, 0)), sampled exactly.
+
+    ``g`` and ``g_inverse`` act elementwise on magnitudes (their parameters closed over). Zero
+    from sample ceil(T g(|e0|)/Ts) on; never beyond |e| (a rounding guard); safe to differentiate
+    at e = 0 and where the step lands on 0.
+    """
+    a = jnp.abs(e)
+    mask_a, a_safe = _safe_positive(a)
+    remaining = g(a_safe) - dt / T
+    moving = mask_a & (remaining > 0)
+    # Outside ``moving`` the inverse is evaluated at 1/2, a harmless point, and discarded.
+    y_safe = jnp.where(moving, remaining, jnp.full_like(remaining, 0.5))
+    u = jnp.where(moving, jnp.minimum(g_inverse(y_safe), a_safe), jnp.zeros_like(a_safe))
+    return jnp.sign(e) * u
+
+
+def exact_rate_from(g, g_inverse, e, T, dt):
+    """The exact-flow rate (e - exact_step(e)) / Ts of any predefined-time function."""
+    return (e - exact_step(g, g_inverse, e, T, dt)) / dt
+
+
+def derivative(g, a):
+    """g'(a), elementwise, by forward-mode autodiff (g acts elementwise)."""
+    return jax.jvp(g, (a,), (jnp.ones_like(a),))[1]
+
+
+def phi_from(g, e):
+    """phi(e) = sign(e) / g'(|e|), the gain of the literal law, by autodiff; 0 at e = 0 (the limit
+    for every g with g'(0) = inf, as the paper's h and the arctangent family have).
+
+    Autodiff inherits the conditioning of how g is written: h through expm1 has the derivative
+    expm1(x) + 1 in JAX, which loses digits where h is near 1 (2.8e-8 relative at |e| = 4), so
+    :class:`PaperFunction` keeps the closed form of phi.
+    """
+    a = jnp.abs(e)
+    mask, a_safe = _safe_positive(a)
+    return jnp.where(mask, jnp.sign(e) / derivative(g, a_safe), jnp.zeros_like(a))
+
+
+def numeric_inverse(g, y):
+    """g^-1(y) for y in [0, 1) by bisection over the bit patterns of the non-negative floats.
+
+    The non-negative floats are ordered as their bit patterns are, so 64 (float64; 32 for
+    float32) halvings of [0, largest float] give the smallest float r with g(r) >= y, within one
+    ulp of the true inverse, whatever the scale of g: no bracket to guess, no step to tune,
+    and no failure mode but a g that is not increasing. The gradient comes from one Newton step
+    from the result with the result held constant (the implicit function theorem):
+    dr = (dy - dg) / g'(r), exact at the solution.
+    """
+    y = jnp.asarray(y)
+    float_t = y.dtype
+    int_t = jnp.int64 if float_t == jnp.float64 else jnp.int32
+    top = jax.lax.bitcast_convert_type(jnp.asarray(jnp.finfo(float_t).max, float_t), int_t)
+    y_c = jax.lax.stop_gradient(y)
+
+    def halve(_, bounds):
+        lo, hi = bounds
+        mid = lo + (hi - lo) // 2
+        below = g(jax.lax.bitcast_convert_type(mid, float_t)) < y_c
+        return jnp.where(below, mid, lo), jnp.where(below, hi, mid)
+
+    lo = jnp.zeros(y.shape, int_t)
+    hi = jnp.full(y.shape, top, int_t)
+    _, hi = jax.lax.fori_loop(0, 8 * jnp.dtype(float_t).itemsize, halve, (lo, hi))
+    r = jax.lax.stop_gradient(jax.lax.bitcast_convert_type(hi, float_t))
+    slope = derivative(g, jnp.where(r > 0, r, jnp.ones_like(r)))
+    correction = jnp.where((r > 0) & jnp.isfinite(slope) & (slope > 0), (y - g(r)) / slope, jnp.zeros_like(r))
+    return r + (correction - jax.lax.stop_gradient(correction))
+
+
+class PredefinedTimeFunction(Component):
+    """Base of the family: a subclass gives :meth:`g` (elementwise on magnitudes) and, if it has
+    one, :meth:`g_inverse` (else the numeric inverse is used) and a faster :meth:`exact_rate`.
+    Parameters are the :func:`~fmomr_jax.model.components.param` fields of the subclass (traced leaves:
+    vmapped, differentiated); decorate it with :func:`~fmomr_jax.model.components.component`.
+    """
+
+    kind: ClassVar[str] = "predefined_time"
+
+    def g(self, r):
+        raise NotImplementedError
+
+    def g_inverse(self, y):
+        return numeric_inverse(self.g, y)
+
+    def exact_rate(self, e, T, dt):
+        """Exact-flow rate of the nominal law, one sample (MODEL.md section 8)."""
+        return exact_rate_from(self.g, self.g_inverse, e, T, dt)
+
+    def exact_step(self, e, T, dt):
+        return exact_step(self.g, self.g_inverse, e, T, dt)
+
+    def phi(self, e):
+        return phi_from(self.g, e)
+
+    def explicit_rate(self, e, T, dt=None):
+        """The literal law's rate phi(e)/T (``dt`` unused)."""
+        del dt
+        return self.phi(e) / T
+
+    def settling_time(self, e0, T):
+        """Nominal time to reach zero: T g(|e0|) < T."""
+        return T * self.g(jnp.abs(e0))
+
+    def band_entry_time(self, e0, band, T):
+        """Nominal time to enter |e| <= band: T (g(|e0|) - g(band)), 0 if inside."""
+        return T * jnp.maximum(self.g(jnp.abs(e0)) - self.g(jnp.asarray(band, jnp.result_type(e0))), 0.0)
+
+
+@component
+class PaperFunction(PredefinedTimeFunction):
+    """The paper's h(a) = 1 - exp(-a^(2m) / (2 sigma^2)) of (10), 0 < m < 1/2, sigma > 0, with
+    its closed-form inverse and the fast exact-flow rate the loop uses (:func:`exact_rate`)."""
+
+    m: Any = param(low=0.0, high=0.5)
+    sigma: Any = param(low=0.0)
+
+    def g(self, r):
+        return h(r, self.m, self.sigma)
+
+    def g_inverse(self, y):
+        return h_inverse(y, self.m, self.sigma)
+
+    def exact_rate(self, e, T, dt):
+        return exact_rate(e, T, self.m, self.sigma, dt)
+
+    def phi(self, e):
+        return phi(e, self.m, self.sigma)
+
+
+@component
+class ArctanFunction(PredefinedTimeFunction):
+    """g(r) = ((2/pi) arctan r)^(1 - rho2), 0 < rho2 < 1 (Jimenez-Rodriguez et al. 2020,
+    arXiv 2001.08318), with g^-1(y) = tan((pi/2) y^(1/(1 - rho2))).
+
+    phi(e) = sign(e) (pi/2) (1 + r^2) ((2/pi) arctan r)^rho2 / (1 - rho2): zero at e = 0, and
+    growing like r^2 far out (the paper's h grows like exp(r^(2m))).
+    """
+
+    rho2: Any = param(0.5, low=0.0, high=1.0, doc="rho2 of Jimenez-Rodriguez et al. 2020")
+
+    def g(self, r):
+        return ((2.0 / math.pi) * jnp.arctan(r)) ** (1.0 - self.rho2)
+
+    def g_inverse(self, y):
+        return jnp.tan((0.5 * math.pi) * y ** (1.0 / (1.0 - self.rho2)))
+
+
+def register_predefined_time_function(name: str, cls: type | None = None):
+    """Register a :class:`PredefinedTimeFunction` subclass under ``name`` (shorthand for
+    ``fmomr_jax.register("predefined_time", name, cls)``); usable as a decorator."""
+    from ..registry import register
+
+    return register("predefined_time", name, cls)
+
+
+def _register_builtins():
+    from ..registry import register, registered
+
+    register("predefined_time", "paper", PaperFunction)
+    register("predefined_time", "arctan", ArctanFunction)
+    return registered("predefined_time")
+
+
+PREDEFINED_TIME_FUNCTIONS: dict[str, type] = _register_builtins()
+"""The registered predefined-time functions by name (the registry's live dict)."""

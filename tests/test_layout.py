@@ -1,0 +1,134 @@
+"""The package's layout by layer (issue 12, item 5), read from the source with ``ast``:
+
+- the model imports nothing of the engine but its leaf of kernels (``engine.fastmath``), and
+  neither the model nor the engine imports the experiments, the paper's figures and claims or
+  the command line;
+- no module imports another module's private (``_``-prefixed) name;
+- the imports a module makes when it is loaded form no cycle;
+- every module's name before the layout is an alias of the same module object now.
+"""
+
+import ast
+import importlib
+from pathlib import Path
+
+import pytest
+
+import fmomr_jax
+from fmomr_jax.moved import MOVED
+
+PACKAGE = Path(fmomr_jax.__file__).resolve().parent
+
+
+def _modules() -> dict[str, Path]:
+    out = {}
+    for path in sorted(PACKAGE.rglob("*.py")):
+        parts = list(path.relative_to(PACKAGE).with_suffix("").parts)
+        if parts[-1] == "__init__":
+            parts = parts[:-1]
+        out[".".join(["fmomr_jax", *parts])] = path
+    return out
+
+
+MODULES = _modules()
+
+
+def _imports(name: str, path: Path, *, module_level_only: bool):
+    """(imported module, names) of each ``from ... import`` and ``import`` of the package."""
+    tree = ast.parse(path.read_text())
+    package = name if path.name == "__init__.py" else name.rpartition(".")[0]
+    nodes = tree.body if module_level_only else list(ast.walk(tree))
+    for node in nodes:
+        if isinstance(node, ast.ImportFrom):
+            if node.level:
+                base = package.split(".")[: len(package.split(".")) - node.level + 1]
+                target = ".".join(base + ([node.module] if node.module else []))
+            else:
+                target = node.module or ""
+            if target.startswith("fmomr_jax"):
+                yield target, [a.name for a in node.names]
+        elif isinstance(node, ast.Import):
+            for a in node.names:
+                if a.name.startswith("fmomr_jax"):
+                    yield a.name, []
+
+
+def _layer(module: str) -> str:
+    parts = module.split(".")
+    return parts[1] if len(parts) > 2 or (len(parts) == 2 and parts[1] in ("model", "engine")) else "top"
+
+
+def test_the_model_and_the_engine_import_nothing_above_them():
+    above = ("fmomr_jax.experiments", "fmomr_jax.paper.figures", "fmomr_jax.paper.claims", "fmomr_jax.cli")
+    bad = []
+    for name, path in MODULES.items():
+        layer = _layer(name)
+        if layer not in ("model", "engine"):
+            continue
+        for target, _ in _imports(name, path, module_level_only=False):
+            if target.startswith(above):
+                bad.append(f"{name} imports {target}")
+            if layer == "model" and target.startswith("fmomr_jax.engine") and target != "fmomr_jax.engine.fastmath":
+                bad.append(f"{name} imports {target}")
+    assert not bad, bad
+
+
+def test_no_module_imports_another_modules_private_names():
+    bad = []
+    for name, path in MODULES.items():
+        for target, names in _imports(name, path, module_level_only=False):
+            for imported in names:
+                if imported.startswith("_") and not imported.startswith("__") and target != name:
+                    bad.append(f"{name}: from {target} import {imported}")
+    assert not bad, bad
+
+
+def test_the_module_level_imports_form_no_cycle():
+    graph = {}
+    for name, path in MODULES.items():
+        targets = set()
+        for target, names in _imports(name, path, module_level_only=True):
+            # "from pkg import module" imports that module; "from module import name" the module.
+            for imported in names:
+                if f"{target}.{imported}" in MODULES:
+                    targets.add(f"{target}.{imported}")
+            if target in MODULES:
+                targets.add(target)
+        graph[name] = targets - {name}
+    # Loading a module loads its packages' __init__ first; those are light here except the top
+    # one, which imports its public names after everything else, so it is left out.
+    graph["fmomr_jax"] = set()
+    state: dict[str, int] = {}
+    stack: list[str] = []
+
+    def visit(node):
+        state[node] = 1
+        stack.append(node)
+        for nxt in sorted(graph.get(node, ())):
+            if state.get(nxt) == 1:
+                raise AssertionError("import cycle: " + " -> ".join(stack[stack.index(nxt):] + [nxt]))
+            if nxt not in state:
+                visit(nxt)
+        stack.pop()
+        state[node] = 2
+
+    for node in sorted(graph):
+        if node not in state:
+            visit(node)
+
+
+@pytest.mark.parametrize("old", sorted(MOVED))
+def test_a_module_name_before_the_layout_is_the_same_module(old):
+    assert importlib.import_module(old) is importlib.import_module(MOVED[old])
+
+
+def test_the_old_import_paths_of_components_and_the_paper_still_work():
+    from fmomr_jax.controllers import PaperOuter  # a config of before the layout may name it so
+
+    assert PaperOuter is fmomr_jax.PaperOuter
+    cfg = fmomr_jax.load_config("nominal", {"components": {"outer": "fmomr_jax.controllers:PaperOuter"}},
+                                sets=["outer.T_x=1", "outer.T_y=0.5", "outer.T_theta=1", "outer.m_x=0.25",
+                                      "outer.m_y=0.25", "outer.m_theta=0.25", "outer.sigma_x=1",
+                                      "outer.sigma_y=1", "outer.sigma_theta=1"])
+    assert type(cfg.params.outer) is PaperOuter
+    assert fmomr_jax.paper.scenario is importlib.import_module("fmomr_jax.paper.claims").scenario
