@@ -1,7 +1,7 @@
-"""The three examples of examples/ run as their docs say (issue 12 item 4), shortened: a user's
+"""The examples of examples/ run as their docs say (issue 12 item 4), shortened: a user's
 outer law from its own file swept and tuned through its own gain names, the arctangent
-predefined-time function in both loops against the paper's h on the same starts, and a
-user's disturbance whose traced parameters a sweep varies."""
+predefined-time function in both loops against the paper's h on the same starts, a user's
+disturbance whose traced parameters a sweep varies, and a user's plant (weak motors)."""
 
 import importlib.util
 import json
@@ -51,12 +51,18 @@ def test_the_arctangent_function_in_both_loops_against_the_paper_on_the_same_sta
     assert out[2] == "same starts in both: True"
 
 
-def test_a_user_disturbance_with_traced_parameters_is_varied_by_a_sweep(tmp_path, monkeypatch):
+def _swept(example: str, tmp_path, monkeypatch, runs: int = 6):
+    """The results table of ``fmomr sweep examples/<example>`` over ``runs`` short runs, run
+    from outside the source tree."""
     monkeypatch.chdir(tmp_path)
     out = tmp_path / "sweep"
-    assert cli.main(["sweep", str(EXAMPLES / "disturbance/sweep.toml"), "--runs", "6", *SHORT,
-                     "--out", str(out), "--no-progress"]) == 0
-    table = pq.read_table(out / "results.parquet")
+    assert cli.main(["sweep", str(EXAMPLES / example), "--runs", str(runs), *SHORT, "--out", str(out),
+                     "--no-progress"]) == 0
+    return pq.read_table(out / "results.parquet")
+
+
+def test_a_user_disturbance_with_traced_parameters_is_varied_by_a_sweep(tmp_path, monkeypatch):
+    table = _swept("disturbance/sweep.toml", tmp_path, monkeypatch)
     amplitude = table.column("disturbance.amplitude").to_numpy()
     assert amplitude.shape == (6,) and np.all((amplitude >= 10.0) & (amplitude <= 1e5))
     frequency = table.column("disturbance.frequency").to_numpy()
@@ -67,11 +73,7 @@ def test_a_user_disturbance_with_traced_parameters_is_varied_by_a_sweep(tmp_path
 
 
 def test_a_user_plant_is_the_paper_plant_at_full_efficiency_and_a_sweep_varies_it(tmp_path, monkeypatch):
-    monkeypatch.chdir(tmp_path)
-    out = tmp_path / "sweep"
-    assert cli.main(["sweep", str(EXAMPLES / "plant/sweep.toml"), "--runs", "6", *SHORT,
-                     "--out", str(out), "--no-progress"]) == 0
-    table = pq.read_table(out / "results.parquet")
+    table = _swept("plant/sweep.toml", tmp_path, monkeypatch)
     efficiency = table.column("plant.efficiency").to_numpy()
     assert np.all((efficiency >= 0.001) & (efficiency <= 1.0)) and len(set(efficiency)) == 6
     # At eta = 1 the user's plant is the paper's loop, bitwise; at 1 % it is another loop.
