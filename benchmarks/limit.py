@@ -39,9 +39,8 @@ import numpy as np
 
 jax.config.update("jax_enable_x64", True)
 
-from fmomr_jax.closed_loop import simulate_unjitted  # noqa: E402
-
 import fmomr_jax as fm  # noqa: E402 (after x64 is on)
+from fmomr_jax.closed_loop import simulate_unjitted  # noqa: E402
 
 TRANSCENDENTAL = {"exp", "exp2", "log", "log1p", "expm1", "sin", "cos", "tan", "atan2", "pow", "tanh", "logistic",
                   "sqrt", "rsqrt", "erf", "atan", "asin", "acos"}
