@@ -1,3 +1,4 @@
+import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -59,6 +60,7 @@ def test_rk4_is_fourth_order_on_the_plant():
     F = resolve_uncertainty("paper")
     tau = jnp.array([300.0, -200.0, 150.0, 250.0])
 
+    @jax.jit  # one dispatch per stage: the integrator below runs op by op
     def f(y, t):
         pose, w = y
         return body_to_world(pose[2], Jf @ w), wheel_acceleration(w, tau, t, Minv, jnp.ones(4), F)
