@@ -8,13 +8,15 @@ Each sample k (t_k = k Ts), in order:
    (**Choice**) and the compensator's term (the T1FNN (16)-(18)) -> torque (torque limit),
    held over the sample;
 4. the compensator's adaptation (19), once per sample;
-5. plant (4) integrated over the sample by RK4 with ``settings.substeps`` substeps;
+5. the plant over the sample, inputs held: (4) integrated by RK4 with ``settings.substeps``
+   substeps (``DynamicPlant``), the kinematic plant, or a user's;
 6. divergence check: a run whose new state is non-finite or beyond the thresholds keeps its
    last healthy state from then on (frozen), so it never spreads NaN through a batch.
 Metrics (``metrics.py``) are folded into the carry from the true error at t_k.
 
-The laws and the compensator are the components ``params`` holds (``outer``, ``inner``,
-``compensator``): the paper's, which the config makes from ``settings.controller``, or a user's.
+The parts are the components ``params`` holds (``reference``, ``sensor``, ``estimator``,
+``outer``, ``inner``, ``compensator``, ``plant``, ``disturbance``): the paper's, which the config
+makes from its settings (``settings.controller``, ``settings.plant``, ...), or a user's.
 """
 
 from __future__ import annotations
