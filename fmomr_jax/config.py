@@ -196,14 +196,14 @@ def validate(data: dict, schema=None) -> dict:
                 key = _ALIASES[(section, key)]
                 value = [math.sqrt(v) for v in value]
             out[section][key] = value
-    _cross_check(out)
+    _cross_check(out, schema)
     return out
 
 
 MAX_SAMPLES = 100_000_000  # t_final / dt above this is a typo, not a simulation
 
 
-def _cross_check(cfg: dict):
+def _cross_check(cfg: dict, schema: dict):
     s, c = cfg.get("settings", {}), cfg.get("controller", {})
     if "fnn_centres" in c and "fnn_width" in c:
         try:
@@ -213,13 +213,16 @@ def _cross_check(cfg: dict):
                 f"controller.fnn_width = {_show(c['fnn_width'])} does not fit controller.fnn_centres "
                 f"({len(c['fnn_centres'])} rules): allowed one width, one per rule, or one row of 4 per rule"
             ) from None
-    if "dt" in s and c:
-        times = {k: c[k] for k in ("T_x", "T_y", "T_theta", "T_w") if k in c}
+    if "dt" in s:
+        # Every predefined time (a field declared above_dt: the paper's T_x ... T_w, a user
+        # law's own) must be longer than the sample.
+        times = {f"{section}.{key}": value for section, table in cfg.items() if section != "settings"
+                 for key, value in table.items() if getattr(schema.get(section, {}).get(key), "above_dt", False)}
         if times:
-            shortest = min(times, key=lambda name: times[name])
-            if s["dt"] >= times[shortest]:
+            shortest = min(times, key=lambda path: float(np.min(times[path])))
+            if s["dt"] >= float(np.min(times[shortest])):
                 raise ConfigError(
-                    f"settings.dt = {s['dt']} is out of range: allowed 0 < dt < controller.{shortest} = {times[shortest]}"
+                    f"settings.dt = {s['dt']} is out of range: allowed 0 < dt < {shortest} = {times[shortest]}"
                 )
     if "dt" in s and "t_final" in s:
         if s["t_final"] < s["dt"]:

@@ -31,6 +31,7 @@ class Field:
     allow_inf: bool = False
     doc: str = ""
     unit: str = ""
+    above_dt: bool = False  # a time that must exceed settings.dt (a predefined time): the config checks it, the tuner keeps it
 
     @property
     def rank(self) -> int:

@@ -6,6 +6,7 @@ wrong shape fails with one line at trace time."""
 import dataclasses
 import re
 import textwrap
+from pathlib import Path
 from typing import Any
 
 import jax
@@ -286,3 +287,21 @@ def test_public_step_scanned_by_hand_is_simulate():
         np.testing.assert_array_equal(np.asarray(getattr(state, name)), np.asarray(getattr(result.final_state, name)))
     np.testing.assert_array_equal(np.stack(errors), np.asarray(result.series["error"]))
     assert step._cache_size() == 1  # one compilation for every k
+
+
+def test_a_user_laws_predefined_time_is_kept_above_the_sample_time(tmp_path):
+    """A field declared above_dt (the paper's T_x ... T_w, and the example law's own T) must
+    exceed settings.dt: the config refuses it with one line, the tuner keeps it above dt."""
+    from fmomr_jax.experiments.tuning import constraint_for
+
+    law = Path(__file__).resolve().parents[1] / "examples/user_outer_law/sweep.toml"
+    cfg = load_config(config=law, extra_sections=("sweep",))
+    assert cfg.data["components"]["outer"].endswith(":BoundedArctanLaw")
+    with pytest.raises(fm.ConfigError, match=r"^settings.dt = 0.001 is out of range: allowed 0 < dt < "
+                                             r"outer.T_y = 0.0005$"):
+        load_config(config=law, sets=["outer.T_y=0.0005"], extra_sections=("sweep",))
+    with pytest.raises(fm.ConfigError, match=r"allowed 0 < dt < controller.T_w = 0.0005$"):
+        load_config("nominal", sets=["controller.T_w=0.0005"])
+    schema = fm.config.schema_for(cfg.data)
+    assert constraint_for("outer.T_y", cfg.settings, schema=schema).low == cfg.settings.dt
+    assert constraint_for("outer.alpha_y", cfg.settings, schema=schema).low == 0.0  # not a time

@@ -25,9 +25,9 @@ from fmomr_jax.model.predefined_time import exact_rate_from
 
 @fm.component
 class BoundedArctanLaw(fm.OuterLaw):
-    T_x: Any = fm.param(1.0, low=0.0, unit="s", doc="settling bound of x")
-    T_y: Any = fm.param(0.5, low=0.0, unit="s", doc="settling bound of y")
-    T_theta: Any = fm.param(1.0, low=0.0, unit="s", doc="settling bound of theta")
+    T_x: Any = fm.param(1.0, low=0.0, unit="s", doc="settling bound of x", above_dt=True)
+    T_y: Any = fm.param(0.5, low=0.0, unit="s", doc="settling bound of y", above_dt=True)
+    T_theta: Any = fm.param(1.0, low=0.0, unit="s", doc="settling bound of theta", above_dt=True)
     alpha_x: Any = fm.param(1.0, low=0.0, high=2.0)
     alpha_y: Any = fm.param(1.0, low=0.0, high=2.0)
     alpha_theta: Any = fm.param(1.0, low=0.0, high=2.0)

@@ -9,8 +9,8 @@ user's ``[tune.bounds]``:
     (-inf, high):              x = high - exp(-u)
     (-inf, inf):               x = u
 
-The predefined times T_* (and T_w) also get low = settings.dt, since the config requires
-dt < T. Adam then steps in log-units for the positive gains (scale-free) and in logits for
+The predefined times (every field declared ``above_dt``: the paper's T_x ... T_w, a user
+law's own) also get low = settings.dt, since the config requires dt < T. Adam then steps in log-units for the positive gains (scale-free) and in logits for
 the bounded ones; every tuned value satisfies its constraint by construction and is reported
 in its natural unit.
 
@@ -52,7 +52,6 @@ from . import objectives
 
 OPTIMIZERS = ("adam", "adamw", "adabelief", "nadam", "radam", "rmsprop", "sgd", "lion", "yogi", "lamb")
 VERIFY_CHUNK = 256  # runs per verification task on a Dask executor (verification_metrics)
-_PREDEFINED_TIMES = ("controller.T_x", "controller.T_y", "controller.T_theta", "controller.T_w")
 
 
 # ---------------------------------------------------------------------------------------------
@@ -116,7 +115,7 @@ def constraint_for(path: str, settings: Settings, bounds=None, schema=None) -> C
         raise ConfigError(f"tune.fields: {path} is a {f.kind} field: allowed a number or a vector field")
     low = -math.inf if f.low is None else float(f.low)
     high = math.inf if f.high is None else float(f.high)
-    if path in _PREDEFINED_TIMES:
+    if f.above_dt:  # a predefined time: the config requires dt < T
         low = max(low, settings.dt)
     if bounds is not None:
         b_low, b_high = bounds

@@ -48,15 +48,18 @@ _STATIC = "fmomr_static"
 
 def param(default: Any = dataclasses.MISSING, *, low: float | None = None, high: float | None = None,
           low_open: bool = True, high_open: bool = True, size: int = 0, rules: bool = False, integer: bool = False,
-          unit: str = "", doc: str = ""):
+          unit: str = "", doc: str = "", above_dt: bool = False):
     """A traced parameter of a component, with its allowed range and unit.
 
     ``size = n`` makes it a vector of n (a config may give one number for all); ``rules``: a
     (K, 4) rule-base array (K numbers, the same on every input, or K rows of 4); ``default``
-    a number (or a tuple of n). Without a default the config must give it.
+    a number (or a tuple of n). Without a default the config must give it. ``above_dt``: a time
+    that must be longer than the sample time (a predefined time T): the config refuses
+    ``settings.dt`` >= it, and the tuner keeps it above dt.
     """
     kind = "rules" if rules else "int" if integer else "vector" if size else "float"
-    spec = Field(kind, size=size, low=low, high=high, low_open=low_open, high_open=high_open, unit=unit, doc=doc)
+    spec = Field(kind, size=size, low=low, high=high, low_open=low_open, high_open=high_open, unit=unit, doc=doc,
+                 above_dt=above_dt)
     return dataclasses.field(default=default, metadata={_FIELD: spec})
 
 

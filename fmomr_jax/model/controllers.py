@@ -136,9 +136,9 @@ class PaperOuter(OuterLaw):
     """The paper's position law (11) with the predefined-time function of the loop: the same
     computation as ``settings.controller = "ptc"``'s outer loop, gains in its own fields."""
 
-    T_x: Any = param(low=0.0, unit="s", doc="predefined time of x")
-    T_y: Any = param(low=0.0, unit="s", doc="predefined time of y")
-    T_theta: Any = param(low=0.0, unit="s", doc="predefined time of theta")
+    T_x: Any = param(low=0.0, unit="s", doc="predefined time of x", above_dt=True)
+    T_y: Any = param(low=0.0, unit="s", doc="predefined time of y", above_dt=True)
+    T_theta: Any = param(low=0.0, unit="s", doc="predefined time of theta", above_dt=True)
     m_x: Any = param(low=0.0, high=0.5)
     m_y: Any = param(low=0.0, high=0.5)
     m_theta: Any = param(low=0.0, high=0.5)
@@ -165,7 +165,7 @@ class PaperOuter(OuterLaw):
 class PaperInner(InnerLaw):
     """The paper's wheel-speed law (20), the network term added as the controller adapts it."""
 
-    T_w: Any = param(low=0.0, unit="s", doc="predefined time of the wheel speeds")
+    T_w: Any = param(low=0.0, unit="s", doc="predefined time of the wheel speeds", above_dt=True)
     m_w: Any = param(low=0.0, high=0.5)
     sigma_w: Any = param(low=0.0)
     k_d: Any = param(low=0.0, low_open=False)
