@@ -46,47 +46,51 @@ nl = _numpy_loop()
 
 
 def _numpy_inputs(params, settings):
-    """``(params, settings)`` as this tree's NumPy loop reads them. An older checkout's Params
-    (before issue 12's steps 4-6: one ControllerParams, FilterParams and ReferenceParams, the
-    filter and reference named in Settings; before its plant step: the plant and uncertainty
-    named in Settings) are given the component classes' names and fields it
-    reads; the values are the checkout's own."""
+    """``(params, settings)`` as this tree's NumPy loop reads them. An older checkout's parts
+    are given the component classes' names and fields it reads, each where that checkout
+    lacks it (the values are the checkout's own): before issue 12's step 4 one ControllerParams
+    and FilterParams; before step 6 ReferenceParams with the reference named in Settings;
+    before step 7 NoiseParams with Settings.noise; before the plant step Settings.plant and
+    Settings.uncertainty."""
     import dataclasses
     import types
 
     def part(name, **fields):
         return dataclasses.make_dataclass(name, list(fields))(**fields)
 
-    if not hasattr(params, "plant"):  # before issue 12's plant step: settings.plant and .uncertainty
-        plant = part({"dynamic": "DynamicPlant", "kinematic": "KinematicPlant"}[settings.plant],
-                     uncertainty=settings.uncertainty)
-        if not hasattr(params, "controller"):
-            fields = {f.name: getattr(params, f.name) for f in dataclasses.fields(params)}
-            return types.SimpleNamespace(**fields, plant=plant), settings
-    if not hasattr(params, "controller"):
-        return params, settings
-    c = params.controller
+    fields = {f.name: getattr(params, f.name) for f in dataclasses.fields(params)}
+    if "plant" not in fields:
+        fields["plant"] = part({"dynamic": "DynamicPlant", "kinematic": "KinematicPlant"}[settings.plant],
+                               uncertainty=settings.uncertainty)
+    if "sensor" not in fields:
+        noise = fields.pop("noise")
+        fields["sensor"] = part("GaussianNoise", position_std=noise.position_std, velocity_std=noise.velocity_std,
+                                seed=noise.seed, enabled=settings.noise)
+    if isinstance(settings.reference, str):
+        ref = fields["reference"]
+        fields["reference"] = part({"circle": "Circle", "line": "Line", "figure8": "Figure8"}[settings.reference],
+                                   radius=ref.radius, rate=ref.rate)
+        settings = dataclasses.replace(settings, reference=None)
+    if "controller" in fields:
+        c, filt = fields.pop("controller"), fields.pop("filter")
 
-    def take(*names):
-        return {n: getattr(c, n) for n in names}
+        def take(*names):
+            return {n: getattr(c, n) for n in names}
 
-    axes = [f"{g}_{a}" for g in ("T", "m", "sigma") for a in ("x", "y", "theta")]
-    network = settings.controller in ("ptc", "fpfnnsmc")
-    paper = settings.controller in ("ptc", "ptc_no_fnn")
-    new = types.SimpleNamespace(
-        robot=params.robot, limits=params.limits, initial=params.initial,
-        sensor=part("GaussianNoise", position_std=params.noise.position_std, velocity_std=params.noise.velocity_std,
-                    seed=params.noise.seed, enabled=settings.noise),
-        outer=part("PaperOuter", **take(*axes)) if paper else
-        part("ProportionalOuter", **take(*axes, "kp_x", "kp_y", "kp_theta")),
-        inner=part("PaperInner", **take("T_w", "m_w", "sigma_w", "k_d")) if paper else
-        part("SlidingModeInner", **take("k_d", "smc_gain", "smc_boundary")),
-        compensator=part("T1FNN", **take("gamma_r", "fnn_centres", "fnn_width")) if network else None,
-        estimator=part("KalmanFilter", Q=params.filter.Q, R=params.filter.R) if settings.filter else None,
-        reference=part({"circle": "Circle", "line": "Line", "figure8": "Figure8"}[settings.reference],
-                       radius=params.reference.radius, rate=params.reference.rate),
-        disturbance=None, predefined_time=getattr(params, "predefined_time", None), plant=plant)
-    return new, dataclasses.replace(settings, reference=None)
+        axes = [f"{g}_{a}" for g in ("T", "m", "sigma") for a in ("x", "y", "theta")]
+        paper = settings.controller in ("ptc", "ptc_no_fnn")
+        fields.update(
+            outer=part("PaperOuter", **take(*axes)) if paper else
+            part("ProportionalOuter", **take(*axes, "kp_x", "kp_y", "kp_theta")),
+            inner=part("PaperInner", **take("T_w", "m_w", "sigma_w", "k_d")) if paper else
+            part("SlidingModeInner", **take("k_d", "smc_gain", "smc_boundary")),
+            compensator=part("T1FNN", **take("gamma_r", "fnn_centres", "fnn_width"))
+            if settings.controller in ("ptc", "fpfnnsmc") else None,
+            estimator=part("KalmanFilter", Q=filt.Q, R=filt.R) if settings.filter else None)
+    fields.setdefault("disturbance", None)
+    fields.setdefault("predefined_time", None)
+    return types.SimpleNamespace(**fields), settings
+
 
 if hasattr(fm_batch, "simulate_batch_keyed"):  # the public names (after issue 12's first step)
     simulate_batch_keyed, axes_key = fm_batch.simulate_batch_keyed, fm_batch.axes_key

@@ -15,6 +15,8 @@ from typing import Any, Callable, dataclass_transform
 import jax
 import jax.numpy as jnp
 
+from .registry import KINDS
+
 
 @dataclass_transform(frozen_default=True)
 def _pytree(cls):
@@ -53,10 +55,11 @@ class InitialParams:
 
 @_pytree
 class Params:
-    """Every traced value of one closed loop. The laws and the compensator are components
-    (:mod:`fmomr_jax.model.components`), each owning its parameters: the paper's
-    (:data:`~fmomr_jax.model.controllers.BUNDLES`, made by the config from ``settings.controller``
-    and its ``[controller]`` section) or a user's."""
+    """Every traced value of one closed loop. The parts of the loop are components
+    (:mod:`fmomr_jax.model.components`), one field per kind (:data:`~fmomr_jax.registry.KINDS`),
+    each owning its parameters: the paper's (the laws' :data:`~fmomr_jax.model.controllers.BUNDLES`,
+    made by the config from ``settings.controller`` and its ``[controller]`` section, and so on)
+    or a user's."""
 
     robot: RobotParams
     limits: LimitParams
@@ -72,9 +75,6 @@ class Params:
     predefined_time: Any = None  # a PredefinedTimeFunction for both loops, fields over (x, y, theta, w); None: h
 
 
-SECTIONS = ("robot", "limits", "initial")
-COMPONENTS = ("reference", "sensor", "outer", "inner", "compensator", "estimator", "plant", "disturbance",
-              "predefined_time")
 
 
 def _aliases():
@@ -155,7 +155,7 @@ def resolve_path(params: Params, path: str) -> str:
         held = "none" if part is None else describe(type(part))
         where = f"the {kind} component is {held}" if kind else "no component of the paper has it"
         raise ValueError(f"{path}: {where}; allowed the parameters of the components the params hold "
-                         f"({', '.join(k + '.*' for k in COMPONENTS if getattr(params, k) is not None)})")
+                         f"({', '.join(k + '.*' for k in KINDS if getattr(params, k) is not None)})")
     return f"{kind}.{key}"
 
 
@@ -164,7 +164,7 @@ def config_path(params: Params, path: str) -> str:
     is ``controller.KEY`` or ``filter.KEY`` (the inverse of :func:`resolve_path`); any other
     path is itself."""
     section, _, key = path.partition(".")
-    part = getattr(params, section, None) if section in COMPONENTS else None
+    part = getattr(params, section, None) if section in KINDS else None
     for alias, (keys, classes) in _aliases().items():
         if part is not None and isinstance(part, classes) and keys.get(key) == section:
             return f"{alias}.{key}"

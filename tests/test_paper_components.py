@@ -6,6 +6,7 @@ the config's name of the owning component's field, in every place a path is take
 the components its params hold, so a user's compensator goes in beside the paper's laws."""
 
 import dataclasses
+import re
 import textwrap
 from typing import Any
 
@@ -328,10 +329,9 @@ def test_the_plant_is_a_component_chosen_by_settings_plant_with_its_uncertainty(
     # A user's plant replaces it; a new uncertainty reading is a new static structure.
     held = fm.simulate(dataclasses.replace(dynamic.params, plant=Frozen()), dynamic.settings)
     np.testing.assert_array_equal(np.asarray(held.final_state.pose), np.asarray(dynamic.params.initial.pose))
-    with pytest.raises(TypeError, match=r"^components.plant = test_paper_components:PoseOnlyPlant: advance\(pose, "
-                                        r"wheel_speed, inputs, context\) failed: ValueError: it returned "
-                                        r"float64\[3\], float64\[3\]: expected \(pose, wheel_speed\), float64\[3\] and float64\[4\]$"):
-        try:
-            fm.simulate(dataclasses.replace(dynamic.params, plant=PoseOnlyPlant()), dynamic.settings)
-        except TypeError as err:  # one line of ours (JAX appends a note on its traceback below it)
-            raise TypeError(str(err).splitlines()[0]) from None
+    with pytest.raises(TypeError) as err:
+        fm.simulate(dataclasses.replace(dynamic.params, plant=PoseOnlyPlant()), dynamic.settings)
+    # One line of ours (JAX appends a note on its filtered traceback below it), no XLA error.
+    assert re.match(r"^components.plant = test_paper_components:PoseOnlyPlant: advance\(pose, wheel_speed, inputs, "
+                    r"context\) failed: ValueError: it returned float64\[3\], float64\[3\]: expected \(pose, "
+                    r"wheel_speed\), float64\[3\] and float64\[4\]$", str(err.value).splitlines()[0]), str(err.value)

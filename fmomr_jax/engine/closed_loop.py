@@ -272,9 +272,9 @@ def check_components(params: Params, settings: Settings, dtype) -> None:
     v3, v4 = jax.ShapeDtypeStruct((3,), dtype), jax.ShapeDtypeStruct((4,), dtype)
     scalar = jax.ShapeDtypeStruct((), dtype)
     calls: list[tuple[str, Any, str, Callable, tuple, tuple]] = []
-    for kind in ("outer", "inner"):
+    for kind, what in (("outer", "an outer law"), ("inner", "an inner law"), ("plant", "a plant")):
         if getattr(params, kind) is None:
-            raise TypeError(f"params.{kind} is None: allowed an {kind} law (build params with load_config, or "
+            raise TypeError(f"params.{kind} is None: allowed {what} (build params with load_config, or "
                             f"give a component: fmomr_jax.model.components)")
     calls.append(("sensor", params.sensor, "measure(pose, velocity, k, context)",
                   lambda part, p, v: _pair(part.measure(p, v, jnp.zeros((), jnp.int32), context), dtype,
@@ -305,10 +305,6 @@ def check_components(params: Params, settings: Settings, dtype) -> None:
             return out
         calls.append(("estimator", params.estimator,
                       "estimate(state, last_estimate, measured, velocity, first, context)", estimate, (v3, v3, v3), (3,)))
-    if params.plant is None:
-        raise TypeError("params.plant is None: allowed a plant (build params with load_config, or give a "
-                        "component: fmomr_jax.model.plant)")
-
     def advance(part, p, w, tau, v, wd, t):
         sin_cos = (jnp.zeros((), dtype), jnp.ones((), dtype))
         inputs = PlantInputs(tau, v, wd, t, sin_cos, params.robot, jnp.zeros((3, 4), dtype), jnp.eye(4, dtype=dtype),
@@ -347,9 +343,6 @@ def check_user_models(params: Params, settings: Settings, dtype) -> None:
     only: nothing is computed."""
 
     uncertainty = getattr(params.plant, "uncertainty", None)
-    if not (callable(settings.reference) or callable(uncertainty)):
-        check_components(params, settings, dtype)
-        return
 
     def show(pairs):
         return ", ".join(f"{d}{list(s)}" for s, d in pairs)

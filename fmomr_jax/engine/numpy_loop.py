@@ -136,18 +136,18 @@ def constants(params, settings) -> LoopConstants:
     if settings.reference is not None:
         raise ValueError(f"settings.reference = {settings.reference!r} is not implemented by the NumPy loop: "
                          f"allowed none (the params' reference)")
-    references = {"Circle": "circle", "Line": "line", "Figure8": "figure8"}  # the JAX loop's, by class name
-    reference = references.get(type(params.reference).__name__)
-    if reference is None:
-        raise ValueError(f"components.reference = {type(params.reference).__name__} is not implemented by the "
-                         f"NumPy loop: allowed {', '.join(map(repr, references.values()))}")
-    plants = {"DynamicPlant": "dynamic", "KinematicPlant": "kinematic"}  # the JAX loop's, by class name
-    plant = plants.get(type(params.plant).__name__)
-    if plant is None:
-        raise ValueError(f"components.plant = {type(params.plant).__name__} is not implemented by the NumPy loop: "
-                         f"allowed 'dynamic' or 'kinematic'")
+    # The JAX loop's reference and plant components, by class name, as this loop's choices.
+    by_class = {"reference": {"Circle": "circle", "Line": "line", "Figure8": "figure8"},
+                "plant": {"DynamicPlant": "dynamic", "KinematicPlant": "kinematic"}}
+    chosen = {}
+    for kind, names in by_class.items():
+        name = type(getattr(params, kind)).__name__
+        if name not in names:
+            raise ValueError(f"components.{kind} = {name} is not implemented by the NumPy loop: allowed "
+                             f"{', '.join(map(repr, names.values()))}")
+        chosen[kind] = names[name]
     # The kinematic plant has no forces: its uncertainty reading is never read below.
-    chosen = {"reference": reference, "plant": plant, "uncertainty": getattr(params.plant, "uncertainty", "none")}
+    chosen["uncertainty"] = getattr(params.plant, "uncertainty", "none")
     for name, allowed in CHOICES.items():
         value = chosen[name] if name in chosen else getattr(settings, name)
         if not isinstance(value, str) or value not in allowed:
@@ -192,8 +192,8 @@ def constants(params, settings) -> LoopConstants:
         limit_torque=f(params.limits.torque, float) * np.ones(4),
         ref_radius=float(params.reference.radius), ref_rate=float(params.reference.rate),
         divergence_position=settings.divergence_position, divergence_wheel_speed=settings.divergence_wheel_speed,
-        controller=controller, discretization=settings.discretization, plant=plant,
-        saturation=settings.saturation, reference=reference, uncertainty=chosen["uncertainty"],
+        controller=controller, discretization=settings.discretization, plant=chosen["plant"],
+        saturation=settings.saturation, reference=chosen["reference"], uncertainty=chosen["uncertainty"],
         coupling=bool(settings.coupling), filter=estimator is not None, noise=bool(params.sensor.enabled),
         substeps=int(settings.substeps),
         function="paper" if function is None else "arctan",

@@ -70,6 +70,8 @@ def resolve_uncertainty(uncertainty) -> Callable:
     """Map ``settings.uncertainty`` (a name or any jittable ``F(omega, t)``) to a function."""
     if callable(uncertainty):
         return uncertainty
+    if uncertainty not in UNCERTAINTY_MODELS:
+        raise ValueError(f"settings.uncertainty = {uncertainty!r}: allowed one of {list(UNCERTAINTY_MODELS)}")
     return UNCERTAINTY_MODELS[uncertainty]
 
 

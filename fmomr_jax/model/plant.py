@@ -25,7 +25,7 @@ import jax.numpy as jnp
 from ..engine.fastmath import matvec, sincos_at
 from ..registry import register
 from .components import Plant, PlantInputs, component, static
-from .dynamics import UNCERTAINTY_MODELS, resolve_uncertainty, wheel_acceleration
+from .dynamics import resolve_uncertainty, wheel_acceleration
 from .kinematics import rotate_to_world
 
 
@@ -77,8 +77,7 @@ class DynamicPlant(Plant):
         """Its traced fields (a subclass's) from its section, and ``uncertainty`` from the
         config's ``settings.uncertainty`` (the config passes it in ``values``)."""
         uncertainty = values.get("uncertainty", "paper")
-        if isinstance(uncertainty, str) and uncertainty not in UNCERTAINTY_MODELS:
-            raise ValueError(f"settings.uncertainty = {uncertainty!r}: allowed one of {list(UNCERTAINTY_MODELS)}")
+        resolve_uncertainty(uncertainty)  # a name it knows, or a function
         return dataclasses.replace(super().from_section(values), uncertainty=uncertainty)
 
 
