@@ -145,9 +145,16 @@ def test_search_report_budget_and_reproducibility(spec, first):
             assert m["budget_to_first_violation"] == first.evaluations["budget"][rows][first_violation[0]]
     for name in ("cmaes", "sobol", "random"):
         assert report["methods"][name]["evaluations"] == spec.budget
-    # gradient: whole steps of 4 starts x (3 + 1 hard re-run) after a screen of at least a tenth,
-    # which takes the remainder: 64 = 16 + 3 x 16.
-    assert report["methods"]["gradient"]["evaluations"] == 16 + 4 * ((64 - 16) // 16)
+    # gradient: a screen of 4 (one per start), whole steps of 4 starts x (gradient 3 + 1 forward
+    # run), and the remainder in more draws after the descent: 64 = 4 + 3 x 16 + 12.
+    assert report["methods"]["gradient"]["evaluations"] == 4 + 3 * 4 + 12
+    rows = first.evaluations["method"] == "gradient"
+    steps, budget = first.evaluations["step"][rows], first.evaluations["budget"][rows]
+    assert list(steps[4:16]) == [1] * 4 + [2] * 4 + [3] * 4 and np.all(steps[:4] < 0) and np.all(steps[16:] < 0)
+    # A step's iterates are simulated before the next gradient is paid for: the first iterate
+    # costs the screen, one gradient per start, and its own forward run.
+    assert budget[4] == pytest.approx(4 + 4 * 3.0 + 1)
+    assert budget[8] == pytest.approx(4 + 4 * 3.0 + 4 + 4 * 3.0 + 1)
     assert report["worst"]["margin"] == min(m["best_margin"] for m in report["methods"].values())
     assert report["worst"]["margin"] < 0  # tight torque limits in the set break the bound
     assert first.verdict.startswith("bound broken: worst margin")

@@ -22,14 +22,16 @@ gradient call over the time of one run in the compiled forward block; or the fil
   set's centre with step ``cmaes_sigma`` in normalised coordinates. Each sample is projected
   onto the set and evaluated there; CMA-ES is told margin(project(z)) + |z - project(z)|^2
   (the usual repair with a distance penalty), and its mean is projected after every update.
-- ``gradient``: a random screen of at least ``screen`` x budget draws (and whatever the
-  descent's whole steps leave of the budget), then projected descent with optax
+- ``gradient``: a random screen of ``screen`` x budget draws (at least one per start), then
+  projected descent with optax
   (Adam, ``learning_rate`` in normalised coordinates) on the smooth margin from the ``starts``
   lowest screen points, all starts vmapped in one compiled value-and-gradient call, each
-  iterate projected onto the set. When the file has finite limits the gradient runs with
-  smooth saturation (a hard clip has no gradient while active) and each iterate is
-  re-simulated with the hard limits (1 more forward run per start and step); without limits
-  the two models are the same run and the gradient pass gives the exact margin too.
+  iterate projected onto the set; what the descent's whole steps leave of the budget goes to
+  more draws of the screen's stream at the end. Every new iterate is first simulated forward with the file's
+  model (1 run per start and step), then differentiated, so a violation is seen before its
+  gradient is paid for. When the file has finite limits the gradient runs with smooth
+  saturation (a hard clip has no gradient while active; ``smooth_saturation = false`` keeps
+  the hard clip, whose gradient still flows through the plant).
 
 Every evaluation records the exact margin of the file's model (hard limits); every candidate a
 method reports (its lowest margin) is re-simulated in float64 with the hard limits, and the
@@ -94,8 +96,8 @@ class FalsifySpec:
     temperature: float = M.DEFAULT_TEMPERATURE
     block: int = 32
     starts: int = 16
-    screen: float = 0.1
-    learning_rate: float = 0.4
+    screen: float = 0.02
+    learning_rate: float = 1.5
     cmaes_population: int = 32
     cmaes_sigma: float = 0.3
     gradient_cost: float | None = None  # None: measure
@@ -190,8 +192,8 @@ def load_falsify(source, sets=(), budget=None, methods=None, seed=None) -> Falsi
         temperature=_float_key(table, "temperature", M.DEFAULT_TEMPERATURE),
         block=_int_key(table, "block", 32, 1),
         starts=_int_key(table, "starts", 16, 1),
-        screen=_float_key(table, "screen", 0.1, 0.0, 1.0),
-        learning_rate=_float_key(table, "learning_rate", 0.4),
+        screen=_float_key(table, "screen", 0.02, 0.0, 1.0),
+        learning_rate=_float_key(table, "learning_rate", 1.5),
         cmaes_population=_int_key(table, "cmaes_population", 32, 2),
         cmaes_sigma=_float_key(table, "cmaes_sigma", 0.3),
         gradient_cost=None if cost == "measure" else cost,
@@ -413,6 +415,10 @@ class MethodLog:
         self.step.append(np.full(n, step, np.int64))
         self.spent += cost_each * n
 
+    def charge(self, cost: float):
+        """Spend budget on work that evaluates no new point (a gradient at points already logged)."""
+        self.spent += cost
+
     def table(self) -> dict:
         """``{"z", "budget", "step", output names...}``, concatenated."""
         out = {"z": np.concatenate(self.z), "budget": np.concatenate(self.budget), "step": np.concatenate(self.step)}
@@ -492,36 +498,46 @@ def _gradient(spec, evaluator, log, progress, map_fn, gradient_cost):
     import optax
 
     space, K = spec.space, spec.starts
-    # Budget: the screen takes at least its share, the descent whole steps of K starts, and the
-    # screen the remainder (so the method spends its budget to within one simulation).
-    step_cost = gradient_cost + (0.0 if evaluator.gradient_is_exact else 1.0)
-    least = min(spec.budget, max(K, int(round(spec.screen * spec.budget))))
-    steps = int((spec.budget - least) // (K * step_cost))
-    n_screen = int(math.floor(spec.budget - steps * K * step_cost + 1e-9))
-    z = _draw_uniform(spec, n_screen, "gradient")
-    outs = evaluate_chunks(evaluator.forward, _chunks(z, spec.block), map_fn)
-    for i, (chunk, out) in enumerate(zip(_chunks(z, spec.block), outs)):
-        log.add(chunk, out, 1.0, -1 - i)  # negative steps: the screen's chunks
-        progress(chunk.shape[0])
+    # Budget: the screen takes its share (at least one point per start), the descent whole steps
+    # of K starts, and more draws of the screen's stream the remainder, after the descent (so the
+    # method spends its budget to within one simulation, and the descent starts early).
+    # Each descent step: the gradient at the current iterates, then one forward run of each new
+    # iterate with the verdict's model, logged before the next gradient is paid for (a
+    # violation found by a step costs the forward run, not another gradient).
+    step_cost = gradient_cost + 1.0
+    n_screen = min(spec.budget, max(K, int(round(spec.screen * spec.budget))))
+    steps = int((spec.budget - n_screen) // (K * step_cost))
+    n_rest = int(math.floor(spec.budget - n_screen - steps * K * step_cost + 1e-9))
+
+    def draws(n, offset):  # n points of the screen's stream; negative steps label its chunks
+        z = _draw_uniform(spec, n, "gradient", offset)
+        outs = evaluate_chunks(evaluator.forward, _chunks(z, spec.block), map_fn)
+        first = -1 - len(_chunks(np.zeros(offset), spec.block)) if offset else -1
+        for i, (chunk, out) in enumerate(zip(_chunks(z, spec.block), outs)):
+            log.add(chunk, out, 1.0, first - i)
+            progress(chunk.shape[0])
+        return z, outs
+
+    z, outs = draws(n_screen, 0)
     screen_margin = np.concatenate([o["margin"] for o in outs])
     order = np.argsort(screen_margin, kind="stable")[:K]
     if order.size < K:  # a budget below the starts: repeat the best points (never evaluated twice)
         order = np.resize(order, K)
-    zs = z[order]
+    zs = z[order]  # already evaluated by the screen
     optimizer = optax.adam(spec.learning_rate)
     params = jnp.asarray(zs)
     state = optimizer.init(params)
-    for step in range(steps):
-        out, grads = evaluator.value_and_grad(np.asarray(params))
-        if not evaluator.gradient_is_exact:
-            hard = evaluator.forward(np.asarray(params))
-            hard["smooth_margin"] = out["smooth_margin"]  # the smooth model's, which the descent follows
-            out = hard
-        log.add(np.asarray(params), out, step_cost, step)
-        progress(K * step_cost)
+    for step in range(1, steps + 1):
+        _, grads = evaluator.value_and_grad(np.asarray(params))
+        log.charge(K * gradient_cost)
+        progress(K * gradient_cost)
         with jax.numpy_dtype_promotion("standard"):
             updates, state = optimizer.update(jnp.asarray(grads), state, params)
             params = jnp.asarray(space.project(np.asarray(optax.apply_updates(params, updates))))
+        log.add(np.asarray(params), evaluator.forward(np.asarray(params)), 1.0, step)
+        progress(K)
+    if n_rest:
+        draws(n_rest, n_screen)
 
 
 def run_method(spec: FalsifySpec, evaluator: Evaluator, method: str, gradient_cost: float = 1.0,
