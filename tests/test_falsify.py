@@ -167,6 +167,47 @@ def test_search_report_budget_and_reproducibility(spec, first):
     assert other.report != report
 
 
+def test_a_line_search_tries_each_fraction_and_goes_on_from_the_lowest_margin(spec, evaluator, first):
+    import dataclasses
+
+    searched = falsify(dataclasses.replace(spec, line_search=(0.5, 1.0), methods=("gradient",)), progress=False,
+                       log=lambda line: None)
+    assert searched.search["compilations"] == 0  # the fractions are values of the search, not of the program
+    ev = searched.evaluations
+    # A step costs 3 (the gradient) + 2 forward runs per start: 64 = 4 (screen) + 3 steps x 4 starts x 5.
+    steps = (64 - 4) // (4 * 5)
+    assert list(ev["step"][4:4 + 8 * steps]) == sum([[s] * 8 for s in range(1, steps + 1)], [])
+    z = np.column_stack([ev[f"z[{j}]"] for j in range(spec.space.dim)])
+    np.testing.assert_allclose(z[8:12], first_step_iterates(first, spec), rtol=0, atol=1e-12)  # the full step
+    # The rule, replayed with optax: each start goes on from the lower margin of its two tries.
+    import jax
+    import jax.numpy as jnp
+    import optax
+
+    order = np.argsort(ev["margin"][:4], kind="stable")
+    params = jnp.asarray(z[:4][order])
+    adam = optax.adam(spec.learning_rate)
+    state = adam.init(params)
+    for step in range(steps):
+        grads = evaluator.value_and_grad(np.asarray(params))[1]
+        with jax.numpy_dtype_promotion("standard"):  # as the method does (optax mixes int counts in)
+            updates, state = adam.update(jnp.asarray(grads), state, params)
+        tries = [spec.space.project(np.asarray(params) + f * np.asarray(updates)) for f in (0.5, 1.0)]
+        rows = 4 + 8 * step
+        np.testing.assert_allclose(z[rows:rows + 4], tries[0], rtol=0, atol=1e-9)
+        np.testing.assert_allclose(z[rows + 4:rows + 8], tries[1], rtol=0, atol=1e-9)
+        lower = ev["margin"][rows:rows + 4] < ev["margin"][rows + 4:rows + 8]
+        params = jnp.asarray(np.where(lower[:, None], tries[0], tries[1]))
+
+
+def first_step_iterates(result, spec):
+    """The plain method's first iterates (``first`` ran with the default ``line_search = [1.0]``)."""
+    ev = result.evaluations
+    rows = np.flatnonzero(ev["method"] == "gradient")
+    z = np.column_stack([ev[f"z[{j}]"][rows] for j in range(spec.space.dim)])
+    return z[4:8]
+
+
 def test_a_diverging_candidate_is_flagged_ranked_worst_and_leaves_its_batch_alone():
     data = search(methods=["random"], budget=16)
     # Under a 1e3 N m limit the first step barely moves the robot: starts beyond 0.6 m (a
@@ -203,6 +244,8 @@ def test_bad_search_tables_fail_in_one_line_before_compiling():
         ({"vary": {"robot.wheels": {"box": [0.0, 1.0]}}}, "falsify.vary.robot.wheels"),
         ({"vary": {"controller.T_y": {"uniform": [1e-4, 0.4]}}}, "settings.dt = 0.001 is out of range"),
         ({"budgte": 3}, "did you mean 'budget'"),
+        ({"line_search": [0.5, -1.0]}, "falsify.line_search = [0.5, -1.0] is out of range"),
+        ({"line_search": []}, "falsify.line_search = [] is out of range"),
     ]
     for change, expected in cases:
         data = copy.deepcopy(SEARCH)

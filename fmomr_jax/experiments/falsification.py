@@ -23,15 +23,17 @@ gradient call over the time of one run in the compiled forward block; or the fil
   onto the set and evaluated there; CMA-ES is told margin(project(z)) + |z - project(z)|^2
   (the usual repair with a distance penalty), and its mean is projected after every update.
 - ``gradient``: a random screen of ``screen`` x budget draws (at least one per start), then
-  projected descent with optax
-  (Adam, ``learning_rate`` in normalised coordinates) on the smooth margin from the ``starts``
-  lowest screen points, all starts vmapped in one compiled value-and-gradient call, each
-  iterate projected onto the set; what the descent's whole steps leave of the budget goes to
-  more draws of the screen's stream at the end. Every new iterate is first simulated forward with the file's
-  model (1 run per start and step), then differentiated, so a violation is seen before its
-  gradient is paid for. When the file has finite limits the gradient runs with smooth
-  saturation (a hard clip has no gradient while active; ``smooth_saturation = false`` keeps
-  the hard clip, whose gradient still flows through the plant).
+  projected descent with optax (Adam, ``learning_rate`` in normalised coordinates) on the
+  smooth margin from the ``starts`` lowest screen points, all starts vmapped in one compiled
+  value-and-gradient call, each iterate projected onto the set; what the descent's whole steps
+  leave of the budget goes to more draws of the screen's stream at the end. Every new iterate
+  is first simulated forward with the file's model (1 run per start and step), then
+  differentiated, so a violation is seen before its gradient is paid for. ``line_search =
+  [0.5, 1.0]`` tries those fractions of each Adam step (one forward run each) and goes on from
+  the lowest margin; the default ``[1.0]`` is the plain step. When the file has finite limits
+  the gradient runs with smooth saturation (a hard clip has no gradient while active;
+  ``smooth_saturation = false`` keeps the hard clip, whose gradient still flows through the
+  plant).
 
 Every evaluation records the exact margin of the file's model (hard limits); every candidate a
 method reports (its lowest margin) is re-simulated in float64 with the hard limits, and the
@@ -77,6 +79,7 @@ FALSIFY_KEYS = {
     "starts": "gradient starts, vmapped together, an integer >= 1",
     "screen": "share of the gradient budget spent on the random screen, 0 < screen < 1",
     "learning_rate": "Adam's step in normalised coordinates, a number > 0",
+    "line_search": "fractions of each Adam step tried by forward runs, a list of numbers > 0",
     "cmaes_population": "CMA-ES population, an integer >= 2",
     "cmaes_sigma": "CMA-ES initial step in normalised coordinates, a number > 0",
     "gradient_cost": "\"measure\" or the cost of one gradient evaluation in forward runs, a number > 0",
@@ -98,6 +101,7 @@ class FalsifySpec:
     starts: int = 16
     screen: float = 0.02
     learning_rate: float = 1.5
+    line_search: tuple = (1.0,)
     cmaes_population: int = 32
     cmaes_sigma: float = 0.3
     gradient_cost: float | None = None  # None: measure
@@ -183,6 +187,10 @@ def load_falsify(source, sets=(), budget=None, methods=None, seed=None) -> Falsi
     smooth = table.get("smooth_saturation", True)
     if not isinstance(smooth, bool):
         _bad("smooth_saturation", smooth)
+    fractions = table.get("line_search", [1.0])
+    if not (isinstance(fractions, list) and fractions and all(
+            isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) and v > 0 for v in fractions)):
+        _bad("line_search", fractions)
     spec = FalsifySpec(
         config=config,
         space=parse_space(table.get("vary", {}), config.data),
@@ -194,6 +202,7 @@ def load_falsify(source, sets=(), budget=None, methods=None, seed=None) -> Falsi
         starts=_int_key(table, "starts", 16, 1),
         screen=_float_key(table, "screen", 0.02, 0.0, 1.0),
         learning_rate=_float_key(table, "learning_rate", 1.5),
+        line_search=tuple(float(v) for v in fractions),
         cmaes_population=_int_key(table, "cmaes_population", 32, 2),
         cmaes_sigma=_float_key(table, "cmaes_sigma", 0.3),
         gradient_cost=None if cost == "measure" else cost,
@@ -501,10 +510,11 @@ def _gradient(spec, evaluator, log, progress, map_fn, gradient_cost):
     # Budget: the screen takes its share (at least one point per start), the descent whole steps
     # of K starts, and more draws of the screen's stream the remainder, after the descent (so the
     # method spends its budget to within one simulation, and the descent starts early).
-    # Each descent step: the gradient at the current iterates, then one forward run of each new
-    # iterate with the verdict's model, logged before the next gradient is paid for (a
-    # violation found by a step costs the forward run, not another gradient).
-    step_cost = gradient_cost + 1.0
+    # Each descent step: the gradient at the current iterates, then forward runs of the new
+    # iterates with the verdict's model (one per line-search fraction of Adam's step), logged
+    # before the next gradient is paid for: a violation found by a step costs its forward runs,
+    # not another gradient. Each start goes on from its lowest margin.
+    step_cost = gradient_cost + len(spec.line_search)
     n_screen = min(spec.budget, max(K, int(round(spec.screen * spec.budget))))
     steps = int((spec.budget - n_screen) // (K * step_cost))
     n_rest = int(math.floor(spec.budget - n_screen - steps * K * step_cost + 1e-9))
@@ -533,9 +543,16 @@ def _gradient(spec, evaluator, log, progress, map_fn, gradient_cost):
         progress(K * gradient_cost)
         with jax.numpy_dtype_promotion("standard"):
             updates, state = optimizer.update(jnp.asarray(grads), state, params)
-            params = jnp.asarray(space.project(np.asarray(optax.apply_updates(params, updates))))
-        log.add(np.asarray(params), evaluator.forward(np.asarray(params)), 1.0, step)
-        progress(K)
+        best_margin, best_z = None, None
+        for fraction in spec.line_search:
+            z_try = space.project(np.asarray(params) + fraction * np.asarray(updates))
+            out = evaluator.forward(z_try)
+            log.add(z_try, out, 1.0, step)
+            progress(K)
+            lower = np.full(K, True) if best_margin is None else out["margin"] < best_margin
+            best_margin = out["margin"] if best_margin is None else np.where(lower, out["margin"], best_margin)
+            best_z = z_try if best_z is None else np.where(lower[:, None], z_try, best_z)
+        params = jnp.asarray(best_z)
     if n_rest:
         draws(n_rest, n_screen)
 
