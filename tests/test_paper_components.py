@@ -313,6 +313,14 @@ class PoseOnlyPlant(Frozen):
         return pose, wheel_speed[:3]
 
 
+def test_components_of_different_classes_are_different_tree_structures():
+    # Under jax 0.10.2, register_dataclass nodes of two classes with the same fields compare
+    # equal, so a jit cache hit on a hash collision ran Frozen's program for PoseOnlyPlant.
+    a, b = jax.tree_util.tree_structure(Frozen()), jax.tree_util.tree_structure(PoseOnlyPlant())
+    assert a != b
+    assert jax.tree_util.tree_structure(Frozen()) == a  # the same class: the same structure
+
+
 def test_the_plant_is_a_component_chosen_by_settings_plant_with_its_uncertainty():
     from fmomr_jax.model.plant import DynamicPlant, KinematicPlant
 

@@ -77,7 +77,27 @@ def component(cls):
     fields = dataclasses.fields(cls)
     statics = [f.name for f in fields if _STATIC in f.metadata]
     data = [f.name for f in fields if _STATIC not in f.metadata]
-    return jax.tree_util.register_dataclass(cls, data_fields=data, meta_fields=statics)
+    # A custom node, not jax.tree_util.register_dataclass: under jax 0.10.2 two dataclass nodes
+    # of different classes with the same field names compare equal as tree structures (their
+    # hashes differ), so on a hash collision a jit cache could run the program compiled for
+    # another component class. A custom node's structure includes its class.
+
+    def flatten_with_keys(obj):
+        return [(jax.tree_util.GetAttrKey(n), getattr(obj, n)) for n in data], tuple(getattr(obj, n) for n in statics)
+
+    def flatten(obj):
+        return [getattr(obj, n) for n in data], tuple(getattr(obj, n) for n in statics)
+
+    def unflatten(aux, children):
+        obj = object.__new__(cls)
+        for n, v in zip(data, children):
+            object.__setattr__(obj, n, v)
+        for n, v in zip(statics, aux):
+            object.__setattr__(obj, n, v)
+        return obj
+
+    jax.tree_util.register_pytree_with_keys(cls, flatten_with_keys, unflatten, flatten)
+    return cls
 
 
 class Component:
