@@ -75,8 +75,6 @@ class Params:
     predefined_time: Any = None  # a PredefinedTimeFunction for both loops, fields over (x, y, theta, w); None: h
 
 
-
-
 def _aliases():
     """The config's sections that name the paper's components' fields: section -> (key -> kind,
     the classes whose fields they are)."""

@@ -522,7 +522,7 @@ def _gradient(spec, evaluator, log, progress, map_fn, gradient_cost):
     def draws(n, offset):  # n points of the screen's stream; negative steps label its chunks
         z = _draw_uniform(spec, n, "gradient", offset)
         outs = evaluate_chunks(evaluator.forward, _chunks(z, spec.block), map_fn)
-        first = -1 - len(_chunks(np.zeros(offset), spec.block)) if offset else -1
+        first = -1 - math.ceil(offset / spec.block)  # after the chunks of the points before offset
         for i, (chunk, out) in enumerate(zip(_chunks(z, spec.block), outs)):
             log.add(chunk, out, 1.0, first - i)
             progress(chunk.shape[0])
@@ -543,16 +543,16 @@ def _gradient(spec, evaluator, log, progress, map_fn, gradient_cost):
         progress(K * gradient_cost)
         with jax.numpy_dtype_promotion("standard"):
             updates, state = optimizer.update(jnp.asarray(grads), state, params)
-        best_margin, best_z = None, None
+        tries, margins = [], []
         for fraction in spec.line_search:
             z_try = space.project(np.asarray(params) + fraction * np.asarray(updates))
             out = evaluator.forward(z_try)
             log.add(z_try, out, 1.0, step)
             progress(K)
-            lower = np.full(K, True) if best_margin is None else out["margin"] < best_margin
-            best_margin = out["margin"] if best_margin is None else np.where(lower, out["margin"], best_margin)
-            best_z = z_try if best_z is None else np.where(lower[:, None], z_try, best_z)
-        params = jnp.asarray(best_z)
+            tries.append(z_try)
+            margins.append(out["margin"])  # finite: a failed run gets the most negative margin
+        lowest = np.argmin(margins, axis=0)  # the first fraction on a tie
+        params = jnp.asarray(np.stack(tries)[lowest, np.arange(K)])
     if n_rest:
         draws(n_rest, n_screen)
 

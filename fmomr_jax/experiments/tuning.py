@@ -11,8 +11,8 @@ user's ``[tune.bounds]``:
 
 The predefined times (every field declared ``above_dt``: the paper's T_x ... T_w, a user
 law's own) also get low = settings.dt, since the config requires dt < T. Adam then steps in
-log-units for the positive gains (scale-free) and in logits for the bounded ones; every tuned value satisfies its constraint by construction and is reported
-in its natural unit.
+log-units for the positive gains (scale-free) and in logits for the bounded ones; every tuned
+value satisfies its constraint by construction and is reported in its natural unit.
 
 **Robust objective.** The loss (``objectives.py``) is aggregated over a batch of sampled
 initial conditions and noise seeds, drawn with the sweep's distributions
