@@ -259,6 +259,29 @@ def test_bad_search_tables_fail_in_one_line_before_compiling():
         assert "\n" not in str(err.value)
 
 
+def test_a_gain_of_a_part_the_config_does_not_hold_fails_with_one_line():
+    data = search()
+    data["settings"]["controller"] = "ptc_no_fnn"  # no T1FNN: nothing reads controller.gamma_r
+    data["falsify"]["vary"]["controller.gamma_r"] = {"uniform": [1e-3, 1e-2]}
+    with pytest.raises(ConfigError) as err:
+        load_falsify(data)
+    assert str(err.value).startswith("falsify.vary.controller.gamma_r: the compensator component is none")
+    assert "\n" not in str(err.value)
+
+
+def test_a_box_on_a_number_searches_that_number():
+    data = search()
+    data["falsify"]["vary"] = {"controller.k_d": {"box": [0.5, 2.0]}}
+    spec = load_falsify(data)
+    assert spec.space.dim == 1
+    z = np.array([[0.0], [0.5], [1.0]])
+    np.testing.assert_allclose(spec.space.columns(z)["controller.k_d"], [0.5, 1.25, 2.0])
+    params = spec.space.apply(spec.config.params, np.array([0.5]))
+    assert np.shape(fm.get_field(params, "controller.k_d")) == ()
+    assert float(fm.get_field(params, "controller.k_d")) == 1.25
+    assert spec.space.inputs(np.array([0.5])) == {"controller.k_d": 1.25}
+
+
 def write_search(path, data):
     import tomli_w
 

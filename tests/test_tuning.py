@@ -192,6 +192,23 @@ def test_bad_tuning_files_fail_with_one_line(tmp_path, capsys, change, message):
     assert message in err and len(err.splitlines()) == 1, err
 
 
+def test_a_gain_of_a_part_the_config_does_not_hold_fails_with_one_line(tmp_path, capsys):
+    # Without the T1FNN (ptc_no_fnn) nothing reads controller.gamma_r: tuning it would tune nothing.
+    import tomllib
+
+    import tomli_w
+
+    data = tomllib.loads(TUNING_FILE)
+    data["settings"]["controller"] = "ptc_no_fnn"
+    data["tune"]["fields"] = ["controller.T_y", "controller.gamma_r"]
+    path = tmp_path / "bad.toml"
+    path.write_text(tomli_w.dumps(data))
+    assert cli.main(["tune", str(path), "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "tune.fields: controller.gamma_r: the compensator component is none" in err, err
+    assert len(err.splitlines()) == 1 and not (tmp_path / "o").exists()
+
+
 def _restart_case(**kw):
     cfg = fm.load_config("nominal", sets=["settings.t_final=0.1", "controller.T_y=0.9", "controller.sigma_y=1.5"])
     return cfg, _small_spec(held_out_runs=3, steps=3, **kw)

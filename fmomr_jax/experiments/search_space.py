@@ -177,7 +177,7 @@ class SearchSpace:
                 x = jnp.exp(jnp.log(low) + (jnp.log(high) - jnp.log(low)) * zi)
             else:
                 x = low + (high - low) * zi
-            if e.kind != "box":
+            if not (e.kind == "box" and e.width):  # one coordinate: a number (a box on a number too)
                 x = x[..., 0]
                 if e.width:  # one number for every component, as a sweep does
                     x = jnp.repeat(x[..., None], e.width, axis=-1)
