@@ -4,6 +4,7 @@ CLI writes tuned.toml / history.csv / loss.png / report.json, and tuned.toml loa
 import csv
 import json
 import math
+from pathlib import Path
 
 import jax.numpy as jnp
 import numpy as np
@@ -11,8 +12,10 @@ import pytest
 
 import fmomr_jax as fm
 from fmomr_jax import cli
-from fmomr_jax.config import ConfigError
+from fmomr_jax.config import ConfigError, schema_for
 from fmomr_jax.experiments import tuning
+
+ROOT = Path(__file__).resolve().parent.parent
 
 
 def test_constraints_follow_the_schema_dt_and_user_bounds():
@@ -76,6 +79,33 @@ def test_a_few_steps_lower_the_loss_and_keep_the_constraints():
         assert c.low < value < c.high, (path, value)
     assert 0.0 < result.tuned["controller.m_y"] < 0.5
     assert set(result.report["before"]) == {"train", "held_out"} == set(result.report["after"])
+    assert result.report["kept_start"] is False  # no run holds either way: the descent's gains stand
+
+
+def test_the_start_is_kept_when_every_path_holds_fewer_verification_runs(monkeypatch):
+    # The loss is not the bound's share: a descent can lower one and the other with it. Here the
+    # verification says the start holds every run and any other gains none.
+    cfg = fm.load_config("nominal", sets=["settings.t_final=0.05"])
+    spec = _small_spec(steps=2, train_runs=2, held_out_runs=2, restarts=2)
+    reparam = tuning.Reparam([tuning.constraint_for(p, cfg.settings, spec.bounds.get(p), schema_for(cfg.data))
+                              for p in spec.fields])
+    initial = {p: np.asarray(fm.get_field(cfg.params, p), np.float64) for p in spec.fields}
+    start = {p: float(v) for p, v in reparam.to_natural(reparam.to_unconstrained(initial)).items()}
+    real = tuning.verification_metrics
+
+    def rigged(cfg_, values, batch, *args, **kw):
+        out = dict(real(cfg_, values, batch, *args, **kw))
+        is_start = all(np.allclose(values[p], start[p], rtol=1e-12) for p in start)
+        out["within_bound"] = np.full(np.shape(out["within_bound"]), is_start)
+        return out
+
+    monkeypatch.setattr(tuning, "verification_metrics", rigged)
+    lines = []
+    result = tuning.tune(cfg, spec, log=lines.append)
+    assert result.report["kept_start"] is True and result.rounds[0]["start_within_bound"] == 1.0
+    assert result.tuned == pytest.approx(start)
+    assert any("the start is kept" in line for line in lines)
+    assert all(not np.allclose(p["tuned"]["controller.T_y"], start["controller.T_y"]) for p in result.report["paths"])
 
 
 def test_per_run_combination_without_clipping_equals_the_exact_gradient():
@@ -207,6 +237,15 @@ def test_a_gain_of_a_part_the_config_does_not_hold_fails_with_one_line(tmp_path,
     err = capsys.readouterr().err.strip()
     assert "tune.fields: controller.gamma_r: the compensator component is none" in err, err
     assert len(err.splitlines()) == 1 and not (tmp_path / "o").exists()
+
+
+@pytest.mark.parametrize("path", sorted((ROOT / "tuning").glob("*.toml")), ids=lambda p: p.name)
+def test_the_shipped_tuning_files_load_and_every_tuned_field_is_held(path):
+    cfg, spec, _ = tuning.load_tuning_file(path)
+    for field in spec.fields:
+        fm.get_field(cfg.params, field)  # a field of a part the config holds
+        tuning.constraint_for(field, cfg.settings, spec.bounds.get(field), schema_for(cfg.data))
+    assert spec.restarts >= 1 and spec.rounds >= 1 and spec.train_runs >= 1
 
 
 def _restart_case(**kw):

@@ -627,9 +627,19 @@ def tune(cfg: Config, spec: TuneSpec, *, train=None, held_out=None, log: Callabl
             if round_index == 1 and j == 0:
                 initial_loss = path["history"][0]["loss"]  # the file's gains on the first batch
         chosen = choose_path(paths)
-        u = paths[chosen]["best_u"]
+        # The round's start competes too: the loss is not the bound's share, and a descent can
+        # lower the one and the other with it. Tuning never hands back gains that hold the
+        # verification runs in a smaller share than the gains it started the round from.
+        checked = held_out if held_out else train
+        start_share = float(within_all_axes(verify(reparam.to_natural(u), checked)).mean())
+        kept_start = start_share > paths[chosen]["verified"]["within_bound_all_axes"]
+        if kept_start:
+            log(f"round {round_index}: every path holds the bound in fewer {paths[chosen]['verified_on']} runs than "
+                f"the round's start ({start_share:.1%}): the start is kept")
+        else:
+            u = paths[chosen]["best_u"]
         info: dict[str, Any] = {"round": round_index, "train_runs": _runs(train), "chosen_path": chosen,
-                                "train": train}
+                                "start_within_bound": start_share, "kept_start": bool(kept_start), "train": train}
         rounds.append(info)
         if spec.rounds == 1:
             break
@@ -665,6 +675,7 @@ def tune(cfg: Config, spec: TuneSpec, *, train=None, held_out=None, log: Callabl
     if held_out:
         report["before"]["held_out"] = summarize(verify(start, held_out))
         report["after"]["held_out"] = summarize(verify(tuned, held_out))
+    report["kept_start"] = rounds[-1]["kept_start"]  # the tuned gains are the last round's start
     if spec.restarts > 1:
         report["chosen_path"] = chosen
         report["paths"] = [{"start": {p: _python(v) for p, v in reparam.to_natural(q["start_u"]).items()},
