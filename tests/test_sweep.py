@@ -83,7 +83,7 @@ def test_cli_bad_sweep_file_exits_2_with_one_line(tmp_path, capsys):
     assert not (tmp_path / "o").exists()  # nothing written, nothing compiled
 
 
-@pytest.mark.parametrize("name", ["settling_bound", "limits", "sampling_noise"])
+@pytest.mark.parametrize("name", ["settling_bound", "limits", "sampling_noise", "torque_limit_arctan"])
 def test_shipped_sweep_files_validate(name):
     spec = load_sweep(ROOT / "sweeps" / f"{name}.toml")
     assert spec.runs >= 1000 and spec.config.data["settings"]["record"] is False

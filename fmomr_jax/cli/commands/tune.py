@@ -80,10 +80,14 @@ def run(args) -> int:
     report = result.report
     print(f"stopped: {result.stopped}; best objective {report['objective']['best']:.6g} "
           f"(initial {report['objective']['initial']:.6g})")
+    kept = report.get("kept_start", False)
     for j, path in enumerate(report.get("paths", [])):
         on = "held_out" if "held_out" in path else "train"
+        chosen = j == report["chosen_path"] and not kept
         print(f"   path {j}: best objective {path['best_objective']:.6g}, {on} within the bound "
-              f"{path[on]['within_bound_all_axes']:.1%}" + ("  <- chosen" if j == report["chosen_path"] else ""))
+              f"{path[on]['within_bound_all_axes']:.1%}" + ("  <- chosen" if chosen else ""))
+    if kept:
+        print("   kept: the last round's start, which holds the bound in more verification runs than every path")
     for batch in ("train", "held_out"):
         if batch in report["after"]:
             before = report["before"][batch]["within_bound_all_axes"]
