@@ -18,7 +18,6 @@ it says whether the limit alone rules out settling in time, not what this law ca
 """
 
 import argparse
-import copy
 import dataclasses
 import json
 import math
@@ -26,7 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
-from fmomr_jax.config import Config, read_toml, validate
+from fmomr_jax.config import load_config, read_toml
 from fmomr_jax.engine.metrics import AXES
 from fmomr_jax.experiments.sweep import sweep
 from fmomr_jax.experiments.tuning import load_tuning_file, tune
@@ -75,13 +74,8 @@ def main(argv=None):
             print(f"  {axis}: {int(late.sum())} late, settling {ts.min():.3f}-{ts.max():.3f} s, "
                   f"|e0_{axis}| {e0.min():.3f}-{e0.max():.3f}")
 
-    cfg, spec, _ = load_tuning_file(args.file)
-    tuned = read_toml(out / "tuned.toml")
-    data = copy.deepcopy(cfg.data)
-    for path in spec.fields:
-        section, key = path.split(".")
-        data[section][key] = tuned[section][key]
-    cfg = Config(validate(data))
+    _, spec, _ = load_tuning_file(args.file)
+    cfg = load_config(None, out / "tuned.toml")  # the file's config with the tuned values
     poses = np.stack([table.column(f"initial.pose.{a}").to_numpy()[bad] for a in AXES], axis=1)
     batch = {"initial.pose": poses}
     if cfg.data["noise"]["enabled"]:

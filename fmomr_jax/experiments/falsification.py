@@ -62,7 +62,7 @@ import numpy as np
 from ..config import Config, read_job_file, resolve
 from ..engine import margin as M
 from ..errors import ConfigError, did_you_mean
-from ..params import resolve_path
+from ..params import check_held
 from .search_space import SearchSpace, parse_space
 
 METHODS = ("gradient", "cmaes", "sobol", "lhs", "random")
@@ -212,10 +212,7 @@ def load_falsify(source, sets=(), budget=None, methods=None, seed=None) -> Falsi
         source=str(source) if isinstance(source, (str, Path)) else "",
     )
     for entry in spec.space.entries:  # a gain of a part the config does not hold: one line, before compiling
-        try:
-            resolve_path(config.params, entry.path)
-        except ValueError as err:
-            raise ConfigError(f"falsify.vary.{err}") from None
+        check_held(config.params, entry.path, "falsify.vary.")
     return spec
 
 

@@ -154,7 +154,7 @@ def _section_set(cfg: dict, path: str, value) -> dict:
 
 def _check_corners(spec: SweepSpec):
     """Validate the config at each static value x each end of every traced range (dt < T, ...)."""
-    from ..params import resolve_path
+    from ..params import check_held
 
     for combo in _static_combinations(spec):
         base = _group_data(spec, combo)
@@ -164,10 +164,7 @@ def _check_corners(spec: SweepSpec):
             raise ConfigError(f"sweep.vary {combo}: {err}") from None
         params = group_params(spec, combo)
         for d in spec.traced:
-            try:  # a gain of a component the group's params do not hold (controller.kp_x under ptc)
-                resolve_path(params, d.path)
-            except ValueError as err:
-                raise ConfigError(f"sweep.vary.{err}") from None
+            check_held(params, d.path, "sweep.vary.")  # a gain of a part it lacks (controller.kp_x under ptc)
             ends = {"uniform": d.args, "log_uniform": d.args, "normal": d.within or (), "choice": d.values,
                     "grid": d.values}.get(d.kind, ())
             for value in ends:

@@ -80,7 +80,7 @@ def run(args) -> int:
     report = result.report
     print(f"stopped: {result.stopped}; best objective {report['objective']['best']:.6g} "
           f"(initial {report['objective']['initial']:.6g})")
-    kept = report.get("kept_start", False)
+    kept = report["kept_start"]
     for j, path in enumerate(report.get("paths", [])):
         on = "held_out" if "held_out" in path else "train"
         chosen = j == report["chosen_path"] and not kept
