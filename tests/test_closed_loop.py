@@ -80,6 +80,29 @@ def test_vmap_equals_a_loop_of_single_runs():
         assert tree_allclose(jax.tree_util.tree_map(lambda x: x[i], batched), single, rtol=1e-11, atol=1e-13), i
 
 
+@pytest.mark.parametrize("own_seeds", [False, True])
+def test_a_noisy_batch_equals_its_single_runs_and_a_shared_seed_is_drawn_once(own_seeds, monkeypatch):
+    from fmomr_jax.model.sensor import GaussianNoise
+
+    told = []
+    for_batch = GaussianNoise.for_batch
+    monkeypatch.setattr(GaussianNoise, "for_batch", lambda self, varying: told.append(varying) or for_batch(self, varying))
+    cfg = fm.load_config("paper", sets=["settings.t_final=0.3"])
+    rng = np.random.default_rng(3)
+    changes = {"initial.pose": jnp.asarray(rng.uniform(-0.5, 0.5, (8, 3)))}
+    if own_seeds:
+        changes["sensor.seed"] = jnp.arange(8, dtype=jnp.int32)
+    params = fm.replace(cfg.params, **changes)
+    batched = fm.simulate_batch(params, cfg.settings).metrics
+    # The sensor is told what varies: with a shared seed it draws once (shared_draw), else per run.
+    assert told and all(("seed" in varying) == own_seeds and "position_std" not in varying for varying in told)
+    for i in range(8):
+        single = fm.simulate(fm.replace(cfg.params, **{path: value[i] for path, value in changes.items()}),
+                             cfg.settings).metrics
+        assert np.all(np.asarray(single["floor_rms"]) > 1e-3)  # the noise is there
+        assert tree_allclose(jax.tree_util.tree_map(lambda x: x[i], batched), single, rtol=1e-11, atol=1e-13), i
+
+
 def test_vmap_over_parameters_and_initial_conditions_together():
     cfg = fm.load_config("nominal", sets=["settings.t_final=0.05"])
     T_y = jnp.array([0.3, 0.5, 0.8])

@@ -7,6 +7,7 @@ unbatched layout (brax-style: ``None`` except on the swept fields).
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 
 import jax
@@ -93,7 +94,24 @@ def simulate_batch_keyed(params, settings, axes_key, devices=None):
     With ``devices`` (a tuple of two or more) the batch is split over them.
     """
     axes = axes_key.tree()
-    return map_over_devices(jax.vmap(lambda p: simulate_unjitted(p, settings), in_axes=(axes,)), params, axes, devices)
+    varying = varying_fields(params, axes)
+    return map_over_devices(jax.vmap(lambda p: simulate_unjitted(for_batch(p, varying), settings), in_axes=(axes,)),
+                            params, axes, devices)
+
+
+def varying_fields(params: Params, axes) -> dict[str, frozenset]:
+    """kind -> the traced fields of that component which ``axes`` batches (the rest are shared)."""
+    out = {}
+    for kind in KINDS:
+        part, part_axes = getattr(params, kind), getattr(axes, kind)
+        if part is not None:
+            out[kind] = frozenset(name for name in type(part).schema() if getattr(part_axes, name) is not None)
+    return out
+
+
+def for_batch(params: Params, varying: dict[str, frozenset]) -> Params:
+    """One run's params with each component's :meth:`~fmomr_jax.model.components.Component.for_batch`."""
+    return dataclasses.replace(params, **{kind: getattr(params, kind).for_batch(fields) for kind, fields in varying.items()})
 
 
 def simulate_batch(params: Params, settings: Settings) -> SimulationResult:

@@ -121,6 +121,14 @@ class Component:
             out[f.name] = list(f.default) if isinstance(f.default, tuple) else f.default
         return out
 
+    def for_batch(self, varying: frozenset):
+        """This component for a batch whose runs differ in the traced fields named in ``varying``
+        and share the others: itself, unless knowing that lets it compute something once for
+        every run (:class:`~fmomr_jax.model.sensor.GaussianNoise`: a shared seed's draw). Called by
+        :func:`~fmomr_jax.simulate_batch` inside ``vmap``, on one run's component; the result
+        must compute the same values (its static fields may differ)."""
+        return self
+
     @classmethod
     def from_section(cls, values: dict):
         """An instance from its validated config section (``{name: value}``, extra keys
