@@ -81,3 +81,32 @@ def test_a_dragged_slider_runs_only_its_last_value():
     ex.flush()
     assert ex.updates == updates + 1
     assert ex.last["bound"][1] == pytest.approx(0.45)
+
+
+def _pixels(png: bytes) -> np.ndarray:
+    import io
+
+    from PIL import Image
+
+    return np.asarray(Image.open(io.BytesIO(png)).convert("RGBA"))
+
+
+def test_an_update_redraws_only_what_changed_and_shows_what_a_full_draw_shows():
+    ex = Explorer("nominal", **SMALL)
+    ex.controls["controller.T_y"].value = 0.45
+    redraws, before = ex.redraws, _pixels(ex.image.value)
+    ex.controls["controller.T_y"].value = 0.44  # the data stay inside the axes: no full redraw
+    assert ex.redraws == redraws
+    shown = _pixels(ex.image.value)
+    assert (shown != before).any(axis=2).sum() > 0  # the new values are drawn
+    figure = ex.figure  # a plain draw of the same figure, every artist included
+    figure.canvas.draw()
+    full = np.asarray(figure.canvas.buffer_rgba())
+    # Only the legends differ: a full draw puts them over the points, the update under them.
+    assert (shown != full).any(axis=2).mean() < 0.005
+    # Data outside the limits: the axes follow them, and the background is drawn again.
+    ex.controls["controller.T_y"].value = 0.05
+    ex.controls["controller.T_y"].value = 0.45
+    assert ex.redraws > redraws
+    ax = ex._artists["axes"][1, 1]
+    assert ax.get_ylim()[1] >= 0.45 and ex._artists["bound"][1].get_ydata()[0] == pytest.approx(0.45)

@@ -27,7 +27,11 @@ What compiles when (tested in tests/test_explore.py):
 
 Needs ``ipywidgets`` (``pip install 'fmomr_jax[explore]'``). The figure is drawn with
 matplotlib's Agg backend and shown as a PNG in an ``Image`` widget. That works headless and in
-any Jupyter front end, with no extension to install.
+any Jupyter front end, with no extension to install. An update draws only what changed (the
+lines, the points and the titles with numbers) over a saved background of axes, ticks and
+labels; the background is drawn again when the data leave an axis's limits (``_render``).
+
+How fast an update is: ``benchmarks/explore_latency.py``, figures in docs/performance.md.
 """
 
 from __future__ import annotations
@@ -118,8 +122,12 @@ class Explorer:
         self.error = ""
         self.latency: dict[str, float] = {}
         self.updates = 0
+        self._starts: dict[str, np.ndarray] = {}
         self._figure = None
         self._artists: dict | None = None
+        self._background = None
+        self._titles: dict = {}  # (title, text) -> its pixels on the current background
+        self.redraws = 0  # full draws of the background (_render)
         self._build()
         self.update()
 
@@ -330,15 +338,23 @@ class Explorer:
     def starts(self, data) -> np.ndarray:
         """The batch's start poses: the sweep's disk around the reference start, heading within
         +-0.5 rad of the reference's (``initial.pose = { disk = R, heading = [-0.5, 0.5] }``)."""
-        disk = distributions.parse_vary({"initial.pose": {"disk": self.disk, "heading": [-0.5, 0.5]}}, data)
-        return distributions.sample(disk, self.batch, self.seed)["initial.pose"]
+        # Kept per reference: the disk's centre is the reference's pose at t = 0, which takes a
+        # JAX call that would wait behind a running loop.
+        key = repr((data["settings"].get("reference"), data.get("components"), data.get("reference")))
+        if key not in self._starts:
+            disk = distributions.parse_vary({"initial.pose": {"disk": self.disk, "heading": [-0.5, 0.5]}}, data)
+            self._starts[key] = distributions.sample(disk, self.batch, self.seed)["initial.pose"]
+        return self._starts[key]
 
     def simulate(self, data=None):
         """(one recorded run, the batch result, config) for ``data`` (default: the controls)."""
         cfg = Config(validate(data if data is not None else self.values()))
         params, settings = cfg.params, cfg.settings
+        starts = jnp.asarray(self.starts(cfg.data))
+        # The batch is dispatched first, so that both devices start at once; JAX runs both calls
+        # asynchronously and the recorded run follows on the first device.
+        batch = simulate_batch(replace(params, **{"initial.pose": starts}), settings)
         one = simulate(params, settings.replace(record=True))
-        batch = simulate_batch(replace(params, **{"initial.pose": jnp.asarray(self.starts(cfg.data))}), settings)
         return one, batch, cfg
 
     def compilations(self) -> int:
@@ -384,36 +400,85 @@ class Explorer:
         a = self._artists or self._make_figure()
         # Only the artists' data change: the layout is computed once (it costs more than the rest).
         last = self.last
+        axes = a["axes"]
+        limits = {}  # axes -> (xlim, ylim) the data ask for
         a["reference"].set_data(last["pose_d"][:, 0], last["pose_d"][:, 1])
         a["robot"].set_data(last["pose"][:, 0], last["pose"][:, 1])
         xy = np.concatenate([last["pose_d"][:, :2], last["pose"][:, :2]])
-        _limits(a["axes"][0, 0], xy[:, 0], xy[:, 1])
+        limits[axes[0, 0]] = _limits(xy[:, 0], xy[:, 1])
         for i in range(3):
             a["error"][i].set_data(last["t"], last["error"][:, i])
             a["T"][i].set_xdata([bound[i], bound[i]])
             a["t_b"][i].set_xdata([predicted[i], predicted[i]] if np.isfinite(predicted[i]) else [np.nan, np.nan])
         a["band"].set_ydata([band, band])
         a["band_low"].set_ydata([-band, -band])
-        _limits(a["axes"][0, 1], last["t"], last["error"].ravel(), low_x=0.0)
+        limits[axes[0, 1]] = _limits(last["t"], last["error"].ravel(), low_x=0.0)
         for i, axis in enumerate(AXES):
             ts = m["settling_time"][:, i]
             a["settling"][i].set_offsets(np.column_stack([e0[ok, i], ts[ok]]))
             a["curve"][i].set_data(grid, curve[:, i])
             a["bound"][i].set_ydata([bound[i], bound[i]])
-            ax = a["axes"][1, i]
+            ax = axes[1, i]
             finite = ts[ok][np.isfinite(ts[ok])]
-            ax.set_xlim(0.0, 1.05 * top)
-            ax.set_ylim(0.0, 1.1 * max(float(bound[i]) if np.isfinite(bound[i]) else 0.0,
-                                       float(finite.max()) if finite.size else 0.0, 1e-3))
-            ax.set_title(f"{axis}: settling vs |e0|, {np.mean(m['within_bound'][:, i] & ok):.1%} held", fontsize=9)
+            limits[ax] = ((0.0, 1.05 * top), (0.0, 1.1 * max(float(bound[i]) if np.isfinite(bound[i]) else 0.0,
+                                                             float(finite.max()) if finite.size else 0.0, 1e-3)))
+            ax.title.set_text(f"{axis}: settling vs |e0|, {np.mean(m['within_bound'][:, i] & ok):.1%} held")
         distance = np.linalg.norm(e0[:, :2], axis=1)[ok]
         peaks = m["peak_torque"][ok]
         a["peaks"].set_offsets(np.column_stack([distance, peaks]))
         positive = peaks[peaks > 0]
-        _limits(a["axes"][0, 2], distance, positive if positive.size else np.ones(1), low_x=0.0, log_y=True)
-        a["axes"][0, 2].set_title(f"peaks: torque <= {np.nanmax(m['peak_torque']):.3g} N m, "
-                                  f"wheel <= {np.nanmax(m['peak_wheel_speed']):.3g} rad/s", fontsize=9)
-        self.image.value = _png(self._figure)
+        limits[axes[0, 2]] = _limits(distance, positive if positive.size else np.ones(1), low_x=0.0, log_y=True)
+        axes[0, 2].title.set_text(f"peaks: torque <= {np.nanmax(m['peak_torque']):.3g} N m, "
+                                  f"wheel <= {np.nanmax(m['peak_wheel_speed']):.3g} rad/s")
+        self.image.value = self._render(limits)
+
+    def _render(self, limits) -> bytes:
+        """The frame as PNG bytes. The axes, ticks, labels and legends (the background) are drawn
+        only when an axis's limits change; otherwise the saved background is restored and only
+        the artists that change (lines, points, the titles with numbers) are drawn over it
+        (matplotlib's blitting). An axis keeps its limits while the data fit and fill at least
+        :data:`_FILL` of them, so a dragged slider rarely moves the ticks: the background took
+        140 ms to draw here, the changing artists 20 ms (docs/performance.md)."""
+        fig, a = self._figure, self._artists
+        assert fig is not None and a is not None  # _draw made them
+        canvas = fig.canvas
+        for artist in a["changing"]:
+            artist.set_animated(True)  # left out of a full draw: they are drawn over the background
+        changed = self._background is None
+        for ax, (xlim, ylim) in limits.items():
+            if xlim is None:
+                continue
+            if self._background is None:  # the first frame: the data's own limits
+                new_x, new_y = (float(xlim[0]), float(xlim[1])), (float(ylim[0]), float(ylim[1]))
+            else:
+                new_x, new_y = _keep(ax.get_xlim(), xlim), _keep(ax.get_ylim(), ylim, log=ax.get_yscale() == "log")
+            if new_x != ax.get_xlim() or new_y != ax.get_ylim():
+                ax.set_xlim(*new_x)
+                ax.set_ylim(*new_y)
+                changed = True
+        if changed:
+            canvas.draw()
+            self._background = canvas.copy_from_bbox(fig.bbox)
+            self._titles = {}
+            self.redraws += 1
+        else:
+            canvas.restore_region(self._background)
+        for artist in a["changing"]:
+            if artist not in a["titles"]:
+                artist.axes.draw_artist(artist)
+                continue
+            # A title's text is laid out and rendered once per text and background, then pasted:
+            # text is the dearest artist to draw (about 2.5 ms each here).
+            key = (id(artist), artist.get_text())
+            if key not in self._titles:
+                if len(self._titles) >= 256:  # a long drag with new numbers each time: start over
+                    self._titles.clear()
+                artist.axes.draw_artist(artist)
+                box = artist.get_window_extent(canvas.get_renderer()).padded(2)
+                self._titles[key] = canvas.copy_from_bbox(box)
+            else:
+                canvas.restore_region(self._titles[key])
+        return _encode(canvas)
 
     def _make_figure(self):
         from matplotlib.backends.backend_agg import FigureCanvasAgg
@@ -456,40 +521,72 @@ class Explorer:
         ax.set_xlabel("|e0| position [m]")
         ax.set_ylabel("peak torque [N m]")
         fig.tight_layout()
-        self._figure, self._artists = fig, a
+        # What changes from one update to the next; the rest is the background (_render).
+        a["titles"] = [*(axes[1, i].title for i in range(3)), axes[0, 2].title]
+        a["changing"] = [a["reference"], a["robot"], *a["error"], *a["T"], *a["t_b"], a["band"], a["band_low"],
+                         *a["settling"], *a["curve"], *a["bound"], a["peaks"], *a["titles"]]
+        for i in range(3):
+            axes[1, i].title.set_fontsize(9)
+        axes[0, 2].title.set_fontsize(9)
+        self._figure, self._artists, self._background = fig, a, None
         return a
 
     @property
     def figure(self):
-        """The matplotlib figure of the last update (its artists hold the plotted data)."""
+        """The matplotlib figure of the last update (its artists hold the plotted data), ready to
+        draw or ``savefig`` like any figure."""
+        if self._artists is not None:
+            for artist in self._artists["changing"]:
+                artist.set_animated(False)  # a plain draw includes them again (_render marks them)
         return self._figure
 
 
-def _limits(ax, x, y, *, low_x=None, log_y=False):
-    """Axis limits from the data (``relim`` ignores scatter collections), with a margin."""
+# An axis keeps its limits while the data fit inside them and span at least this share of them.
+_FILL = 0.6
+
+
+def _limits(x, y, *, low_x=None, log_y=False):
+    """(xlim, ylim) from the data (``relim`` ignores scatter collections), with a margin;
+    (None, None) when nothing is finite."""
     x, y = np.asarray(x, float), np.asarray(y, float)
     x, y = x[np.isfinite(x)], y[np.isfinite(y)]
     if not x.size or not y.size:
-        return
+        return None, None
     x0, x1 = (low_x if low_x is not None else x.min()), x.max()
     y0, y1 = y.min(), y.max()
     if log_y:
-        ax.set_ylim(y0 / 1.5, y1 * 1.5)
+        ylim = (y0 / 1.5, y1 * 1.5)
     else:
         pad = 0.05 * max(y1 - y0, 1e-9)
-        ax.set_ylim(y0 - pad, y1 + pad)
+        ylim = (y0 - pad, y1 + pad)
     pad = 0.05 * max(x1 - x0, 1e-9)
-    ax.set_xlim(x0 - (0 if low_x is not None else pad), x1 + pad)
+    return (x0 - (0 if low_x is not None else pad), x1 + pad), ylim
 
 
-def _png(figure) -> bytes:
-    """The figure as PNG bytes: the canvas drawn once and its pixels encoded by PIL at zlib level 1.
-    (``savefig`` lays the text out again and encodes at level 6: 300 ms here against 185.)"""
+# New limits leave this share of the data's span free beyond each end that is not at zero.
+_SLACK = 0.1
+
+
+def _keep(current, wanted, *, log=False):
+    """``current`` limits where ``wanted`` fits inside them and spans at least :data:`_FILL` of
+    them (on a log axis, of their decades); else ``wanted`` with :data:`_SLACK` room for the next
+    update's data (as floats, like ``get_xlim``)."""
+    c0, c1 = (math.log10(v) if log else v for v in current)
+    w0, w1 = (math.log10(v) if log else v for v in wanted)
+    if c0 <= w0 and w1 <= c1 and (w1 - w0) >= _FILL * (c1 - c0):
+        return tuple(current)
+    room = _SLACK * (w1 - w0)
+    w0, w1 = (w0 if (w0 == 0.0 and not log) else w0 - room), w1 + room
+    return (10.0**w0, 10.0**w1) if log else (float(w0), float(w1))
+
+
+def _encode(canvas) -> bytes:
+    """The canvas's pixels as PNG bytes, encoded by PIL at zlib level 1 (``savefig`` lays the
+    text out again and encodes at level 6: 300 ms here against 185 for a full draw and this)."""
     from PIL import Image
 
-    figure.canvas.draw()
     buffer = io.BytesIO()
-    Image.fromarray(np.asarray(figure.canvas.buffer_rgba())).save(buffer, format="png", compress_level=1)
+    Image.fromarray(np.asarray(canvas.buffer_rgba())).save(buffer, format="png", compress_level=1)
     return buffer.getvalue()
 
 
