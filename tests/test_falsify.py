@@ -282,6 +282,25 @@ def test_a_box_on_a_number_searches_that_number():
     assert spec.space.inputs(np.array([0.5])) == {"controller.k_d": 1.25}
 
 
+def test_a_noisy_search_tells_the_sensor_its_seed_is_shared_and_each_point_is_its_own_run(monkeypatch):
+    from fmomr_jax.model.sensor import GaussianNoise
+
+    told = []
+    for_batch = GaussianNoise.for_batch
+    monkeypatch.setattr(GaussianNoise, "for_batch", lambda self, varying: told.append(varying) or for_batch(self, varying))
+    data = search(block=4)
+    data["preset"] = "paper"  # noise on, one seed for every point
+    spec = load_falsify(data)
+    z = np.random.default_rng(4).uniform(0.0, 1.0, (4, spec.space.dim))
+    out = Evaluator(spec).forward(z)
+    assert told and all(varying == frozenset() for varying in told)  # only the pose and limits vary
+    settings = spec.config.settings.replace(record=False)
+    for i in range(4):  # each point run alone, without the hint
+        metrics, margins = M.run_margin(spec.space.apply(spec.config.params, z[i]), settings, spec.temperature)
+        np.testing.assert_allclose(out["margin_axes"][i], np.asarray(margins["margin_axes"]), rtol=1e-11, atol=1e-13)
+        np.testing.assert_array_equal(out["settling_time"][i], np.asarray(metrics["settling_time"]))
+
+
 def write_search(path, data):
     import tomli_w
 

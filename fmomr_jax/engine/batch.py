@@ -14,7 +14,7 @@ import jax
 import jax.numpy as jnp
 
 from ..model.components import section_schema
-from ..params import Params, Settings, replace
+from ..params import Params, Settings, replace, resolve_path
 from ..registry import KINDS
 from .closed_loop import SimulationResult, simulate_unjitted
 from .devices import batch_sizes, local_devices, map_over_devices
@@ -106,6 +106,19 @@ def varying_fields(params: Params, axes) -> dict[str, frozenset]:
         part, part_axes = getattr(params, kind), getattr(axes, kind)
         if part is not None:
             out[kind] = frozenset(name for name in type(part).schema() if getattr(part_axes, name) is not None)
+    return out
+
+
+def varying_from_paths(params: Params, paths) -> dict[str, frozenset]:
+    """kind -> the traced fields of that component that ``paths`` name (config paths such as
+    ``controller.T_y``, resolved by :func:`~fmomr_jax.params.resolve_path`): for a batch whose
+    runs differ in those paths only (the falsifier's points)."""
+    resolved = {resolve_path(params, path) for path in paths}
+    out = {}
+    for kind in KINDS:
+        part = getattr(params, kind)
+        if part is not None:
+            out[kind] = frozenset(name for name in type(part).schema() if f"{kind}.{name}" in resolved)
     return out
 
 

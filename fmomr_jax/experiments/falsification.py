@@ -269,10 +269,15 @@ class Evaluator:
         self._gradient: Callable | None = None
 
     def _run(self, settings):
+        from ..engine.batch import for_batch, varying_from_paths
+
         space, temperature = self.space, self.spec.temperature
+        # The points of a block differ in the searched fields only: the components are told so
+        # (Component.for_batch; a shared noise seed is then drawn once for the block).
+        varying = varying_from_paths(self.base, [entry.path for entry in space.entries])
 
         def one(base, z):
-            metrics, margins = M.run_margin(space.apply(base, z), settings, temperature)
+            metrics, margins = M.run_margin(for_batch(space.apply(base, z), varying), settings, temperature)
             return _outputs(metrics, margins)
 
         return one

@@ -125,8 +125,8 @@ class Component:
         """This component for a batch whose runs differ in the traced fields named in ``varying``
         and share the others: itself, unless knowing that lets it compute something once for
         every run (:class:`~fmomr_jax.model.sensor.GaussianNoise`: a shared seed's draw). Called by
-        :func:`~fmomr_jax.simulate_batch` inside ``vmap``, on one run's component; the result
-        must compute the same values (its static fields may differ)."""
+        :func:`~fmomr_jax.simulate_batch` and the falsifier inside ``vmap``, on one run's
+        component; the result must compute the same values (its static fields may differ)."""
         return self
 
     @classmethod
