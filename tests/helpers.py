@@ -25,6 +25,16 @@ def tree_allclose(a, b, rtol=1e-12, atol=1e-12, equal_nan=True):
                for x, y in zip(leaves_a, leaves_b))
 
 
+def spy_for_batch(monkeypatch) -> list:
+    """The ``varying`` sets the paper's sensor is told (``GaussianNoise.for_batch``), in call order."""
+    from fmomr_jax.model.sensor import GaussianNoise
+
+    told: list = []
+    for_batch = GaussianNoise.for_batch
+    monkeypatch.setattr(GaussianNoise, "for_batch", lambda self, varying: told.append(varying) or for_batch(self, varying))
+    return told
+
+
 # A sweep small enough for a test: 24 runs over 0.2 s, narrow blocks, two varied fields.
 TINY_SWEEP = {
     "preset": "nominal",

@@ -2,7 +2,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from helpers import tree_allclose
+from helpers import spy_for_batch, tree_allclose
 
 import fmomr_jax as fm
 from fmomr_jax.engine.metrics import STATUS_OK
@@ -82,11 +82,7 @@ def test_vmap_equals_a_loop_of_single_runs():
 
 @pytest.mark.parametrize("own_seeds", [False, True])
 def test_a_noisy_batch_equals_its_single_runs_and_a_shared_seed_is_drawn_once(own_seeds, monkeypatch):
-    from fmomr_jax.model.sensor import GaussianNoise
-
-    told = []
-    for_batch = GaussianNoise.for_batch
-    monkeypatch.setattr(GaussianNoise, "for_batch", lambda self, varying: told.append(varying) or for_batch(self, varying))
+    told = spy_for_batch(monkeypatch)
     cfg = fm.load_config("paper", sets=["settings.t_final=0.3"])
     rng = np.random.default_rng(3)
     changes = {"initial.pose": jnp.asarray(rng.uniform(-0.5, 0.5, (8, 3)))}

@@ -13,6 +13,7 @@ from pathlib import Path
 import jax
 import numpy as np
 import pytest
+from helpers import spy_for_batch
 
 import fmomr_jax as fm
 from fmomr_jax import cli
@@ -283,11 +284,7 @@ def test_a_box_on_a_number_searches_that_number():
 
 
 def test_a_noisy_search_tells_the_sensor_its_seed_is_shared_and_each_point_is_its_own_run(monkeypatch):
-    from fmomr_jax.model.sensor import GaussianNoise
-
-    told = []
-    for_batch = GaussianNoise.for_batch
-    monkeypatch.setattr(GaussianNoise, "for_batch", lambda self, varying: told.append(varying) or for_batch(self, varying))
+    told = spy_for_batch(monkeypatch)
     data = search(block=4)
     data["preset"] = "paper"  # noise on, one seed for every point
     spec = load_falsify(data)

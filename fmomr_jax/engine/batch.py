@@ -99,14 +99,15 @@ def simulate_batch_keyed(params, settings, axes_key, devices=None):
                             params, axes, devices)
 
 
+def _varying(params: Params, varies) -> dict[str, frozenset]:
+    """kind -> the traced fields ``name`` of each component held for which ``varies(kind, name)``."""
+    return {kind: frozenset(name for name in type(part).schema() if varies(kind, name))
+            for kind in KINDS if (part := getattr(params, kind)) is not None}
+
+
 def varying_fields(params: Params, axes) -> dict[str, frozenset]:
     """kind -> the traced fields of that component which ``axes`` batches (the rest are shared)."""
-    out = {}
-    for kind in KINDS:
-        part, part_axes = getattr(params, kind), getattr(axes, kind)
-        if part is not None:
-            out[kind] = frozenset(name for name in type(part).schema() if getattr(part_axes, name) is not None)
-    return out
+    return _varying(params, lambda kind, name: getattr(getattr(axes, kind), name) is not None)
 
 
 def varying_from_paths(params: Params, paths) -> dict[str, frozenset]:
@@ -114,12 +115,7 @@ def varying_from_paths(params: Params, paths) -> dict[str, frozenset]:
     ``controller.T_y``, resolved by :func:`~fmomr_jax.params.resolve_path`): for a batch whose
     runs differ in those paths only (the falsifier's points)."""
     resolved = {resolve_path(params, path) for path in paths}
-    out = {}
-    for kind in KINDS:
-        part = getattr(params, kind)
-        if part is not None:
-            out[kind] = frozenset(name for name in type(part).schema() if f"{kind}.{name}" in resolved)
-    return out
+    return _varying(params, lambda kind, name: f"{kind}.{name}" in resolved)
 
 
 def for_batch(params: Params, varying: dict[str, frozenset]) -> Params:
