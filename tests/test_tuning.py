@@ -250,7 +250,7 @@ def test_the_shipped_tuning_files_load_and_every_tuned_field_is_held(path):
 
 def _restart_case(**kw):
     cfg = fm.load_config("nominal", sets=["settings.t_final=0.1", "controller.T_y=0.9", "controller.sigma_y=1.5"])
-    return cfg, _small_spec(held_out_runs=3, steps=3, **kw)
+    return cfg, _small_spec(**{"held_out_runs": 3, "steps": 3, **kw})
 
 
 def test_restarts_keep_path_0_as_the_single_path_and_choose_on_the_held_out_runs():
@@ -318,7 +318,74 @@ def test_counterexample_rounds_add_the_violators_and_stop_at_the_target():
     ({"restarts": 0}, "tune.restarts = 0 is out of range: allowed an integer >= 1"),
     ({"target": 1.5}, "tune.target = 1.5 is out of range: allowed a share 0 < target <= 1"),
     ({"rounds": 1.5}, "tune.rounds = 1.5 is out of range"),
+    ({"select_every": -1}, "tune.select_every = -1 is out of range: allowed an integer >= 0"),
 ])
 def test_bad_restart_and_round_keys_fail_with_one_line(change, message):
     with pytest.raises(fm.ConfigError, match=message.replace("(", r"\(").replace(")", r"\)")):
         _small_spec(**change)
+
+
+def _toy_path(spec, shares, steps_seen):
+    """run_path on loss sum (u - 3)^2 from u = 0 (the loss falls at every step), with a check
+    that answers the given shares in the order it is called and records the u it was given."""
+    reparam = tuning.Reparam([tuning.Constraint("controller.k_d", -math.inf, math.inf)])
+
+    def value_and_grad(u):
+        d = u["controller.k_d"] - 3.0
+        return (jnp.sum(d**2), {"status": jnp.zeros(1)}), {"controller.k_d": 2.0 * d}
+
+    def check(u):
+        steps_seen.append(float(u["controller.k_d"]))
+        return {"within_bound_all_axes": shares[len(steps_seen) - 1]}
+
+    return tuning.run_path(value_and_grad, tuning.make_optimizer(spec), reparam, {"controller.k_d": jnp.asarray(0.0)},
+                           spec, lambda line: None, check=check)
+
+
+def test_a_path_hands_back_its_best_verified_point_not_its_lowest_loss():
+    spec = _small_spec(steps=8, patience=100, select_every=2)
+    seen: list = []
+    path = _toy_path(spec, [0.2, 0.5, 0.9, 0.9, 0.7], seen)
+    k_d = [row["controller.k_d"] for row in path["history"]]
+    assert seen == pytest.approx([k_d[s] for s in (0, 2, 4, 6, 8)])  # steps 0, K, 2K, ...
+    assert path["lowest_step"] == 8 and path["selected_step"] == 6  # the tie at 0.9 goes to the lower loss
+    assert float(path["best_u"]["controller.k_d"]) == k_d[6] and path["best"] == path["history"][6]["loss"]
+    assert path["verified"] == {"within_bound_all_axes": 0.9} and path["lowest"] == path["history"][8]["loss"]
+    assert [row.get("verified_within_bound") for row in path["history"]] == [0.2, None, 0.5, None, 0.9, None, 0.9,
+                                                                             None, 0.7]
+    # The lowest-loss step is verified too when it is not a multiple of K, and can win.
+    seen = []
+    path = _toy_path(_small_spec(steps=7, patience=100, select_every=3), [0.2, 0.5, 0.5, 0.6], seen)
+    assert len(seen) == 4 and path["selected_step"] == path["lowest_step"] == 7
+    # select_every = 0 (the default): the lowest-loss point, nothing verified.
+    seen = []
+    plain = _toy_path(_small_spec(steps=8, patience=100), [], seen)
+    assert seen == [] and float(plain["best_u"]["controller.k_d"]) == k_d[8] and "verified" not in plain
+
+
+def test_tuning_with_select_every_hands_back_the_held_out_best_step(tmp_path, monkeypatch):
+    cfg, spec = _restart_case(steps=4)
+    plain = tuning.tune(cfg, spec, log=None)
+    t_y = [row["controller.T_y"] for row in plain.history]
+    assert t_y == sorted(t_y, reverse=True)  # this start's descent shortens T_y at every step
+    window = (t_y[3], t_y[1])  # the verification holds every run for steps 2 and 3 only (open window)
+    real = tuning.verification_metrics
+
+    def rigged(cfg_, values, batch, *args, **kw):
+        out = dict(real(cfg_, values, batch, *args, **kw))
+        inside = window[0] - 1e-12 < float(values["controller.T_y"]) < window[1] - 1e-12
+        out["within_bound"] = np.full(np.shape(out["within_bound"]), inside)
+        return out
+
+    monkeypatch.setattr(tuning, "verification_metrics", rigged)
+    lines = []
+    chosen = tuning.tune(cfg, _restart_case(steps=4, select_every=1)[1], log=lines.append)
+    assert chosen.history == [{**row, "verified_within_bound": 1.0 if s in (2, 3) else 0.0}
+                              for s, row in enumerate(plain.history)]  # the same path, verified at every step
+    assert chosen.report["objective"]["selected_step"] == 3 and chosen.report["objective"]["lowest_step"] == 4
+    assert chosen.tuned == {p: plain.history[3][p] for p in spec.fields}
+    assert chosen.report["after"]["held_out"]["within_bound_all_axes"] == 1.0
+    assert any(line.startswith("kept step 3") for line in lines)
+    tuning.write_outputs(chosen, {}, tmp_path)
+    rows = list(csv.DictReader((tmp_path / "history.csv").open()))
+    assert [r["verified_within_bound"] for r in rows] == ["0.0", "0.0", "1.0", "1.0", "0.0"]

@@ -177,6 +177,12 @@ class TuneSpec:
         draws of ``vary`` (run ids beyond every earlier batch) verify the winner with the hard
         limits; if a share ``target`` of them holds the bound, stop; else the violators join the
         training batch and the next round starts from the winner's gains. ``rounds = 1``: none.
+      select_every: 0: a path hands back its lowest-loss point. K >= 1: every K steps, and at
+        its lowest-loss point, the path's gains are verified on the held-out runs with the hard
+        limits, and the path hands back the verified point that holds the bound in the largest
+        share (ties: the lower loss, then the earlier step). The loss is a smooth surrogate of
+        the bound, and a descent that lowers it can lose runs; this is early stopping on the
+        held-out runs.
     """
 
     fields: tuple
@@ -201,6 +207,7 @@ class TuneSpec:
     rounds: int = 1
     round_runs: int = 256
     target: float = 0.99
+    select_every: int = 0
 
 
 def _spec_error(key, value, allowed):
@@ -310,6 +317,7 @@ def parse_spec(table: dict) -> TuneSpec:
         rounds=_int(table, "rounds", 1, 1),
         round_runs=_int(table, "round_runs", 256, 1),
         target=_target(table),
+        select_every=_int(table, "select_every", 0, 0),
     )
 
 
@@ -614,12 +622,19 @@ def tune(cfg: Config, spec: TuneSpec, *, train=None, held_out=None, log: Callabl
         value_and_grad = make_value_and_grad(reparam, train_params, train_settings, spec.objective,
                                              spec.run_clip_norm, spec.truncate)
         paths = []
+        checked = held_out if held_out else train
+
+        def check(v, batch=checked) -> dict:  # a path's gains on the verification runs, hard limits
+            return summarize(verify(reparam.to_natural(v), batch))
+
         for j in range(spec.restarts):
             u0 = u if j == 0 else perturbed_start(u, spec, round_index, j)
             path = run_path(value_and_grad, optimizer, reparam, u0, spec, log,
-                            label="" if spec.restarts == 1 else f"path {j} ")
+                            label="" if spec.restarts == 1 else f"path {j} ",
+                            check=check)
             path["verified_on"] = "held_out" if held_out else "train"
-            path["verified"] = summarize(verify(reparam.to_natural(path["best_u"]), held_out if held_out else train))
+            if "verified" not in path:
+                path["verified"] = summarize(verify(reparam.to_natural(path["best_u"]), checked))
             paths.append(path)
             if round_index == 1 and j == 0:
                 initial_loss = path["history"][0]["loss"]  # the file's gains on the first batch
@@ -627,7 +642,6 @@ def tune(cfg: Config, spec: TuneSpec, *, train=None, held_out=None, log: Callabl
         # The round's start competes too: the loss is not the bound's share, and a descent can
         # lower the one and the other with it. Tuning never hands back gains that hold the
         # verification runs in a smaller share than the gains it started the round from.
-        checked = held_out if held_out else train
         start_share = float(within_all_axes(verify(reparam.to_natural(u), checked)).mean())
         kept_start = start_share > paths[chosen]["verified"]["within_bound_all_axes"]
         if kept_start:
@@ -663,7 +677,7 @@ def tune(cfg: Config, spec: TuneSpec, *, train=None, held_out=None, log: Callabl
         "stopped": stopped,
         "steps_run": len(history) - 1,
         "seconds": elapsed,
-        "objective": {"initial": initial_loss, "best": best, "settings": {
+        "objective": {"initial": initial_loss, "best": best, "select_every": spec.select_every, "settings": {
             "saturation": train_settings.saturation, "checkpoint_segments": train_settings.checkpoint_segments}},
         "verification": "hard limits (settings.saturation = 'hard'), the config's t_final",
         "before": {"train": summarize(verify(start, first_train))},
@@ -672,13 +686,17 @@ def tune(cfg: Config, spec: TuneSpec, *, train=None, held_out=None, log: Callabl
     if held_out:
         report["before"]["held_out"] = summarize(verify(start, held_out))
         report["after"]["held_out"] = summarize(verify(tuned, held_out))
+    if "selected_step" in path:
+        report["objective"].update({k: path[k] for k in ("selected_step", "lowest", "lowest_step")})
     report["kept_start"] = rounds[-1]["kept_start"]  # the tuned gains are the last round's start
     if spec.restarts > 1:
         report["chosen_path"] = chosen
         report["paths"] = [{"start": {p: _python(v) for p, v in reparam.to_natural(q["start_u"]).items()},
                             "tuned": {p: _python(v) for p, v in reparam.to_natural(q["best_u"]).items()},
                             "best_objective": q["best"], "stopped": q["stopped"], "steps_run": len(q["history"]) - 1,
-                            q["verified_on"]: q["verified"]} for q in paths]
+                            q["verified_on"]: q["verified"],
+                            **({k: q[k] for k in ("selected_step", "lowest", "lowest_step")} if "selected_step" in q
+                               else {})} for q in paths]
     if spec.rounds > 1:
         report["rounds"] = [{k: v for k, v in r.items() if k not in ("added", "train")} for r in rounds]
     return TuneResult(initial=start, tuned=tuned, history=history, report=report, stopped=stopped,
@@ -761,14 +779,29 @@ def run_within_bound(params: Params, settings: Settings, batch) -> np.ndarray:
     return within_all_axes(hard_metrics(params, settings, batch))
 
 
-def run_path(value_and_grad, optimizer, reparam: Reparam, u, spec: TuneSpec, log, label: str = "") -> dict:
+def run_path(value_and_grad, optimizer, reparam: Reparam, u, spec: TuneSpec, log, label: str = "",
+             check: Callable[[dict], dict] | None = None) -> dict:
     """One optimiser path from ``u`` with its own optax state: steps, early stopping, the best
-    point. Returns ``{"history", "best", "best_u", "start_u", "stopped"}``."""
+    point. Returns ``{"history", "best", "best_u", "start_u", "stopped"}``.
+
+    With ``check`` (u -> a :func:`summarize` of the held-out runs) and ``spec.select_every``
+    = K >= 1, steps 0, K, 2K, ... and the lowest-loss step are verified, and ``best_u`` is the
+    verified point with the largest share within the bound (ties: lower loss, earlier step);
+    the result then also holds ``verified`` (its summary), ``selected_step``, and ``lowest``,
+    ``lowest_step`` (the lowest loss and its step). Without, ``best_u`` is the lowest-loss point.
+    """
     import optax
+
+    every = spec.select_every if check is not None else 0
+
+    def verify_at(v) -> dict:  # only with every >= 1, so a check was given
+        assert check is not None
+        return check(v)
 
     opt_state = optimizer.init(u)
     start_u = u
-    history, best, best_u, since_best, stopped = [], math.inf, u, 0, "steps"
+    history, best, best_u, best_step, since_best, stopped = [], math.inf, u, 0, 0, "steps"
+    verified: dict[int, tuple] = {}  # step -> (u, loss, summary)
     for step in range(spec.steps + 1):  # the last pass only evaluates the final update
         (loss, result), grads = value_and_grad(u)
         loss = float(loss)
@@ -776,15 +809,21 @@ def run_path(value_and_grad, optimizer, reparam: Reparam, u, spec: TuneSpec, log
         values = {p: _python(v) for p, v in reparam.to_natural(u).items()}
         failed = int(np.sum(np.asarray(result["status"]) != 0))
         history.append({"step": step, "loss": loss, "grad_norm": grad_norm, **values})
+        finite = math.isfinite(loss) and math.isfinite(grad_norm)
+        shown = ""
+        if every and finite and step % every == 0:
+            verified[step] = (u, loss, verify_at(u))
+            history[-1]["verified_within_bound"] = verified[step][2]["within_bound_all_axes"]
+            shown = f"  verified {history[-1]['verified_within_bound']:.1%}"
         log(f"{label}step {step:4d}  loss {loss:.6g}  |grad| {grad_norm:.3g}  "
             + "  ".join(f"{p.split('.')[-1]}={_fmt(v)}" for p, v in values.items())
-            + (f"  failed runs {failed}" if failed else ""))
-        if not (math.isfinite(loss) and math.isfinite(grad_norm)):
+            + (f"  failed runs {failed}" if failed else "") + shown)
+        if not finite:
             stopped = "non-finite loss or gradient"
             break
         improved = not math.isfinite(best) or loss < best - spec.min_improvement * abs(best)
         if improved:
-            best, best_u, since_best = loss, u, 0
+            best, best_u, best_step, since_best = loss, u, step, 0
         else:
             since_best += 1
             if since_best >= spec.patience:
@@ -795,7 +834,21 @@ def run_path(value_and_grad, optimizer, reparam: Reparam, u, spec: TuneSpec, log
         with jax.numpy_dtype_promotion("standard"):  # optax mixes its int32 step count with floats
             updates, opt_state = optimizer.update(grads, opt_state, u)
             u = optax.apply_updates(u, updates)
-    return {"history": history, "best": best, "best_u": best_u, "start_u": start_u, "stopped": stopped}
+    out = {"history": history, "best": best, "best_u": best_u, "start_u": start_u, "stopped": stopped}
+    if not every or not math.isfinite(best):
+        return out
+    if best_step not in verified:
+        verified[best_step] = (best_u, best, verify_at(best_u))
+        history[best_step]["verified_within_bound"] = verified[best_step][2]["within_bound_all_axes"]
+    selected = min(verified, key=lambda s: (-verified[s][2]["within_bound_all_axes"], verified[s][1], s))
+    chosen_u, chosen_loss, summary = verified[selected]
+    out.update(best=chosen_loss, best_u=chosen_u, verified=summary, selected_step=selected, lowest=best,
+               lowest_step=best_step)
+    if selected != best_step:
+        log(f"{label}kept step {selected} (loss {chosen_loss:.6g}): it holds the bound in "
+            f"{summary['within_bound_all_axes']:.1%} of the verification runs, the lowest loss "
+            f"(step {best_step}) in {verified[best_step][2]['within_bound_all_axes']:.1%}")
+    return out
 
 
 # ---------------------------------------------------------------------------------------------
@@ -864,19 +917,21 @@ def write_outputs(result: TuneResult, overrides: dict, out_dir, source: str = ""
 
 
 def write_history(history: list, path) -> None:
-    """One row per step: step, loss, gradient norm, each value (a vector: one column per entry)."""
-    columns = list(history[0])
+    """One row per step: step, loss, gradient norm, each value (a vector: one column per entry);
+    with ``select_every``, ``verified_within_bound`` (empty on the steps not verified)."""
+    columns = list(dict.fromkeys(c for row in history for c in row))
+    first = {c: next(row[c] for row in history if c in row) for c in columns}
     with Path(path).open("w", newline="") as fh:
         writer = csv.writer(fh)
         flat_cols = []
         for c in columns:
-            v = history[0][c]
+            v = first[c]
             flat_cols += [f"{c}[{i}]" for i in range(len(v))] if isinstance(v, list) else [c]
         writer.writerow(flat_cols)
         for row in history:
             cells = []
             for c in columns:
-                v = row[c]
+                v = row.get(c, "")
                 cells += v if isinstance(v, list) else [v]
             writer.writerow(cells)
 

@@ -78,14 +78,17 @@ def run(args) -> int:
         return 1
     files = write_outputs(result, overrides, out, source=str(args.file), spec=spec)
     report = result.report
-    print(f"stopped: {result.stopped}; best objective {report['objective']['best']:.6g} "
+    best = "objective at the kept step" if spec.select_every else "best objective"
+    print(f"stopped: {result.stopped}; {best} {report['objective']['best']:.6g} "
           f"(initial {report['objective']['initial']:.6g})")
     kept = report["kept_start"]
     for j, path in enumerate(report.get("paths", [])):
         on = "held_out" if "held_out" in path else "train"
         chosen = j == report["chosen_path"] and not kept
-        print(f"   path {j}: best objective {path['best_objective']:.6g}, {on} within the bound "
-              f"{path[on]['within_bound_all_axes']:.1%}" + ("  <- chosen" if chosen else ""))
+        where = (f" at step {path['selected_step']} (lowest {path['lowest']:.6g} at step {path['lowest_step']})"
+                 if "selected_step" in path else "")
+        print(f"   path {j}: {'objective' if where else 'best objective'} {path['best_objective']:.6g}{where}, {on} "
+              f"within the bound {path[on]['within_bound_all_axes']:.1%}" + ("  <- chosen" if chosen else ""))
     if kept:
         print("   kept: the last round's start, which holds the bound in more verification runs than every path")
     for batch in ("train", "held_out"):
