@@ -5,8 +5,8 @@ wrote, and verifies the gains of every ``--every``-th step, and of each path's l
 the hard limits on two batches: the tuning's held-out runs (as ``tune`` draws them) and the
 verification sweep's fresh runs (``sweep_tuned.toml``: seed + 1, ``--runs`` runs over
 ``--t-final`` seconds). One line per verified step: the path, the step, its training loss and
-the two shares within the bound. It prints, per path, the lowest-loss step and the step best
-on the held-out runs.
+the two shares within the bound. It prints, per path, the step of the lowest loss and the step
+best on the held-out runs, both among the steps it verified.
 
     .venv/bin/python benchmarks/tune_along_path.py DIR [--file tuning/torque_limit.toml]
         [--every 10] [--runs 1024] [--t-final 10]
@@ -55,7 +55,7 @@ def main(argv=None):
         if finite:
             low = min(finite, key=lambda s: s[1])
             top = min(finite, key=lambda s: (-s[2], s[1]))
-            print(f"{f.name}: lowest loss at step {low[0]} (held-out {low[2]:.1%}, fresh {low[3]:.1%}); best held-out "
+            print(f"{f.name}: of these steps, lowest loss at step {low[0]} (held-out {low[2]:.1%}, fresh {low[3]:.1%}); best held-out "
                   f"at step {top[0]} (held-out {top[2]:.1%}, fresh {top[3]:.1%})")
 
 
