@@ -36,6 +36,7 @@ def main(argv=None):
     cfg, spec, _ = load_tuning_file(args.file)
     long_cfg, _, _ = load_tuning_file(args.file, sets=[f"settings.t_final={args.t_final!r}"])
     _, held_out = draw_batches(cfg, spec)
+    params, long_params = cfg.params, long_cfg.params  # built once, not per verification
     fresh = distributions.sample(distributions.parse_vary(spec.vary, cfg.data), args.runs, spec.seed + 1, 0)
     files = sorted(Path(args.dir).glob("history_path*.csv")) or [Path(args.dir) / "history.csv"]
     print(f"{args.file}: held-out {spec.held_out_runs} runs x {cfg.settings.t_final:g} s; "
@@ -47,8 +48,8 @@ def main(argv=None):
         seen = []
         for r in picked:
             values = {p: float(r[p]) for p in spec.fields}
-            held = float(within_all_axes(verification_metrics(cfg, values, held_out)).mean())
-            far = float(within_all_axes(verification_metrics(long_cfg, values, fresh)).mean())
+            held = float(within_all_axes(verification_metrics(cfg, values, held_out, params=params)).mean())
+            far = float(within_all_axes(verification_metrics(long_cfg, values, fresh, params=long_params)).mean())
             seen.append((int(r["step"]), float(r["loss"]), held, far))
             print(f"{f.name:<20} {r['step']:>5} {float(r['loss']):>9.5g} {held:>9.1%} {far:>7.1%}", flush=True)
         finite = [s for s in seen if np.isfinite(s[1])]

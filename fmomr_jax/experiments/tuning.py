@@ -624,7 +624,7 @@ def tune(cfg: Config, spec: TuneSpec, *, train=None, held_out=None, log: Callabl
         paths = []
         checked = held_out if held_out else train
 
-        def check(v, batch=checked) -> dict:  # a path's gains on the verification runs, hard limits
+        def check(v, batch=checked) -> dict:  # gains (unconstrained) on this round's verification runs
             return summarize(verify(reparam.to_natural(v), batch))
 
         for j in range(spec.restarts):
@@ -633,8 +633,8 @@ def tune(cfg: Config, spec: TuneSpec, *, train=None, held_out=None, log: Callabl
                             label="" if spec.restarts == 1 else f"path {j} ",
                             check=check)
             path["verified_on"] = "held_out" if held_out else "train"
-            if "verified" not in path:
-                path["verified"] = summarize(verify(reparam.to_natural(path["best_u"]), checked))
+            if "verified" not in path:  # select_every checked it already
+                path["verified"] = check(path["best_u"])
             paths.append(path)
             if round_index == 1 and j == 0:
                 initial_loss = path["history"][0]["loss"]  # the file's gains on the first batch
@@ -642,7 +642,7 @@ def tune(cfg: Config, spec: TuneSpec, *, train=None, held_out=None, log: Callabl
         # The round's start competes too: the loss is not the bound's share, and a descent can
         # lower the one and the other with it. Tuning never hands back gains that hold the
         # verification runs in a smaller share than the gains it started the round from.
-        start_share = float(within_all_axes(verify(reparam.to_natural(u), checked)).mean())
+        start_share = check(u)["within_bound_all_axes"]
         kept_start = start_share > paths[chosen]["verified"]["within_bound_all_axes"]
         if kept_start:
             log(f"round {round_index}: every path holds the bound in fewer {paths[chosen]['verified_on']} runs than "
@@ -687,7 +687,7 @@ def tune(cfg: Config, spec: TuneSpec, *, train=None, held_out=None, log: Callabl
         report["before"]["held_out"] = summarize(verify(start, held_out))
         report["after"]["held_out"] = summarize(verify(tuned, held_out))
     if "selected_step" in path:
-        report["objective"].update({k: path[k] for k in ("selected_step", "lowest", "lowest_step")})
+        report["objective"].update({k: path[k] for k in _SELECTION})
     report["kept_start"] = rounds[-1]["kept_start"]  # the tuned gains are the last round's start
     if spec.restarts > 1:
         report["chosen_path"] = chosen
@@ -695,8 +695,7 @@ def tune(cfg: Config, spec: TuneSpec, *, train=None, held_out=None, log: Callabl
                             "tuned": {p: _python(v) for p, v in reparam.to_natural(q["best_u"]).items()},
                             "best_objective": q["best"], "stopped": q["stopped"], "steps_run": len(q["history"]) - 1,
                             q["verified_on"]: q["verified"],
-                            **({k: q[k] for k in ("selected_step", "lowest", "lowest_step")} if "selected_step" in q
-                               else {})} for q in paths]
+                            **({k: q[k] for k in _SELECTION} if "selected_step" in q else {})} for q in paths]
     if spec.rounds > 1:
         report["rounds"] = [{k: v for k, v in r.items() if k not in ("added", "train")} for r in rounds]
     return TuneResult(initial=start, tuned=tuned, history=history, report=report, stopped=stopped,
@@ -779,6 +778,10 @@ def run_within_bound(params: Params, settings: Settings, batch) -> np.ndarray:
     return within_all_axes(hard_metrics(params, settings, batch))
 
 
+# What run_path adds with select_every: the kept step, and the lowest loss and its step.
+_SELECTION = ("selected_step", "lowest", "lowest_step")
+
+
 def run_path(value_and_grad, optimizer, reparam: Reparam, u, spec: TuneSpec, log, label: str = "",
              check: Callable[[dict], dict] | None = None) -> dict:
     """One optimiser path from ``u`` with its own optax state: steps, early stopping, the best
@@ -793,15 +796,16 @@ def run_path(value_and_grad, optimizer, reparam: Reparam, u, spec: TuneSpec, log
     import optax
 
     every = spec.select_every if check is not None else 0
+    verified: dict[int, tuple] = {}  # step -> (u, loss, summary)
 
-    def verify_at(v) -> dict:  # only with every >= 1, so a check was given
+    def verify_step(step, v, loss) -> None:  # only with every >= 1, so a check was given
         assert check is not None
-        return check(v)
+        verified[step] = (v, loss, check(v))
+        history[step]["verified_within_bound"] = verified[step][2]["within_bound_all_axes"]
 
     opt_state = optimizer.init(u)
     start_u = u
     history, best, best_u, best_step, since_best, stopped = [], math.inf, u, 0, 0, "steps"
-    verified: dict[int, tuple] = {}  # step -> (u, loss, summary)
     for step in range(spec.steps + 1):  # the last pass only evaluates the final update
         (loss, result), grads = value_and_grad(u)
         loss = float(loss)
@@ -812,8 +816,7 @@ def run_path(value_and_grad, optimizer, reparam: Reparam, u, spec: TuneSpec, log
         finite = math.isfinite(loss) and math.isfinite(grad_norm)
         shown = ""
         if every and finite and step % every == 0:
-            verified[step] = (u, loss, verify_at(u))
-            history[-1]["verified_within_bound"] = verified[step][2]["within_bound_all_axes"]
+            verify_step(step, u, loss)
             shown = f"  verified {history[-1]['verified_within_bound']:.1%}"
         log(f"{label}step {step:4d}  loss {loss:.6g}  |grad| {grad_norm:.3g}  "
             + "  ".join(f"{p.split('.')[-1]}={_fmt(v)}" for p, v in values.items())
@@ -838,8 +841,7 @@ def run_path(value_and_grad, optimizer, reparam: Reparam, u, spec: TuneSpec, log
     if not every or not math.isfinite(best):
         return out
     if best_step not in verified:
-        verified[best_step] = (best_u, best, verify_at(best_u))
-        history[best_step]["verified_within_bound"] = verified[best_step][2]["within_bound_all_axes"]
+        verify_step(best_step, best_u, best)
     selected = min(verified, key=lambda s: (-verified[s][2]["within_bound_all_axes"], verified[s][1], s))
     chosen_u, chosen_loss, summary = verified[selected]
     out.update(best=chosen_loss, best_u=chosen_u, verified=summary, selected_step=selected, lowest=best,
