@@ -477,7 +477,32 @@ def load_config(preset: str | None = None, config: str | Path | dict | None = No
     file_data = read_toml(config) if isinstance(config, (str, Path)) else (config or {})
     if isinstance(config, (str, Path)) and base_dir is None:
         base_dir = Path(config).parent
-    return Config(resolve(preset, file_data, sets, extra_sections, base_dir))
+    out = Config(resolve(preset, file_data, sets, extra_sections, base_dir))
+    check_sets_read(out, sets)
+    return out
+
+
+def traced_set_paths(sets, schema) -> list[str]:
+    """The paths of the ``sets`` (``"SECTION.KEY=VALUE"`` or tuples) that set a traced value, an
+    alias named as the field it sets (``noise.position_covariance`` is ``noise.position_std``)."""
+    out = []
+    for item in sets:
+        section, key, _ = parse_set(item, None) if isinstance(item, str) else tuple(item)
+        if field_is_traced(f"{section}.{key}", schema):
+            out.append(f"{section}.{_ALIASES.get((section, key), key)}")
+    return out
+
+
+def check_sets_read(cfg: Config, sets) -> None:
+    """Refuse a ``--set`` of a traced value the loop as configured does not read (one line,
+    :func:`~fmomr_jax.engine.reads.check_read`): it would change nothing."""
+    from .engine.reads import check_read
+
+    paths = traced_set_paths(sets, schema_for(cfg.data)) if sets else []
+    if paths:
+        params, settings = cfg.params, cfg.settings
+        for path in paths:
+            check_read(params, settings, path, "--set ")
 
 
 def paper_config(**sets) -> Config:

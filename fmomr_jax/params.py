@@ -15,7 +15,6 @@ from typing import Any, Callable, dataclass_transform
 import jax
 import jax.numpy as jnp
 
-from .errors import ConfigError
 from .registry import KINDS
 
 
@@ -156,17 +155,6 @@ def resolve_path(params: Params, path: str) -> str:
         raise ValueError(f"{path}: {where}; allowed the parameters of the components the params hold "
                          f"({', '.join(k + '.*' for k in KINDS if getattr(params, k) is not None)})")
     return f"{kind}.{key}"
-
-
-def check_held(params: Params, path: str, where: str) -> None:
-    """Raise a one-line :class:`~fmomr_jax.errors.ConfigError`, ``where`` then
-    :func:`resolve_path`'s message, if ``path`` names a parameter of a component ``params`` does
-    not hold (``controller.T_y`` with a user's outer law, ``controller.gamma_r`` without the
-    T1FNN): what a sweep, a tuning or a search over it would change nothing."""
-    try:
-        resolve_path(params, path)
-    except ValueError as err:
-        raise ConfigError(f"{where}{err}") from None
 
 
 def config_path(params: Params, path: str) -> str:

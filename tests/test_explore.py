@@ -56,8 +56,16 @@ def test_a_static_choice_compiles_once_and_switching_back_hits_the_session_cache
     assert "predefined_time.rho2" in explorer.controls
     explorer.controls["predefined_time.rho2"].value = 0.4
     np.testing.assert_array_equal(np.asarray(explorer.values()["predefined_time"]["rho2"]), [0.4] * 4)
+    # No slider that changes nothing: beside the arctangent g the paper's m and sigma are unread,
+    # and so is the noise, which the nominal preset keeps off; the text field refuses them.
+    assert not any(p.startswith(("controller.m_", "controller.sigma_", "noise.")) for p in explorer.controls)
+    assert "controller.T_y" in explorer.controls and "controller.k_d" in explorer.controls
+    assert not explorer.apply_text("controller.m_y=0.3")
+    assert explorer.error.startswith("set controller.m_y changes nothing: the loop as configured does not read "
+                                     "outer.m_y")
     explorer.static["predefined_time"].value = "paper"
     assert "predefined_time.rho2" not in explorer.controls
+    assert "controller.m_y" in explorer.controls and "controller.sigma_w" in explorer.controls
 
 
 def test_a_bad_free_text_value_shows_the_clis_line_in_the_widget(explorer, capsys):

@@ -7,6 +7,8 @@
 - :mod:`~fmomr_jax.engine.metrics`: the metrics folded into the scan carry;
   :mod:`~fmomr_jax.engine.margin`: the STL robustness margin, folded the same way;
 - :mod:`~fmomr_jax.engine.fastmath`: vectorised float64 log and sin/cos, materialisation points;
+- :mod:`~fmomr_jax.engine.reads`: which parameters the loop reads (a setting that changes
+  nothing is refused);
 - :mod:`~fmomr_jax.engine.cache`: JAX's persistent compilation cache;
 - :mod:`~fmomr_jax.engine.numpy_loop`: the independent NumPy oracle of the whole loop;
   :mod:`~fmomr_jax.engine.bench`: ``fmomr bench``, the loop against that oracle.

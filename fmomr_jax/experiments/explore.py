@@ -6,7 +6,9 @@
 The controls come from the config's schema (``config.schema_for``), with each field's range and
 unit: the T, m and sigma of each axis and of the wheel loop, k_d, Gamma_r, the limits, the noise,
 the start pose, and the fields of any component the config names (an arctangent rho2, a user
-law's gains). Dropdowns choose the static parts: controller, predefined-time function,
+law's gains), each shown only where the loop as configured reads it
+(:func:`~fmomr_jax.engine.reads.check_read`: no m and sigma beside another predefined-time
+function, no noise sliders with the noise off). Dropdowns choose the static parts: controller, predefined-time function,
 discretization, plant, filter, horizon. A free-text field takes any ``SECTION.KEY=VALUE``, checked
 with the same one-line message as ``fmomr --set``, shown in the widget.
 
@@ -47,11 +49,22 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ..config import Config, ConfigError, load_config, merge, parse_set, schema_for, validate, with_component_defaults
+from ..config import (
+    Config,
+    ConfigError,
+    field_is_traced,
+    load_config,
+    merge,
+    parse_set,
+    schema_for,
+    validate,
+    with_component_defaults,
+)
 from ..engine.batch import simulate_batch, simulate_batch_keyed
 from ..engine.closed_loop import band_entry_curve, simulate
 from ..engine.metrics import AXES
 from ..engine.programs import ensure_headroom
+from ..engine.reads import check_read
 from ..model.controllers import CONTROLLERS
 from ..params import replace
 from . import distributions
@@ -143,10 +156,16 @@ class Explorer:
         for kind in ("outer", "inner", "disturbance", "predefined_time"):
             if kind in self.data:
                 sections[kind] = tuple(self.data[kind])
+        cfg = Config(self.data)
+        params, settings = cfg.params, cfg.settings
         for section, keys in sections.items():
             for key in keys:
-                field = schema[section][key]
-                if field.kind not in ("float", "vector"):
+                field = schema[section].get(key)
+                if field is None or field.kind not in ("float", "vector"):
+                    continue
+                try:  # no slider that changes nothing (a gain of a law the config replaced, noise off)
+                    check_read(params, settings, f"{section}.{key}")
+                except ConfigError:
                     continue
                 value = _first(self.data[section][key])
                 path = f"{section}.{key}"
@@ -271,10 +290,17 @@ class Explorer:
             data["settings"][name] = value
         if not self._accept(data):
             return
-        if name == "predefined_time":  # its fields appear or go: rebuild the sliders
-            self.controls = self._value_controls()
-            self._sliders.children = list(self.controls.values())
+        self._refresh_controls()
         self._schedule()
+
+    def _refresh_controls(self):
+        """The sliders of what the loop now reads: a static choice can add fields (a predefined-
+        time function's) or leave some unread (the noise's with the noise off). A slider that
+        stays keeps its widget and value."""
+        fresh = self._value_controls()
+        if list(fresh) != list(self.controls):
+            self.controls = {path: self.controls.get(path, widget) for path, widget in fresh.items()}
+            self._sliders.children = list(self.controls.values())
 
     def _show_error(self, text: str):
         """The one-line message in the widget (``error`` keeps its plain text; "" when none)."""
@@ -299,7 +325,9 @@ class Explorer:
         try:
             section, key, value = parse_set(text, None)
             data = merge(self.data, {section: {key: value}})
-            load_config(None, data)  # the CLI's checks: known path, type, range, cross-field
+            cfg = load_config(None, data)  # the CLI's checks: known path, type, range, cross-field
+            if field_is_traced(f"{section}.{key}", schema_for(cfg.data)):
+                check_read(cfg.params, cfg.settings, f"{section}.{key}", "set ")  # and --set's: it changes something
         except ConfigError as err:
             self._show_error(str(err))
             return False

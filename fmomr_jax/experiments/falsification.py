@@ -59,11 +59,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ..config import Config, read_job_file, resolve
+from ..config import Config, check_sets_read, read_job_file, resolve
 from ..engine import margin as M
 from ..engine.programs import ProgramStore
+from ..engine.reads import check_read
 from ..errors import ConfigError, did_you_mean
-from ..params import check_held
 from .progress import progress_bar
 from .search_space import SearchSpace, parse_space
 
@@ -184,6 +184,7 @@ def load_falsify(source, sets=(), budget=None, methods=None, seed=None) -> Falsi
     cfg_data = {k: v for k, v in data.items() if k != "falsify"}
     config = Config(resolve(None, cfg_data, sets, base_dir=base_dir))
     config.data["settings"]["record"] = False
+    check_sets_read(config, sets)  # a --set that changes nothing: one line, before compiling
     cost = table.get("gradient_cost", "measure")
     if cost != "measure":
         cost = _float_key(table, "gradient_cost", 1.0)
@@ -213,8 +214,9 @@ def load_falsify(source, sets=(), budget=None, methods=None, seed=None) -> Falsi
         table=table,
         source=str(source) if isinstance(source, (str, Path)) else "",
     )
-    for entry in spec.space.entries:  # a gain of a part the config does not hold: one line, before compiling
-        check_held(config.params, entry.path, "falsify.vary.")
+    params, settings = config.params, config.settings
+    for entry in spec.space.entries:  # a part the config lacks, or a field the loop does not read: before compiling
+        check_read(params, settings, entry.path, "falsify.vary.")
     return spec
 
 

@@ -138,7 +138,7 @@ def load_sweep(sweep_file, sets=(), runs=None, chunk=None, seed=None, preset=Non
     dists = tuple(D.parse_vary(table.get("vary", {}), config.data))
     spec = SweepSpec(config, dists, table["runs"], table["seed"], table["chunk"], table["block"],
                      {k: v for k, v in table.items()}, str(sweep_file) if isinstance(sweep_file, (str, Path)) else "")
-    _check_corners(spec)
+    _check_corners(spec, sets)
     return spec
 
 
@@ -155,19 +155,25 @@ def _section_set(cfg: dict, path: str, value) -> dict:
     return merge(cfg, {section: {key: value}})
 
 
-def _check_corners(spec: SweepSpec):
-    """Validate the config at each static value x each end of every traced range (dt < T, ...)."""
-    from ..params import check_held
+def _check_corners(spec: SweepSpec, sets=()):
+    """Validate the config at each static value x each end of every traced range (dt < T, ...);
+    refuse a traced entry, or a ``--set``, that no group's loop reads."""
+    from ..config import schema_for, traced_set_paths
+    from ..engine.reads import check_read
 
+    unread_sets: dict[str, ConfigError] = {}
+    read_sets: set[str] = set()
+    set_paths = traced_set_paths(sets, schema_for(spec.config.data))
     for combo in _static_combinations(spec):
         base = _group_data(spec, combo)
         try:
             validate(base)
         except ConfigError as err:
             raise ConfigError(f"sweep.vary {combo}: {err}") from None
-        params = group_params(spec, combo)
+        params, settings = group_params(spec, combo), group_settings(spec, combo)
         for d in spec.traced:
-            check_held(params, d.path, "sweep.vary.")  # a gain of a part it lacks (controller.kp_x under ptc)
+            # A gain of a part it lacks (controller.kp_x under ptc), or one the loop does not read.
+            check_read(params, settings, d.path, "sweep.vary.")
             ends = {"uniform": d.args, "log_uniform": d.args, "normal": d.within or (), "choice": d.values,
                     "grid": d.values}.get(d.kind, ())
             for value in ends:
@@ -175,6 +181,15 @@ def _check_corners(spec: SweepSpec):
                     validate(_section_set(base, d.path, value))
                 except ConfigError as err:
                     raise ConfigError(f"sweep.vary.{d.path} = {value}: {err}") from None
+        for path in set_paths:  # a --set may serve some groups only (the gains of one controller)
+            try:
+                check_read(params, settings, path, "--set ")
+                read_sets.add(path)
+            except ConfigError as err:
+                unread_sets.setdefault(path, err)
+    for path in set_paths:
+        if path not in read_sets:
+            raise unread_sets[path]
 
 
 # ---------------------------------------------------------------------------------------------

@@ -47,8 +47,9 @@ from ..config import SCHEMA, Config, field_is_traced, load_config, read_toml, sc
 from ..engine.devices import local_devices, map_over_devices
 from ..engine.metrics import AXES, STATUS_NAMES
 from ..engine.programs import ensure_headroom
+from ..engine.reads import check_read
 from ..errors import ConfigError
-from ..params import Params, Settings, check_held, get_field, replace
+from ..params import Params, Settings, get_field, replace
 from . import objectives
 
 OPTIMIZERS = ("adam", "adamw", "adabelief", "nadam", "radam", "rmsprop", "sgd", "lion", "yogi", "lamb")
@@ -600,8 +601,8 @@ def tune(cfg: Config, spec: TuneSpec, *, train=None, held_out=None, log: Callabl
     schema = schema_for(cfg.data)
     reparam = Reparam([constraint_for(p, settings, spec.bounds.get(p), schema) for p in spec.fields])
     base = cfg.params
-    for p in spec.fields:  # a [controller] key of a part the user replaced: one line, before any compile
-        check_held(base, p, "tune.fields: ")
+    for p in spec.fields:  # a part it lacks, or a field the loop does not read: one line, before any compile
+        check_read(base, settings, p, "tune.fields: ")
     if train is None and held_out is None:
         train, held_out = draw_batches(cfg, spec)
     initial = {p: np.asarray(get_field(base, p), np.float64) for p in spec.fields}

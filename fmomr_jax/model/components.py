@@ -144,6 +144,11 @@ class Component:
         return cls(**{name: value(name, field) for name, field in cls.schema().items()})
 
 
+def static_fields(cls) -> tuple[str, ...]:
+    """The names of a component's :func:`static` options."""
+    return tuple(f.name for f in dataclasses.fields(cls) if _STATIC in f.metadata)
+
+
 def section_schema(kind: str, cls) -> dict[str, Field]:
     """The config section of a component of ``kind``: its fields. A predefined-time function
     serves both loops, so each of its parameters is a vector over (x, y, theta, w)."""
@@ -346,4 +351,5 @@ class Plant(Component):
 
 
 __all__ = ["Compensator", "Component", "Disturbance", "Estimator", "InnerInputs", "InnerLaw", "OuterLaw", "Plant",
-           "PlantInputs", "Reference", "Sensor", "component", "describe", "param", "section_schema", "static"]
+           "PlantInputs", "Reference", "Sensor", "component", "describe", "param", "section_schema", "static",
+           "static_fields"]
