@@ -34,6 +34,8 @@ from .engine.closed_loop import LoopState, SimulationResult, System, make_system
 from .engine.metrics import AXES, STATUS_NAMES, Status  # noqa: E402
 from .engine.programs import release as release_compiled  # noqa: E402
 from .experiments.falsification import falsify  # noqa: E402
+from .experiments.sweep import sweep  # noqa: E402
+from .experiments.tuning import tune  # noqa: E402
 from .model.components import (  # noqa: E402
     Compensator,
     Disturbance,
@@ -107,5 +109,7 @@ __all__ = [
     "simulate_initial_conditions",
     "static",
     "step",
+    "sweep",
     "tracking_error",
+    "tune",
 ]

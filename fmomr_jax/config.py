@@ -464,9 +464,22 @@ class Config:
         return tomli_w.dumps(self.data)
 
 
-def load_config(preset: str | None = None, config: str | Path | dict | None = None, sets=(),
+def _is_file(source) -> bool:
+    """Whether ``load_config``'s first argument names a config file (or its content), not a preset:
+    a ``Path``, a dict, or text ending in ``.toml`` or holding a path separator (no preset does)."""
+    if isinstance(source, (Path, dict)):
+        return True
+    return isinstance(source, str) and (source.lower().endswith(".toml") or "/" in source or "\\" in source)
+
+
+def load_config(preset: str | Path | dict | None = None, config: str | Path | dict | None = None, sets=(),
                 extra_sections=(), base_dir=None) -> Config:
     """Resolve and validate a config: ``preset`` -> ``config`` (a TOML path or dict) -> ``sets``.
+
+    The first argument is a preset's name (``"paper"``) or a config file: ``load_config("my.toml")``
+    and ``load_config(Path("my.toml"))`` read the file (with the preset it names, default
+    ``"paper"``), as ``load_config(config="my.toml")`` does. A file is a ``Path``, a dict, or text
+    ending in ``.toml`` or holding a path separator.
 
     A component named by import path is looked for on ``sys.path`` and in the config file's
     directory (``base_dir`` for a dict). Importing it runs its code with your rights.
@@ -474,6 +487,12 @@ def load_config(preset: str | None = None, config: str | Path | dict | None = No
     Raises:
       ConfigError: one line naming the field, the value and the allowed range.
     """
+    if _is_file(preset):
+        if config is not None:
+            raise ConfigError(f"load_config({_name(preset)!r}, config={_name(config)!r}): two config files: "
+                              f"allowed a preset name and a file, or one file")
+        preset, config = None, preset
+    assert preset is None or isinstance(preset, str)  # a file went to config above
     file_data = read_toml(config) if isinstance(config, (str, Path)) else (config or {})
     if isinstance(config, (str, Path)) and base_dir is None:
         base_dir = Path(config).parent

@@ -288,7 +288,7 @@ def test_tune_flags_unreachable_scheduler_exit_1_and_missing_dask_exit_2(tmp_pat
 
 def test_falsify_sampling_chunks_as_dask_tasks_give_the_local_report(executor, tmp_path, capsys):
     """The random and Sobol draws run as forward_chunk tasks on the workers: the same report."""
-    from fmomr_jax.experiments.falsification import executor_map, falsify, load_falsify
+    from fmomr_jax.experiments.falsification import falsify, load_falsify
 
     data = {"preset": "nominal", "settings": {"t_final": 0.2}, "controller": {"T_x": 0.2, "T_y": 0.1, "T_theta": 0.2},
             "falsify": {"budget": 48, "seed": 3, "block": 16, "methods": ["sobol", "random"],
@@ -306,7 +306,7 @@ def test_falsify_sampling_chunks_as_dask_tasks_give_the_local_report(executor, t
             calls.append((label, len(items)))
             return executor.map_unordered(fn, items, label=label)
 
-    remote = falsify(spec, progress=False, log=lambda line: None, map_fn=executor_map(Counting(), spec))
+    remote = falsify(spec, progress=False, log=lambda line: None, executor=Counting())
     assert calls == [("falsify_points", 3), ("falsify_points", 3)]  # 48 points in blocks of 16, per method
     assert remote.report == local.report  # its candidates are re-simulated here, in float64
     # A worker splits a block over its own devices (one here, two in this process): the last bit

@@ -1,7 +1,8 @@
 """The examples of examples/ run as their docs say (issue 12 item 4), shortened: a user's
 outer law from its own file swept and tuned through its own gain names, the arctangent
 predefined-time function in both loops against the paper's h on the same starts, a user's
-disturbance whose traced parameters a sweep varies, and a user's plant (weak motors)."""
+disturbance whose traced parameters a sweep varies, a user's plant (weak motors), and a user's
+predefined-time function (the Sanchez-Torres class) swept and tuned by its own parameter."""
 
 import importlib.util
 import json
@@ -88,3 +89,51 @@ def test_a_user_plant_is_the_paper_plant_at_full_efficiency_and_a_sweep_varies_i
     weak = fm.simulate(fm.replace(ours.params, **{"plant.efficiency": np.full(4, 0.01)}), ours.settings).metrics
     assert fm.simulate._cache_size() == before  # a new efficiency is a value: nothing recompiles
     assert float(weak["iae"][1]) > float(full["iae"][1])
+
+
+def test_a_user_predefined_time_function_is_swept_and_tuned_by_its_own_parameter(tmp_path, monkeypatch):
+    table = _swept("predefined_time/sweep.toml", tmp_path, monkeypatch)
+    p = table.column("predefined_time.p").to_numpy()
+    assert np.all((p >= 0.2) & (p <= 0.8)) and len(set(p)) == 6
+    assert len(set(table.column("iae.y").to_numpy())) == 6  # p is read: every run differs
+    tuned = tmp_path / "tuned"
+    assert cli.main(["tune", str(EXAMPLES / "predefined_time/tune.toml"), "--steps", "2", *SHORT,
+                     "--out", str(tuned)]) == 0
+    report = json.loads((tuned / "report.json").read_text())
+    assert "predefined_time.p" in report["fields"]
+    assert all(0.1 <= v <= 0.9 for v in np.ravel(report["fields"]["predefined_time.p"]["tuned"]))
+
+
+def test_the_sanchez_torres_class_is_the_papers_h_at_sigma_one_over_root_two():
+    """h(r; m, sigma) = 1 - exp(-r^(2m) / (2 sigma^2)) is g(r) = 1 - exp(-r^p) at p = 2m and
+    2 sigma^2 = 1: the two loops agree to rounding, and the exact sampled error of g reaches 0
+    at the sample ceil(T g(|e0|) / Ts), as the contract says."""
+    import math
+
+    import jax.numpy as jnp
+
+    spec = importlib.util.spec_from_file_location("sanchez_torres", EXAMPLES / "predefined_time/sanchez_torres.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    g = module.SanchezTorres(jnp.asarray(0.4))
+    r = jnp.linspace(0.0, 5.0, 101)
+    np.testing.assert_allclose(np.asarray(g.g(r)), np.asarray(fm.PaperFunction(0.2, math.sqrt(0.5)).g(r)),
+                               rtol=1e-14, atol=1e-16)
+    np.testing.assert_allclose(np.asarray(g.g_inverse(g.g(r[1:]))), np.asarray(r[1:]), rtol=1e-12)
+    T, dt, e0 = 0.5, 1e-3, 1.3
+    e, k = jnp.asarray(e0), 0
+    while float(e) != 0.0:
+        e, k = g.exact_step(e, T, dt), k + 1
+    assert k == math.ceil(T * float(g.g(jnp.asarray(e0))) / dt)
+    sigma = [f"controller.sigma_{a}={math.sqrt(0.5)}" for a in ("x", "y", "theta", "w")]
+    paper = fm.load_config("nominal", sets=["settings.t_final=0.3", "initial.pose=[0.3, 0.5, 0.4]", *sigma])
+    ours = fm.load_config("nominal", {"components": {"predefined_time": "sanchez_torres:SanchezTorres"},
+                                      "predefined_time": {"p": 0.4}},
+                          sets=["settings.t_final=0.3", "initial.pose=[0.3, 0.5, 0.4]"],
+                          base_dir=EXAMPLES / "predefined_time")
+    a = fm.simulate(paper.params, paper.settings.replace(record=True))
+    b = fm.simulate(ours.params, ours.settings.replace(record=True))
+    assert int(a.metrics["status"]) == 0
+    for key in ("error", "torque", "wheel_speed"):
+        np.testing.assert_allclose(np.asarray(b.series[key]), np.asarray(a.series[key]), rtol=1e-9, atol=1e-9,
+                                   err_msg=key)

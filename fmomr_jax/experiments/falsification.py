@@ -399,7 +399,7 @@ def forward_chunk(spec: FalsifySpec, piece: tuple):
 
 
 def executor_map(executor, spec: FalsifySpec) -> Callable:
-    """A ``map_fn`` for :func:`falsify` that runs each chunk of points as one
+    """The ``map_fn`` :func:`falsify` uses with a remote ``executor``: it runs each chunk of points as one
     :func:`forward_chunk` task of ``executor`` (:mod:`fmomr_jax.experiments.executor`), results in chunk
     order: the random screen and the random, Sobol and Latin-hypercube draws. CMA-ES
     generations and descent steps depend on the step before and stay in this process."""
@@ -619,7 +619,7 @@ def verify(spec: FalsifySpec, z) -> dict:
 
 
 def falsify(source, *, budget=None, methods=None, seed=None, sets=(), out=None, resume=False, progress=True,
-            map_fn: Callable = map, log=None, plots=True) -> FalsifyResult:
+            executor=None, log=None, plots=True) -> FalsifyResult:
     """Search the set of a search file for the worst case of the predefined settling bound.
 
     Args:
@@ -630,7 +630,10 @@ def falsify(source, *, budget=None, methods=None, seed=None, sets=(), out=None, 
         ``budget.png``, ``worst_trajectory.png`` and ``worst_errors.png`` here.
       resume: in ``out``, reuse the methods an interrupted search finished.
       progress: a progress bar on stderr (budget spent, all methods together).
-      map_fn: how independent chunks of points are evaluated (:func:`evaluate_chunks`).
+      executor: where the independent chunks of points run (:mod:`fmomr_jax.experiments.executor`,
+        as for :func:`~fmomr_jax.sweep` and :func:`~fmomr_jax.tune`): None or a local executor, this
+        process; another (Dask), one task per chunk (:func:`executor_map`). CMA-ES generations
+        and descent steps depend on the step before and stay in this process.
       log: a function taking one line of text (default: print to stderr).
 
     Returns:
@@ -642,11 +645,14 @@ def falsify(source, *, budget=None, methods=None, seed=None, sets=(), out=None, 
     from . import falsify_report as R
 
     log = log or (lambda line: print(line, file=sys.stderr))
+    map_fn: Callable = map
     spec = source if isinstance(source, FalsifySpec) else load_falsify(source, sets, budget, methods, seed)
     if isinstance(source, FalsifySpec) and (budget is not None or methods is not None or seed is not None):
         spec = dataclasses.replace(spec, budget=budget or spec.budget,
                                    methods=parse_methods(methods) if methods is not None else spec.methods,
                                    seed=spec.seed if seed is None else seed)
+    if executor is not None and getattr(executor, "name", "local") != "local":
+        map_fn = executor_map(executor, spec)
     store = R.Store(out, spec.identity(), resume) if out is not None else None
     evaluator = Evaluator(spec)
     t0 = time.perf_counter()

@@ -343,15 +343,18 @@ def _flat(table: dict, prefix: str = "") -> dict:
 
 
 def load_tuning_file(path, sets=()) -> tuple[Config, TuneSpec, dict]:
-    """A tuning file: a config override (may name ``preset``) plus a ``[tune]`` table.
+    """A tuning file (a path, or its content as a dict): a config override (may name ``preset``)
+    plus a ``[tune]`` table.
 
     Returns the validated config, the spec and the file's config part (for ``tuned.toml``).
     """
-    data = read_toml(path)
+    is_path = isinstance(path, (str, Path))
+    data = read_toml(path) if is_path else dict(path)
     table = data.get("tune")
     if not isinstance(table, dict):
-        raise ConfigError(f"{path}: [tune] is missing: allowed a tuning file with a [tune] table (fields = [...])")
-    cfg = load_config(None, data, sets, extra_sections=("tune",), base_dir=Path(path).parent)
+        name = path if is_path else "tuning"
+        raise ConfigError(f"{name}: [tune] is missing: allowed a tuning file with a [tune] table (fields = [...])")
+    cfg = load_config(None, data, sets, extra_sections=("tune",), base_dir=Path(path).parent if is_path else None)
     spec = parse_spec(table)
     overrides = {k: v for k, v in data.items() if k != "tune"}
     if "components" in cfg.data:
@@ -496,10 +499,29 @@ def _fmt(x):
     return f"{x:.4g}" if isinstance(x, float) else "[" + ", ".join(f"{v:.4g}" for v in x) + "]"
 
 
-def make_optimizer(spec: TuneSpec):
+def make_optimizer(spec: TuneSpec, optimizer=None):
+    """The optax transformation of a tuning.
+
+    ``optimizer``: None, ``spec.optimizer`` by name at ``spec.learning_rate`` after the global-norm
+    clip ``spec.clip_norm`` (the file's ``[tune]`` keys); a name of :data:`OPTIMIZERS`, the same
+    with that optimiser; or an ``optax.GradientTransformation``, used as it is (its own learning
+    rate, clipping and schedule: ``learning_rate`` and ``clip_norm`` are then not applied).
+
+    Raises:
+      ConfigError: an unknown name; TypeError: anything else that is not a transformation.
+    """
     import optax
 
-    opt = getattr(optax, spec.optimizer)(learning_rate=spec.learning_rate)
+    if optimizer is not None and not isinstance(optimizer, str):
+        if not (callable(getattr(optimizer, "init", None)) and callable(getattr(optimizer, "update", None))):
+            raise TypeError(f"optimizer = {optimizer!r}: allowed one of {list(OPTIMIZERS)} or an "
+                            f"optax.GradientTransformation (with init and update)")
+        return optimizer
+    name = spec.optimizer if optimizer is None else optimizer
+    if name not in OPTIMIZERS:
+        raise ConfigError(f"optimizer = {name!r} is unknown: allowed one of {list(OPTIMIZERS)} or an "
+                          f"optax.GradientTransformation")
+    opt = getattr(optax, name)(learning_rate=spec.learning_rate)
     if math.isfinite(spec.clip_norm):
         opt = optax.chain(optax.clip_by_global_norm(spec.clip_norm), opt)
     return opt
@@ -574,17 +596,24 @@ def combine_run_gradients(losses, grads, objective: objectives.Objective, run_cl
     return value, jax.tree_util.tree_map(lambda g: jnp.tensordot(scale, g, axes=1), grads)
 
 
-def tune(cfg: Config, spec: TuneSpec, *, train=None, held_out=None, log: Callable[[str], Any] | None = print,
-         executor=None, verify_chunk_runs: int = VERIFY_CHUNK) -> TuneResult:
-    """Tune ``spec.fields`` of ``cfg`` by gradient descent on the objective.
+def tune(source, spec: TuneSpec | None = None, *, sets=(), out=None, optimizer=None, train=None, held_out=None,
+         log: Callable[[str], Any] | None = print, executor=None, verify_chunk_runs: int = VERIFY_CHUNK) -> TuneResult:
+    """Tune ``spec.fields`` of a config by gradient descent on the objective.
 
     ``spec.restarts`` paths per round, the winner chosen on the held-out runs with the hard
     limits; ``spec.rounds`` counterexample rounds (:class:`TuneSpec`). With one of each this is
     one optimiser path from the file's gains.
 
     Args:
-      cfg: the validated config (its settings, limits and noise are the user's).
-      spec: :class:`TuneSpec`.
+      source: a tuning file (TOML path with a ``[tune]`` table), its content as a dict, as
+        ``fmomr tune FILE`` reads it; or a loaded :class:`~fmomr_jax.Config` (its settings,
+        limits and noise are the user's), then with ``spec``.
+      spec: :class:`TuneSpec`: the file's ``[tune]`` table by default; needed with a Config.
+      sets: ``SECTION.KEY=VALUE`` overrides of a file's config (kept in ``tuned.toml``).
+      out: write ``tuned.toml``, ``sweep_tuned.toml``, ``sweep_initial.toml``, ``history.csv``,
+        ``loss.png`` and ``report.json`` here (:func:`write_outputs`), as ``fmomr tune --out``.
+      optimizer: an ``optax.GradientTransformation`` to descend with, or an optimiser's name
+        (:func:`make_optimizer`); None: the table's ``optimizer`` and ``learning_rate``.
       train, held_out: batches ``{path: array}``; by default drawn from ``spec.vary``.
       log: called with one line per step (loss, gradient norm, current values); None: silent.
       executor: where the hard-limit verifications run (:func:`verification_metrics`, chunks
@@ -595,6 +624,38 @@ def tune(cfg: Config, spec: TuneSpec, *, train=None, held_out=None, log: Callabl
       batches, the smooth training objective before and after, every path's outcome and every
       round's verification.
     """
+    if isinstance(source, Config):
+        if spec is None:
+            raise TypeError("tune(config, spec): a loaded Config needs its TuneSpec (or pass a tuning file)")
+        if sets:
+            raise TypeError("tune(config, spec, sets=...): sets apply to a tuning file; load the Config with them")
+        cfg, overrides = source, dict(source.data)
+    else:
+        cfg, file_spec, overrides = load_tuning_file(source, sets)
+        spec = spec or file_spec
+        overrides = with_sets(overrides, sets)
+    transform = make_optimizer(spec, optimizer)  # a bad optimizer: one line, before anything compiles
+    result = _tune(cfg, spec, transform, train=train, held_out=held_out, log=log, executor=executor,
+                   verify_chunk_runs=verify_chunk_runs)
+    if out is not None:
+        write_outputs(result, overrides, out, source=str(source) if isinstance(source, (str, Path)) else "",
+                      spec=spec)
+    return result
+
+
+def with_sets(overrides: dict, sets) -> dict:
+    """A tuning file's config part with its ``--set`` overrides added (what ``tuned.toml`` keeps)."""
+    from ..config import parse_set
+
+    out = {k: dict(v) if isinstance(v, dict) else v for k, v in overrides.items()}
+    for item in sets:
+        section, key, value = parse_set(item, None) if isinstance(item, str) else tuple(item)
+        out.setdefault(section, {})[key] = value
+    return out
+
+
+def _tune(cfg: Config, spec: TuneSpec, optimizer, *, train, held_out, log, executor, verify_chunk_runs) -> TuneResult:
+    """:func:`tune` on a loaded config with its transformation."""
     log = log or (lambda line: None)
     settings = cfg.settings
     train_settings = training_settings(settings, spec)
@@ -609,7 +670,6 @@ def tune(cfg: Config, spec: TuneSpec, *, train=None, held_out=None, log: Callabl
     u = reparam.to_unconstrained(initial)
     start = {p: _python(v) for p, v in reparam.to_natural(u).items()}  # nudged inside the bounds
     first_train = train
-    optimizer = make_optimizer(spec)
 
     def verify(values, batch):  # hard-limit metrics of the file's config with these values, per run
         return verification_metrics(cfg, values, batch, executor, verify_chunk_runs, params=base)

@@ -50,7 +50,7 @@ def run(args) -> int:
 
     check_available(args.executor)
 
-    from ...experiments.falsification import executor_map, falsify
+    from ...experiments.falsification import falsify
     from ...experiments.sweep_store import OutputError
 
     try:
@@ -58,8 +58,7 @@ def run(args) -> int:
             if executor.name != "local":
                 print(executor.describe(), flush=True)
             result = falsify(spec, out=args.out, resume=args.resume, progress=not args.no_progress,
-                             plots=not args.no_plots,
-                             map_fn=map if executor.name == "local" else executor_map(executor, spec))
+                             plots=not args.no_plots, executor=executor)
     except OutputError as err:
         print(f"fmomr falsify: error: {err} (finished methods are kept: rerun with --resume)", file=sys.stderr)
         return 1

@@ -39,7 +39,7 @@ def run(args) -> int:
     import dataclasses
 
     from ...config import ConfigError
-    from ...experiments.tuning import load_tuning_file, tune, write_outputs
+    from ...experiments.tuning import load_tuning_file, tune, with_sets, write_outputs
 
     cfg, spec, overrides = load_tuning_file(args.file, args.sets)
     if args.steps is not None:
@@ -52,11 +52,7 @@ def run(args) -> int:
             if value < 1:
                 raise ConfigError(f"--{name} = {value} is out of range: allowed an integer >= 1")
             spec = dataclasses.replace(spec, **{name: value})
-    for item in args.sets:  # keep --set overrides in tuned.toml too
-        from ...config import parse_set
-
-        section, key, value = parse_set(item, None)  # validated by load_tuning_file
-        overrides.setdefault(section, {})[key] = value
+    overrides = with_sets(overrides, args.sets)  # keep --set overrides in tuned.toml too
     out = Path(args.out) if args.out else Path("runs") / f"tune-{Path(args.file).stem}"
     if args.verify_chunk < 1:
         raise ConfigError(f"--verify-chunk = {args.verify_chunk} is out of range: allowed an integer >= 1")
