@@ -51,7 +51,7 @@ def _numpy_inputs(params, settings):
     lacks it (the values are the checkout's own): before issue 12's step 4 one ControllerParams
     and FilterParams; before step 6 ReferenceParams with the reference named in Settings;
     before step 7 NoiseParams with Settings.noise; before the plant step Settings.plant and
-    Settings.uncertainty."""
+    Settings.uncertainty; before the paper's h was a component, its m and sigma in the laws."""
     import dataclasses
     import types
 
@@ -88,7 +88,11 @@ def _numpy_inputs(params, settings):
             if settings.controller in ("ptc", "fpfnnsmc") else None,
             estimator=part("KalmanFilter", Q=filt.Q, R=filt.R) if settings.filter else None)
     fields.setdefault("disturbance", None)
-    fields.setdefault("predefined_time", None)
+    if fields.get("predefined_time") is None:  # before the paper's h was a component: its m, sigma in the laws
+        outer, inner = fields["outer"], fields["inner"]
+        gains = {f"{g}_{a}": getattr(outer, f"{g}_{a}", 0.2) for g in ("m", "sigma") for a in ("x", "y", "theta")}
+        gains.update(m_w=getattr(inner, "m_w", 0.2), sigma_w=getattr(inner, "sigma_w", 0.2))
+        fields["predefined_time"] = part("PaperPredefinedTime", **gains)
     return types.SimpleNamespace(**fields), settings
 
 

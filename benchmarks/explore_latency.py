@@ -27,18 +27,18 @@ def main(argv=None):
     parser.add_argument("--jumps", type=int, default=6, help="then T_y jumps 0.05 <-> 0.5, timed apart")
     args = parser.parse_args(argv)
     ex = Explorer(args.preset, batch=args.batch, horizon=args.horizon, debounce_s=0)
-    ex.controls["controller.T_y"].value = 0.45  # warm: every function compiled and run once
+    ex.controls["outer.T_y"].value = 0.45  # warm: every function compiled and run once
     compiled = ex.compilations()
     rows = []
     for i in range(args.updates):
         redraws = ex.redraws
-        ex.controls["controller.T_y"].value = 0.3 + 0.01 * (i % 15)
+        ex.controls["outer.T_y"].value = 0.3 + 0.01 * (i % 15)
         rows.append(dict(ex.latency, redrew=ex.redraws > redraws))
     # Jumps between far values, which move the axes' limits every time (not in the median above).
     jumps = []
     for i in range(args.jumps):
         redraws = ex.redraws
-        ex.controls["controller.T_y"].value = 0.05 if i % 2 == 0 else 0.5
+        ex.controls["outer.T_y"].value = 0.05 if i % 2 == 0 else 0.5
         jumps.append(dict(ex.latency, redrew=ex.redraws > redraws))
     assert ex.compilations() == compiled, "a value change compiled"
     print(f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores, load {os.getloadavg()[0]:.1f}; "

@@ -36,7 +36,7 @@ import numpy as np
 import fmomr_jax as fm
 from fmomr_jax.experiments import distributions, objectives
 
-PATHS = ("controller.T_y", "controller.m_y", "controller.sigma_y", "controller.k_d")
+PATHS = ("outer.T_y", "predefined_time.m_y", "predefined_time.sigma_y", "inner.k_d")
 OBJECTIVE = objectives.Objective(iae=1.0, late=10.0, late_fraction=0.8)
 
 

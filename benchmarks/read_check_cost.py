@@ -19,7 +19,7 @@ from fmomr_jax.engine.reads import read_paths
 cfg = fm.load_config(sys.argv[1])
 p, s = cfg.params, cfg.settings
 t = time.perf_counter(); read_paths(p, s); first = time.perf_counter() - t
-q = fm.replace(p, **{"controller.T_y": 0.4})
+q = fm.replace(p, **{"outer.T_y": 0.4})
 t = time.perf_counter(); read_paths(q, s); again = time.perf_counter() - t
 print(json.dumps({"first_s": first, "again_s": again}))
 """

@@ -25,6 +25,7 @@ by how much).
 from __future__ import annotations
 
 import argparse
+import importlib
 import sys
 from pathlib import Path
 
@@ -36,7 +37,9 @@ CONTROLLERS = ("ptc", "ptc_no_fnn", "smc", "fpfnnsmc")
 
 def fingerprint(t_final: float, runs: int) -> dict[str, np.ndarray]:
     import fmomr_jax as fm
-    from fmomr_jax.sweep import sweep
+
+    # fm.sweep, or in a checkout of before it was top level the module fmomr_jax.sweep's function.
+    sweep = fm.sweep if callable(getattr(fm, "sweep", None)) else importlib.import_module("fmomr_jax.sweep").sweep
 
     out = {}
     for preset in ("paper", "nominal"):

@@ -55,7 +55,7 @@ from .model.controllers import LoopContext, PaperInner, PaperOuter, Proportional
 from .model.fuzzy import T1FNN  # noqa: E402
 from .model.kalman import KalmanFilter  # noqa: E402
 from .model.plant import DynamicPlant, KinematicPlant  # noqa: E402
-from .model.predefined_time import ArctanFunction, PaperFunction, PredefinedTimeFunction  # noqa: E402
+from .model.predefined_time import ArctanFunction, PaperFunction, PaperPredefinedTime, PredefinedTimeFunction  # noqa: E402
 from .params import Params, Settings, get_field, replace  # noqa: E402
 from .registry import register  # noqa: E402
 
@@ -78,6 +78,7 @@ __all__ = [
     "LoopState",
     "OuterLaw",
     "PaperFunction",
+    "PaperPredefinedTime",
     "PaperInner",
     "PaperOuter",
     "Params",

@@ -1,8 +1,11 @@
 """Configuration: presets, TOML files and ``--set`` overrides, validated before anything compiles.
 
 A config is a nested dictionary with the sections ``settings`` (static: a change recompiles)
-and ``robot``, ``controller``, ``filter``, ``noise``, ``limits``, ``initial``, ``reference``
-(traced values). Layering: preset -> file (which may name ``preset = "..."``) -> ``--set``.
+and ``robot``, ``outer``, ``inner``, ``compensator``, ``predefined_time``, ``filter``,
+``noise``, ``limits``, ``initial``, ``reference`` (traced values). A component's parameters
+are its section's keys, one name each (``outer.T_y``, ``predefined_time.m_y``); the paper's
+single ``[controller]`` table of all the laws' gains is read as an alias on input
+(:func:`canonical_path`). Layering: preset -> file (which may name ``preset = "..."``) -> ``--set``.
 
 Every value is checked against :data:`SCHEMA`; a bad one raises :class:`ConfigError` with one
 line naming the field, the value and the allowed range.
@@ -22,12 +25,13 @@ import numpy as np
 from .errors import ConfigError, did_you_mean
 from .fields import Field, check_value
 from .fields import show_value as _show
-from .model.components import section_schema
-from .model.controllers import BUNDLES, CONTROLLERS, controller_schema
+from .model.components import describe, section_schema
+from .model.controllers import BUNDLES, CONTROLLER_KEYS, CONTROLLERS, PAPER_CLASSES, paper_section
 from .model.dynamics import UNCERTAINTY_MODELS
 from .model.fuzzy import rule_base
 from .model.kalman import KalmanFilter
 from .model.plant import PLANT_CLASSES
+from .model.predefined_time import PaperPredefinedTime
 from .model.reference import REFERENCE_CLASSES
 from .model.sensor import GaussianNoise
 from .paper.presets import preset as load_preset
@@ -78,9 +82,10 @@ SCHEMA: dict[str, dict[str, Field]] = {
         "I_w": _pos(doc="wheel inertia, kg m^2"),
         "damping": Field("vector", size=4, low=0.0, low_open=False),
     },
-    # The parameters of the paper's components (controllers.BUNDLES), under their own names:
-    # controller.T_y is the outer law's T_y, controller.gamma_r the T1FNN's Gamma_r.
-    "controller": controller_schema(),
+    # The parameters of the paper's laws, network and predefined-time function, each in the
+    # section of its kind: the fields of every paper component of that kind (one file serves
+    # every settings.controller; the components a controller is made of read their own).
+    **{kind: paper_section(kind) for kind in PAPER_CLASSES},
     "filter": KalmanFilter.schema(),  # the Kalman filter's fields: filter.Q is its Q
     "noise": {  # the sensor's fields (noise.seed is its seed), its switch and two aliases
         "enabled": Field("bool"),
@@ -134,14 +139,13 @@ def validate_value(path: str, value: Any, schema=None) -> Any:
 
 
 def component_classes(components: dict | None) -> dict[str, Any]:
-    """The class each kind named in a ``[components]`` table resolves to. The predefined-time
-    function ``"paper"`` is the controller's own h (with its m, sigma): no class, no section."""
+    """The class each kind named in a ``[components]`` table resolves to."""
     components = components or {}
     search_path = components.get("search_path", [])
     out = {}
     for kind in KINDS:
         spec = components.get(kind)
-        if spec is None or (kind == "predefined_time" and spec == "paper"):
+        if spec is None:
             continue
         out[kind] = lookup(kind, spec, search_path)
     return out
@@ -155,8 +159,60 @@ def schema_for(data: dict | None) -> dict[str, dict[str, Field]]:
     return {**SCHEMA, **{kind: section_schema(kind, cls) for kind, cls in classes.items()}}
 
 
-def _unknown(path, choices):
-    raise ConfigError(f"{_name(path)} is not a known key: allowed {sorted(choices)}{did_you_mean(path.split('.')[-1], choices)}")
+ALIAS_SECTION = "controller"
+"""The paper's one table of its laws' gains, read on input as the sections of their kinds."""
+
+
+def canonical_path(path: str, schema=None, named: dict | None = None) -> str:
+    """The one name of a config path: ``controller.KEY`` (an input alias, the paper's single
+    table of gains) is ``KIND.KEY``, the section of the one component kind that has KEY
+    (:data:`~fmomr_jax.model.controllers.CONTROLLER_KEYS`): ``controller.T_y`` is ``outer.T_y``,
+    ``controller.m_y`` is ``predefined_time.m_y``. Any other path is itself.
+
+    ``named``: the ``[components]`` table, for an error to name the component that lacks KEY.
+
+    Raises:
+      ConfigError: ``controller.KEY`` with a KEY no component of the paper has, or one the
+        component of that kind in ``schema`` (a user's, say) does not have: one line.
+    """
+    section, dot, key = str(path).partition(".")
+    if section != ALIAS_SECTION or not dot:
+        return path
+    kind = CONTROLLER_KEYS.get(key)
+    if kind is None:
+        raise ConfigError(f"{_name(path)} is not a known key: allowed controller.KEY for KEY in "
+                          f"{sorted(CONTROLLER_KEYS)}, or the section of its kind{did_you_mean(key, CONTROLLER_KEYS)}")
+    target = f"{kind}.{key}"
+    if schema is not None and kind in schema and key not in schema[kind]:
+        which = (named or {}).get(kind, "the one [components] names")
+        raise ConfigError(f"{_name(path)} is {target}: the {kind} component is {which}, which has no {key}; "
+                          f"its fields are {', '.join(schema[kind]) or 'none'}")
+    return target
+
+
+def fold_alias(data: dict, schema=None, named: dict | None = None) -> dict:
+    """``data`` (a config's sections) with its ``[controller]`` table moved, key by key, to the
+    sections of their kinds (:func:`canonical_path`); a key given both ways is an error."""
+    table = data.get(ALIAS_SECTION)
+    if table is None:
+        return data
+    if not isinstance(table, dict):
+        raise ConfigError(f"[{ALIAS_SECTION}] = {_show(table)} has the wrong type: allowed a table of keys")
+    out = {k: (dict(v) if isinstance(v, dict) else v) for k, v in data.items() if k != ALIAS_SECTION}
+    for key, value in table.items():
+        kind, _, _ = canonical_path(f"{ALIAS_SECTION}.{key}", schema, named).partition(".")
+        section = out.setdefault(kind, {})
+        if not isinstance(section, dict):
+            raise ConfigError(f"[{kind}] = {_show(section)} has the wrong type: allowed a table of keys")
+        if key in section:
+            raise ConfigError(f"{ALIAS_SECTION}.{key} and {kind}.{key} are both given: allowed one of them "
+                              f"({kind}.{key}; [{ALIAS_SECTION}] is its alias)")
+        section[key] = value
+    return out
+
+
+def _unknown(path, choices, what: str = ""):
+    raise ConfigError(f"{what}{_name(path)} is not a known key: allowed {sorted(choices)}{did_you_mean(path.split('.')[-1], choices)}")
 
 
 def _section_hint(section, schema) -> str:
@@ -167,8 +223,9 @@ def _section_hint(section, schema) -> str:
 
 
 def _unknown_section(section, schema):
-    raise ConfigError(f"[{_name(section)}] is not a known section: allowed {sorted(schema)}"
-                      f"{_section_hint(section, schema)}")
+    known = sorted({*schema, ALIAS_SECTION})  # [controller]: the alias of the laws' sections
+    raise ConfigError(f"[{_name(section)}] is not a known section: allowed {known}"
+                      f"{_section_hint(section, known)}")
 
 
 def validate(data: dict, schema=None) -> dict:
@@ -204,13 +261,13 @@ MAX_SAMPLES = 100_000_000  # t_final / dt above this is a typo, not a simulation
 
 
 def _cross_check(cfg: dict, schema: dict):
-    s, c = cfg.get("settings", {}), cfg.get("controller", {})
+    s, c = cfg.get("settings", {}), cfg.get("compensator", {})
     if "fnn_centres" in c and "fnn_width" in c:
         try:
             rule_base(c["fnn_centres"], c["fnn_width"])
         except ValueError:
             raise ConfigError(
-                f"controller.fnn_width = {_show(c['fnn_width'])} does not fit controller.fnn_centres "
+                f"compensator.fnn_width = {_show(c['fnn_width'])} does not fit compensator.fnn_centres "
                 f"({len(c['fnn_centres'])} rules): allowed one width, one per rule, or one row of 4 per rule"
             ) from None
     if "dt" in s:
@@ -264,20 +321,24 @@ def check_path(path: str, schema, what: str = "") -> None:
         raise ConfigError(f"{what}{_name(path)}: [{_name(section)}] is not a known section: allowed "
                           f"{sorted(schema)}{_section_hint(section, schema)}")
     if key not in schema[section]:
-        _unknown(path, schema[section])
+        _unknown(path, schema[section], what)
 
 
-def parse_set(item: str, schema=SCHEMA) -> tuple[str, str, Any]:
+def parse_set(item: str, schema=SCHEMA, alias: bool = True) -> tuple[str, str, Any]:
     """Parse ``SECTION.KEY=VALUE`` with VALUE in TOML syntax (a bare word is taken as a string).
 
-    ``schema``: the sections and keys allowed (None: syntax only, the caller checks the path)."""
+    ``schema``: the sections and keys allowed (None: syntax only, the caller checks the path).
+    ``alias``: return ``controller.KEY`` as the one name it stands for (:func:`canonical_path`)."""
     if "=" not in item:
-        raise ConfigError(f"--set {_name(item)} is malformed: allowed SECTION.KEY=VALUE, e.g. controller.T_y=0.4")
+        raise ConfigError(f"--set {_name(item)} is malformed: allowed SECTION.KEY=VALUE, e.g. outer.T_y=0.4")
     path, raw = item.split("=", 1)
     path, raw = path.strip(), raw.strip()
     section, dot, key = path.partition(".")
     if not dot or not key or "." in key:
-        raise ConfigError(f"--set {_name(path)} is malformed: allowed SECTION.KEY=VALUE, e.g. controller.T_y=0.4")
+        raise ConfigError(f"--set {_name(path)} is malformed: allowed SECTION.KEY=VALUE, e.g. outer.T_y=0.4")
+    if alias:
+        path = canonical_path(path, schema)
+        section, _, key = path.partition(".")
     if schema is not None:
         check_path(path, schema, what="--set ")
     try:
@@ -338,16 +399,24 @@ def _components_table(file_data: dict, sets, base_dir) -> dict:
 
 def with_component_defaults(cfg: dict, schema=None) -> dict:
     """Each component section completed (in place) with its class's defaults; a parameter
-    without one must be given. ``schema``: default :func:`schema_for` ``cfg``."""
+    without one must be given. The components are the ones the config holds (those
+    ``[components]`` names, else the paper's its settings choose); ``schema``: default
+    :func:`schema_for` ``cfg``."""
     schema = schema or schema_for(cfg)
-    for kind, cls in component_classes(cfg.get("components")).items():
+    named = component_classes(cfg.get("components"))
+    held = components_of(cfg, named) if "settings" in cfg else named
+    for kind, cls in held.items():
+        if cls is None or kind not in schema:  # absent, or a section of another name ([filter], [noise])
+            continue
         given = cfg.setdefault(kind, {})
         for key, value in cls.defaults().items():
             given.setdefault(key, validate_value(f"{kind}.{key}", value, schema))
-        missing = [k for k in schema[kind] if k not in given]
+        fields = section_schema(kind, cls)
+        missing = [k for k in fields if k not in given]
         if missing:
-            raise ConfigError(f"{kind}.{missing[0]} is missing: {cfg['components'][kind]} has no default for it, "
-                              f"allowed {schema[kind][missing[0]].range_text(missing[0])}")
+            owner = cfg["components"][kind] if kind in named else describe(cls)
+            raise ConfigError(f"{kind}.{missing[0]} is missing: {owner} has no default for it, "
+                              f"allowed {fields[missing[0]].range_text(missing[0])}")
     return cfg
 
 
@@ -366,7 +435,7 @@ def resolve(preset: str | None = None, file_data: dict | None = None, sets=(), e
     if file_preset is not None and not isinstance(file_preset, str):
         raise ConfigError(f"preset = {_show(file_preset)} has the wrong type: allowed a preset name")
     base = load_preset(preset or file_preset or "paper")
-    sets = [parse_set(item, None) if isinstance(item, str) else tuple(item) for item in sets]
+    sets = [parse_set(item, None, alias=False) if isinstance(item, str) else tuple(item) for item in sets]
     components = _components_table(file_data, sets, base_dir)
     if components:
         file_data["components"] = components
@@ -374,6 +443,15 @@ def resolve(preset: str | None = None, file_data: dict | None = None, sets=(), e
         if kind in base and kind != "search_path":  # the preset's [reference] is the circle's, not the user's
             base.pop(kind)
     schema = schema_for(file_data)
+    # [controller] and controller.KEY: the paper's one table of gains, each key its kind's.
+    file_data = fold_alias(file_data, schema, components)
+    canonical = []
+    for section, key, value in sets:
+        try:
+            canonical.append((*canonical_path(f"{section}.{key}", schema, components).split("."), value))
+        except ConfigError as err:
+            raise ConfigError(f"--set {err}") from None
+    sets = canonical
     for section in file_data:
         if section not in schema:
             _unknown_section(section, schema)
@@ -397,7 +475,8 @@ def components_of(cfg: dict, named: dict | None = None) -> dict[str, Any]:
     ``[components]`` names (``named``: :func:`component_classes` of it, when the caller has
     it), else the paper's of ``settings.controller`` (``BUNDLES``) and the other settings."""
     named = component_classes(cfg.get("components")) if named is None else named
-    bundle = {**BUNDLES[cfg["settings"]["controller"]], "estimator": KalmanFilter if cfg["settings"]["filter"] else None,
+    bundle = {**BUNDLES[cfg["settings"]["controller"]], "predefined_time": PaperPredefinedTime,
+              "estimator": KalmanFilter if cfg["settings"]["filter"] else None,
               "reference": REFERENCE_CLASSES[cfg["settings"]["reference"]], "sensor": GaussianNoise,
               "plant": PLANT_CLASSES[cfg["settings"]["plant"]]}
     return {kind: named.get(kind, bundle.get(kind)) for kind in KINDS}
@@ -413,11 +492,11 @@ def build_params(cfg: dict):
         return jnp.asarray(np.asarray(x, float))
 
     named = component_classes(cfg.get("components"))
-    # The config's section of each of the paper's components (the laws' is [controller]).
-    paper_section = {"estimator": "filter", "reference": "reference", "sensor": "noise", "plant": "plant"}
+    # The config's section of the paper's Kalman filter and noise (any other: its kind's).
+    sections = {"estimator": "filter", "sensor": "noise"}
 
     def section(kind):
-        values = cfg.get(kind, {}) if kind in named else cfg.get(paper_section.get(kind, "controller"), {})
+        values = cfg.get(kind, {}) if kind in named else cfg.get(sections.get(kind, kind), {})
         # settings.uncertainty is the reading of F of (4) for a dynamic plant, the paper's or a
         # user's that derives from it (DynamicPlant.from_section).
         return {"uncertainty": cfg["settings"]["uncertainty"], **values} if kind == "plant" else values
@@ -525,7 +604,7 @@ def check_sets_read(cfg: Config, sets) -> None:
 
 
 def paper_config(**sets) -> Config:
-    """Shortcut: the paper preset with dotted overrides, ``paper_config(**{"controller.T_y": 0.4})``."""
+    """Shortcut: the paper preset with dotted overrides, ``paper_config(**{"outer.T_y": 0.4})``."""
     return load_config("paper", sets=[(*k.split("."), v) for k, v in sets.items()])
 
 

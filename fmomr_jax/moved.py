@@ -1,5 +1,5 @@
-"""The modules' names before the layered layout (issue 12): ``fmomr_jax.sweep`` is
-``fmomr_jax.experiments.sweep``, and so on (:data:`MOVED`).
+"""The modules' names before the layered layout: ``fmomr_jax.closed_loop`` is
+``fmomr_jax.engine.closed_loop``, and so on (:data:`MOVED`).
 
 Importing an old name gives the module under its new name, the same object: code and configs
 written before the layout (``import fmomr_jax.closed_loop``, ``"fmomr_jax.controllers:PaperOuter"``)
@@ -24,8 +24,11 @@ _LAYERS = {
 }
 _COMMANDS = ("bench", "falsify", "figures", "simulate", "sweep", "tune")
 
+# Not "fmomr_jax.sweep": that name is the function fm.sweep now, and importing a module under
+# it would replace the function in the package.
 MOVED: dict[str, str] = {
-    **{f"fmomr_jax.{m}": f"fmomr_jax.{layer}.{m}" for layer, modules in _LAYERS.items() for m in modules},
+    **{f"fmomr_jax.{m}": f"fmomr_jax.{layer}.{m}" for layer, modules in _LAYERS.items() for m in modules
+       if m != "sweep"},
     "fmomr_jax.commands": "fmomr_jax.cli.commands",
     **{f"fmomr_jax.commands.{c}": f"fmomr_jax.cli.commands.{c}" for c in _COMMANDS},
 }

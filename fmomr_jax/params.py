@@ -57,9 +57,8 @@ class InitialParams:
 class Params:
     """Every traced value of one closed loop. The parts of the loop are components
     (:mod:`fmomr_jax.model.components`), one field per kind (:data:`~fmomr_jax.registry.KINDS`),
-    each owning its parameters: the paper's (the laws' :data:`~fmomr_jax.model.controllers.BUNDLES`,
-    made by the config from ``settings.controller`` and its ``[controller]`` section, and so on)
-    or a user's."""
+    each owning its parameters: the paper's (the laws of :data:`~fmomr_jax.model.controllers.BUNDLES`,
+    made by the config from ``settings.controller`` and their sections, and so on) or a user's."""
 
     robot: RobotParams
     limits: LimitParams
@@ -72,17 +71,19 @@ class Params:
     compensator: Any = None  # a Compensator (the T1FNN (16)-(19)); None: no compensation
     estimator: Any = None  # an Estimator (the Kalman filter (21)-(25)); None: the measured pose fed back
     disturbance: Any = None  # a Disturbance added to the uncertainty F of (4)
-    predefined_time: Any = None  # a PredefinedTimeFunction for both loops, fields over (x, y, theta, w); None: h
+    predefined_time: Any = None  # the PredefinedTimeFunction of the four loops: PaperPredefinedTime (h (10)) or a user's
 
 
 def _aliases():
-    """The config's sections that name the paper's components' fields: section -> (key -> kind,
-    the classes whose fields they are)."""
-    from .model.controllers import CONTROLLER_KEYS, PAPER_CLASSES
+    """The config's sections that stand for components' fields: section -> (key -> kind, the
+    classes whose fields they are; None: any). ``[controller]`` is the paper's one table of its
+    laws' gains (an input alias: each key is one kind's), ``[filter]`` and ``[noise]`` the
+    config's names of the Kalman filter's and the noise's sections."""
+    from .model.controllers import CONTROLLER_KEYS
     from .model.kalman import KalmanFilter
     from .model.sensor import GaussianNoise
 
-    return {"controller": (CONTROLLER_KEYS, PAPER_CLASSES),
+    return {"controller": (CONTROLLER_KEYS, None),
             "filter": ({key: "estimator" for key in KalmanFilter.schema()}, (KalmanFilter,)),
             "noise": ({key: "sensor" for key in GaussianNoise.schema()}, (GaussianNoise,))}
 
@@ -97,7 +98,7 @@ class Settings:
     dt: float = 1e-3
     t_final: float = 10.0
     substeps: int = 1
-    discretization: str = "exact"  # 'exact' | 'explicit' (MODEL.md section 8)
+    discretization: str = "exact"  # 'exact' | 'explicit' (docs/model.md)
     # No controller here: the laws are the components Params holds. The config's
     # settings.controller chooses which of the paper's it makes (controllers.BUNDLES).
     band: float = 0.02
@@ -131,25 +132,26 @@ class Settings:
 
 
 def resolve_path(params: Params, path: str) -> str:
-    """The path in ``params`` of a config path: ``controller.KEY`` (the paper's name for the
-    gains of its laws and network) is ``outer.KEY``, ``inner.KEY`` or ``compensator.KEY``,
-    whichever of the paper's components owns KEY, and ``filter.KEY`` is the Kalman filter's
-    ``estimator.KEY``; any other path is itself.
+    """The path in ``params`` of a config path: ``controller.KEY`` (the paper's one table of
+    its laws' gains, an input alias) is ``outer.KEY``, ``inner.KEY``, ``compensator.KEY`` or
+    ``predefined_time.KEY``, the one kind that has KEY; ``filter.KEY`` is the Kalman filter's
+    ``estimator.KEY`` and ``noise.KEY`` the noise's ``sensor.KEY``; any other path is itself.
 
     Raises:
-      ValueError: such a path where that component is absent or a user's (whose parameters are
-        its own section's), or does not have KEY.
+      ValueError: a component's path (or an alias of one) where that component is absent or
+        does not have KEY.
     """
     section, _, key = path.partition(".")
     aliases = _aliases()
-    if section not in aliases:
+    if section not in aliases and (section not in KINDS or not key):
         return path
     from .model.components import describe
 
-    keys, classes = aliases[section]
+    keys, classes = aliases[section] if section in aliases else ({key: section}, None)
     kind = keys.get(key)
     part = getattr(params, kind) if kind else None
-    if kind is None or part is None or not isinstance(part, classes) or key not in type(part).schema():
+    if (kind is None or part is None or (classes is not None and not isinstance(part, classes))
+            or key not in type(part).schema()):
         held = "none" if part is None else describe(type(part))
         where = f"the {kind} component is {held}" if kind else "no component of the paper has it"
         raise ValueError(f"{path}: {where}; allowed the parameters of the components the params hold "
@@ -158,12 +160,14 @@ def resolve_path(params: Params, path: str) -> str:
 
 
 def config_path(params: Params, path: str) -> str:
-    """The config's name of a path in ``params``: a parameter of one of the paper's components
-    is ``controller.KEY`` or ``filter.KEY`` (the inverse of :func:`resolve_path`); any other
-    path is itself."""
+    """The config's name of a path in ``params``: a parameter of the paper's Kalman filter or
+    noise is ``filter.KEY`` or ``noise.KEY``; any other path (``outer.T_y``,
+    ``predefined_time.m_y``) is itself, the one name inputs and outputs use."""
     section, _, key = path.partition(".")
     part = getattr(params, section, None) if section in KINDS else None
     for alias, (keys, classes) in _aliases().items():
+        if classes is None:
+            continue  # [controller]: on input only
         if part is not None and isinstance(part, classes) and keys.get(key) == section:
             return f"{alias}.{key}"
     return path
@@ -171,7 +175,7 @@ def config_path(params: Params, path: str) -> str:
 
 def replace(params: Params, **sections) -> Params:
     """Return ``params`` with some fields replaced, by dotted path: ``replace(p, **{"outer.T_x": 2.0})``
-    (``controller.T_x``, the config's name, is the same field: :func:`resolve_path`)."""
+    (``controller.T_x``, the paper's name, is the same field: :func:`resolve_path`)."""
     out = params
     for path, value in sections.items():
         section, _, key = resolve_path(out, path).partition(".")

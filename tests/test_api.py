@@ -21,8 +21,8 @@ def test_load_config_takes_a_file_positionally(tmp_path):
     by_keyword = fm.load_config(config=str(path))
     for source in (str(path), path, {"preset": "nominal", "controller": {"T_y": 0.4}}):
         assert fm.load_config(source).data == by_keyword.data
-    assert fm.load_config(str(path), sets=["controller.T_x=0.7"]).data["controller"]["T_x"] == 0.7
-    assert fm.load_config("nominal").data["controller"]["T_y"] == 0.5  # a name is still a preset
+    assert fm.load_config(str(path), sets=["outer.T_x=0.7"]).data["outer"]["T_x"] == 0.7
+    assert fm.load_config("nominal").data["outer"]["T_y"] == 0.5  # a name is still a preset
     with pytest.raises(fm.ConfigError, match=r"two config files"):
         fm.load_config(str(path), str(path))
     with pytest.raises(fm.ConfigError, match=r"missing.toml does not exist"):
@@ -41,7 +41,7 @@ def test_sweep_tune_and_falsify_are_top_level_with_one_executor_argument():
 
 
 TUNING = {"preset": "nominal", "settings": {"t_final": 0.05},
-          "tune": {"fields": ["controller.T_y", "controller.k_d"], "steps": 2, "optimizer": "adam",
+          "tune": {"fields": ["outer.T_y", "inner.k_d"], "steps": 2, "optimizer": "adam",
                    "learning_rate": 0.1, "clip_norm": 1.0, "train_runs": 2, "held_out_runs": 2,
                    "vary": {"initial.pose": {"disk": 0.5}}}}
 
@@ -56,7 +56,7 @@ def test_tune_takes_an_optax_transformation_and_a_file(tmp_path):
     # Another transformation moves the gains elsewhere; a zero step leaves them at the start.
     frozen = fm.tune(TUNING, optimizer=optax.sgd(learning_rate=0.0), log=None)
     start = fm.load_config(TUNING, extra_sections=("tune",))
-    assert frozen.tuned["controller.k_d"] == pytest.approx(float(start.params.inner.k_d), rel=1e-12)
+    assert frozen.tuned["inner.k_d"] == pytest.approx(float(start.params.inner.k_d), rel=1e-12)
     assert by_name.tuned != frozen.tuned
     assert {"tuned.toml", "report.json", "history.csv"} <= {p.name for p in (tmp_path / "named").iterdir()}
 

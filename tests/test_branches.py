@@ -11,7 +11,7 @@ import pytest
 import fmomr_jax as fm
 from fmomr_jax.engine import metrics
 from fmomr_jax.model import kalman
-from fmomr_jax.model.controllers import outer_law
+from fmomr_jax.model.controllers import LoopContext, ProportionalOuter, add_coupling
 
 TWO_PI = 2.0 * np.pi
 
@@ -36,12 +36,19 @@ def test_closed_loop_started_beyond_pi_reports_the_wrapped_error_and_turns_the_s
     assert np.sign(float(r.series["twist"][0, 2])) == np.sign(expected)
 
 
+FP = ProportionalOuter(*(jnp.asarray(v) for v in (1.0, 1.0, 1.0, 7.0, 7.0, 7.0)))  # v = kp e + ff
+CONTEXT = LoopContext(1e-3, "exact", fm.PaperPredefinedTime())
+
+
+def fp_twist(e, ff, coupling):
+    twist = FP.twist(e, ff, CONTEXT)
+    return add_coupling(twist, e) if coupling else twist
+
+
 def test_coupling_adds_w_z_times_the_crossed_error_by_hand():
     e, ff = jnp.array([0.1, -0.2, 0.3]), jnp.array([1.0, 0.5, 2.0])
-    gains = (jnp.ones(3), jnp.full(3, 0.2), jnp.full(3, 0.2), jnp.full(3, 7.0))  # (T, m, sigma, kp)
-    kw = dict(controller="smc", discretization="exact", dt=1e-3)  # FP outer law: v = kp e + ff
-    plain = np.asarray(outer_law(e, ff, gains, coupling=False, **kw))
-    coupled = np.asarray(outer_law(e, ff, gains, coupling=True, **kw))
+    plain = np.asarray(fp_twist(e, ff, coupling=False))
+    coupled = np.asarray(fp_twist(e, ff, coupling=True))
     np.testing.assert_allclose(plain, [1.7, -0.9, 4.1], rtol=1e-14)
     # w_z = 4.1: v_x + w_z e_y = 1.7 - 0.82, v_y - w_z e_x = -0.9 - 0.41
     np.testing.assert_allclose(coupled, [0.88, -1.31, 4.1], rtol=1e-14)
@@ -55,10 +62,8 @@ def test_coupled_law_makes_the_body_error_obey_the_nominal_dynamics():
     c, s = np.cos(pose[2]), np.sin(pose[2])
     ff = np.array([c * reference_rate[0] + s * reference_rate[1], -s * reference_rate[0] + c * reference_rate[1],
                    reference_rate[2]])
-    gains = (jnp.ones(3), jnp.full(3, 0.2), jnp.full(3, 0.2), jnp.full(3, 7.0))
     for coupling, close in ((True, True), (False, False)):
-        v = np.asarray(outer_law(jnp.asarray(e), jnp.asarray(ff), gains, controller="smc", discretization="exact",
-                                 coupling=coupling, dt=1e-3))
+        v = np.asarray(fp_twist(jnp.asarray(e), jnp.asarray(ff), coupling))
         assert abs(v[2]) > 3.0
 
         def error_at(h):
@@ -84,8 +89,9 @@ def _fold(series, band=0.05, dt=0.01):
         acc = metrics.accumulate(acc, k=jnp.asarray(k, jnp.int32), t=jnp.asarray(k * dt), error=series[k],
                                  torque=jnp.zeros(4), wheel_speed=jnp.zeros(4), alive=true, healthy=true,
                                  settings=settings)
-    return metrics.finalize(acc, status=jnp.asarray(0, jnp.int32), bound=jnp.ones(3), m=jnp.full(3, 0.2),
-                            sigma=jnp.full(3, 0.2), settings=settings)
+    predicted = fm.PaperFunction(0.2, 0.2).band_entry_time(acc["e0"], band, jnp.ones(3))
+    return metrics.finalize(acc, status=jnp.asarray(0, jnp.int32), bound=jnp.ones(3), predicted=predicted,
+                            settings=settings)
 
 
 def test_settling_is_the_last_exit_plus_one_sample_and_overshoot_opposes_e0():

@@ -103,12 +103,12 @@ def test_vmap_over_parameters_and_initial_conditions_together():
     cfg = fm.load_config("nominal", sets=["settings.t_final=0.05"])
     T_y = jnp.array([0.3, 0.5, 0.8])
     poses = jnp.array([[0.0, 0.0, 0.0], [0.1, 0.2, 0.0], [0.0, 0.5, 0.3]])
-    p = fm.replace(cfg.params, **{"controller.T_y": T_y, "initial.pose": poses})
+    p = fm.replace(cfg.params, **{"outer.T_y": T_y, "initial.pose": poses})
     axes = fm.batch_axes(p)
     assert axes.outer.T_y == 0 and axes.initial.pose == 0 and axes.outer.T_x is None
     batched = fm.simulate_batch(p, cfg.settings).metrics
     for i in range(3):
-        single = fm.simulate(fm.replace(cfg.params, **{"controller.T_y": T_y[i], "initial.pose": poses[i]}),
+        single = fm.simulate(fm.replace(cfg.params, **{"outer.T_y": T_y[i], "initial.pose": poses[i]}),
                              cfg.settings).metrics
         assert tree_allclose(jax.tree_util.tree_map(lambda x: x[i], batched), single, rtol=1e-11)
 
@@ -127,9 +127,9 @@ def test_no_recompilation_when_only_values_change():
     fm.simulate(cfg.params, cfg.settings)
     before = fm.simulate._cache_size()
     for T_y, pose in [(0.4, [0.1, 0.0, 0.0]), (0.9, [0.0, 0.3, 0.2])]:
-        p = fm.replace(cfg.params, **{"controller.T_y": T_y, "initial.pose": jnp.asarray(pose)})
+        p = fm.replace(cfg.params, **{"outer.T_y": T_y, "initial.pose": jnp.asarray(pose)})
         fm.simulate(p, cfg.settings)
-    other = fm.load_config("nominal", sets=["settings.t_final=0.01", "controller.m_x=0.3", "limits.torque=500"])
+    other = fm.load_config("nominal", sets=["settings.t_final=0.01", "predefined_time.m_x=0.3", "limits.torque=500"])
     fm.simulate(other.params, other.settings)
     assert fm.simulate._cache_size() == before
     fm.simulate(cfg.params, cfg.settings.replace(band=0.03))  # a static change does compile
@@ -206,11 +206,11 @@ def test_batch_results_convert_to_a_dataframe_and_plot_themselves():
     cfg = fm.load_config("nominal", sets=["settings.t_final=0.1"])
     T_y = jnp.array([0.3, 0.5, 0.8])
     poses = jnp.array([[0.0, 0.0, 0.0], [0.1, 0.2, 0.0], [np.nan, 0.5, 0.3]])
-    p = fm.replace(cfg.params, **{"controller.T_y": T_y, "initial.pose": poses})
+    p = fm.replace(cfg.params, **{"outer.T_y": T_y, "initial.pose": poses})
     result = fm.simulate_batch(p, cfg.settings)
     df = result.to_dataframe(p)
     assert len(df) == 3 and list(df["run"]) == [0, 1, 2]
-    np.testing.assert_array_equal(df["controller.T_y"], np.asarray(T_y))
+    np.testing.assert_array_equal(df["outer.T_y"], np.asarray(T_y))
     np.testing.assert_array_equal(df["initial.pose.y"], np.asarray(poses[:, 1]))
     np.testing.assert_array_equal(df["settling_time.y"], np.asarray(result.metrics["settling_time"])[:, 1])
     assert list(df["status_name"]) == ["ok", "ok", "non-finite"]

@@ -42,12 +42,14 @@ class Push(fm.Disturbance):
 
 
 def paper_gains(p):
-    """The paper's laws made by hand from the gains the config gave (read by their [controller] names)."""
+    """The paper's laws and h made by hand from the gains the config gave (read by their
+    [controller] names, the alias of each field)."""
     def c(key):
         return fm.get_field(p, f"controller.{key}")
 
-    outer = fm.PaperOuter(*[c(f"{g}_{a}") for g in ("T", "m", "sigma") for a in ("x", "y", "theta")])
-    return outer, fm.PaperInner(c("T_w"), c("m_w"), c("sigma_w"), c("k_d"))
+    outer = fm.PaperOuter(c("T_x"), c("T_y"), c("T_theta"))
+    h = fm.PaperPredefinedTime(*[c(f"{g}_{a}") for g in ("m", "sigma") for a in ("x", "y", "theta", "w")])
+    return outer, fm.PaperInner(c("T_w"), c("k_d")), h
 
 
 @pytest.mark.parametrize("sets", [[], ["settings.discretization=explicit", "settings.t_final=0.05"],
@@ -55,8 +57,8 @@ def paper_gains(p):
 def test_the_paper_loop_from_components_gives_the_same_numbers_bitwise(sets):
     cfg = load_config("nominal", sets=[*SHORT, *sets])
     p = fm.replace(cfg.params, **{"initial.pose": jnp.array([[0.0, 0.0, 0.0], [0.4, 0.5, 1.0]])})
-    outer, inner = paper_gains(p)
-    ours = fm.simulate_batch(dataclasses.replace(p, outer=outer, inner=inner), cfg.settings)
+    outer, inner, h = paper_gains(p)
+    ours = fm.simulate_batch(dataclasses.replace(p, outer=outer, inner=inner, predefined_time=h), cfg.settings)
     theirs = fm.simulate_batch(p, cfg.settings)
     for key, value in theirs.metrics.items():
         np.testing.assert_array_equal(np.asarray(ours.metrics[key]), np.asarray(value), err_msg=key)
@@ -64,18 +66,21 @@ def test_the_paper_loop_from_components_gives_the_same_numbers_bitwise(sets):
 
 
 def test_a_config_names_the_paper_components_and_their_fields():
-    data = {"components": {"outer": "paper", "inner": "paper"},
-            "outer": {"T_x": 1.0, "T_y": 0.5, "T_theta": 1.0, "m_x": 0.2, "m_y": 0.2, "m_theta": 0.2,
-                      "sigma_x": 0.2, "sigma_y": 0.2, "sigma_theta": 0.2},
-            "inner": {"T_w": 0.2, "m_w": 0.2, "sigma_w": 0.2, "k_d": 2.0}}
+    data = {"components": {"outer": "paper", "inner": "paper", "predefined_time": "paper"},
+            "outer": {"T_x": 1.0, "T_y": 0.5, "T_theta": 1.0}, "inner": {"T_w": 0.2, "k_d": 2.0},
+            "predefined_time": {f"{g}_{a}": 0.2 for g in ("m", "sigma") for a in ("x", "y", "theta", "w")}}
     cfg = load_config("nominal", data, sets=SHORT)
     assert isinstance(cfg.params.outer, fm.PaperOuter) and isinstance(cfg.params.inner, fm.PaperInner)
+    assert isinstance(cfg.params.predefined_time, fm.PaperPredefinedTime)
     plain = load_config("nominal", sets=SHORT)
     a, b = fm.simulate(cfg.params, cfg.settings).metrics, fm.simulate(plain.params, plain.settings).metrics
     for key in a:
         np.testing.assert_array_equal(np.asarray(a[key]), np.asarray(b[key]), err_msg=key)
-    with pytest.raises(fm.ConfigError, match=r"^outer.m_y = 0.7 is out of range: allowed 0.0 < m_y < 0.5$"):
-        load_config("nominal", data, sets=["outer.m_y=0.7"])
+    with pytest.raises(fm.ConfigError, match=r"^predefined_time.m_y = 0.7 is out of range: allowed 0.0 < m_y < 0.5$"):
+        load_config("nominal", data, sets=["predefined_time.m_y=0.7"])
+    # The law owns T, the function owns m and sigma: no m on the paper's outer law.
+    with pytest.raises(fm.ConfigError, match=r"^--set outer.m_y is not a known key: allowed \['T_theta', 'T_x', 'T_y'\]"):
+        load_config("nominal", data, sets=["outer.m_y=0.2"])
 
 
 def write_law(tmp_path, body="return self.k * error + feedforward", name="mylab_law"):
@@ -111,7 +116,7 @@ def test_a_law_next_to_the_config_file_is_found_validated_and_simulated(tmp_path
     assert np.all(np.isnan(np.asarray(m["predicted"])))  # it makes no prediction
     for sets, message in [
         (["outer.k=-1"], r"^outer.k = -1 is out of range: allowed 0.0 < k$"),
-        (["outer.kk=1"], r"^outer.kk is not a known key: allowed \['T_theta', 'T_x', 'T_y', 'k'\] \(did you mean 'k'\?\)$"),
+        (["outer.kk=1"], r"^--set outer.kk is not a known key: allowed \['T_theta', 'T_x', 'T_y', 'k'\] \(did you mean 'k'\?\)$"),
         (["components.outer=mylab_law:Nope"], r"^components.outer = 'mylab_law:Nope': module 'mylab_law' has no 'Nope'$"),
         (["components.outer=no_such_mod:Law"], r"^components.outer = 'no_such_mod:Law': no module named 'no_such_mod'"),
         (["components.outer=nope"], r"^components.outer = 'nope' is unknown: allowed one of \['paper', 'proportional'\] or an import"),
@@ -268,8 +273,10 @@ def test_sweep_and_tuning_take_a_component_field_by_its_path(tmp_path):
     cfg = load_config(config=config)
     c = constraint_for("outer.k", cfg.settings, (0.5, 9.0), schema_for(cfg.data))
     assert (c.low, c.high) == (0.5, 9.0)
+    with pytest.raises(fm.ConfigError, match=r"^tune.fields: outer.k is not a known key: allowed \['T_theta'"):
+        constraint_for("outer.k", cfg.settings)  # without the config's schema [outer] is the paper's laws'
     with pytest.raises(fm.ConfigError, match="not a traced field"):
-        constraint_for("outer.k", cfg.settings)  # without the config's schema there is no [outer]
+        constraint_for("settings.dt", cfg.settings)
 
 
 def test_public_step_scanned_by_hand_is_simulate():
@@ -300,8 +307,8 @@ def test_a_user_laws_predefined_time_is_kept_above_the_sample_time(tmp_path):
     with pytest.raises(fm.ConfigError, match=r"^settings.dt = 0.001 is out of range: allowed 0 < dt < "
                                              r"outer.T_y = 0.0005$"):
         load_config(config=law, sets=["outer.T_y=0.0005"], extra_sections=("sweep",))
-    with pytest.raises(fm.ConfigError, match=r"allowed 0 < dt < controller.T_w = 0.0005$"):
-        load_config("nominal", sets=["controller.T_w=0.0005"])
+    with pytest.raises(fm.ConfigError, match=r"allowed 0 < dt < inner.T_w = 0.0005$"):
+        load_config("nominal", sets=["inner.T_w=0.0005"])
     schema = fm.config.schema_for(cfg.data)
     assert constraint_for("outer.T_y", cfg.settings, schema=schema).low == cfg.settings.dt
     assert constraint_for("outer.alpha_y", cfg.settings, schema=schema).low == 0.0  # not a time

@@ -26,7 +26,7 @@ def test_set_values_parse_as_toml():
     assert parse_set("settings.controller=smc") == ("settings", "controller", "smc")
     assert parse_set('settings.controller="smc"') == ("settings", "controller", "smc")
     assert parse_set("limits.torque=none") == ("limits", "torque", "none")
-    cfg = fm.load_config("nominal", sets=["limits.torque=none", "limits.twist=[1, 2, 3]", "controller.fnn_width=7"])
+    cfg = fm.load_config("nominal", sets=["limits.torque=none", "limits.twist=[1, 2, 3]", "compensator.fnn_width=7"])
     assert cfg.data["limits"]["torque"] == [float("inf")] * 4
     np.testing.assert_array_equal(np.asarray(cfg.params.limits.twist), [1, 2, 3])
     assert cfg.params.compensator.fnn_width.shape == (5, 4)
@@ -35,10 +35,10 @@ def test_set_values_parse_as_toml():
 @pytest.mark.parametrize(
     "item, words",
     [
-        ("controller.m_x=0.7", ["controller.m_x", "0.7", "0.0 < m_x < 0.5"]),
-        ("controller.sigma_y=0", ["controller.sigma_y", "0 ", "0.0 < sigma_y"]),
-        ("controller.T_x=-1", ["controller.T_x", "-1"]),
-        ("settings.dt=0.3", ["settings.dt", "0.3", "controller.T_w = 0.2"]),
+        ("predefined_time.m_x=0.7", ["predefined_time.m_x", "0.7", "0.0 < m_x < 0.5"]),
+        ("predefined_time.sigma_y=0", ["predefined_time.sigma_y", "0 ", "0.0 < sigma_y"]),
+        ("outer.T_x=-1", ["outer.T_x", "-1"]),
+        ("settings.dt=0.3", ["settings.dt", "0.3", "inner.T_w = 0.2"]),
         ("settings.t_final=0", ["settings.t_final", "0"]),
         ("initial.pose=[1, 2]", ["initial.pose", "2 entries", "3"]),
         ("initial.pose=[1, 2, nan]", ["initial.pose", "finite"]),
@@ -49,7 +49,7 @@ def test_set_values_parse_as_toml():
         ("settings.substeps=1.5", ["settings.substeps", "wrong type"]),
         ("settings.coupling=1", ["settings.coupling", "true or false"]),
         ("robt.mass=3", ["[robt]", "did you mean 'robot'"]),
-        ("controller.T_y", ["malformed"]),
+        ("outer.T_y", ["malformed"]),
     ],
 )
 def test_bad_values_name_field_value_and_range(item, words):
@@ -73,9 +73,9 @@ def test_unknown_preset_and_file_sections(tmp_path):
 def test_config_file_names_a_base_preset_and_overrides(tmp_path):
     f = tmp_path / "c.toml"
     f.write_text('preset = "nominal"\n[controller]\nT_y = 0.4\n[settings]\nt_final = 0.2\n')
-    cfg = fm.load_config(config=f, sets=["controller.T_y=0.3"])
+    cfg = fm.load_config(config=f, sets=["outer.T_y=0.3"])
     assert cfg.data["noise"]["enabled"] is False  # from the nominal base
-    assert cfg.data["controller"]["T_y"] == 0.3  # --set wins over the file
+    assert cfg.data["outer"]["T_y"] == 0.3  # --set wins over the file
     assert cfg.settings.t_final == 0.2
     # the resolved config round-trips through TOML
     g = tmp_path / "resolved.toml"
@@ -88,7 +88,7 @@ def test_config_file_names_a_base_preset_and_overrides(tmp_path):
 def test_rule_bases_become_k_rows_of_four(centres, widths, shape):
     """A scalar centre is one rule (found by the CLI property test: it used to reach the loop
     as a 0-d array)."""
-    cfg = fm.load_config("nominal", sets=[f"controller.fnn_centres={centres}", f"controller.fnn_width={widths}",
+    cfg = fm.load_config("nominal", sets=[f"compensator.fnn_centres={centres}", f"compensator.fnn_width={widths}",
                                           "settings.t_final=0.01"])
     assert cfg.params.compensator.fnn_centres.shape == shape == cfg.params.compensator.fnn_width.shape
     assert int(fm.simulate(cfg.params, cfg.settings).metrics["status"]) == 0
@@ -100,12 +100,12 @@ def test_noise_covariance_alias():
 
 
 def test_cli_bad_value_exits_2_with_one_line():
-    proc = subprocess.run([sys.executable, "-m", "fmomr_jax.cli", "simulate", "--set", "controller.m_x=0.7"],
+    proc = subprocess.run([sys.executable, "-m", "fmomr_jax.cli", "simulate", "--set", "predefined_time.m_x=0.7"],
                           capture_output=True, text=True)
     assert proc.returncode == 2
     assert "Traceback" not in proc.stderr
     lines = proc.stderr.strip().splitlines()
-    assert len(lines) == 1 and "controller.m_x = 0.7" in lines[0] and "0.0 < m_x < 0.5" in lines[0]
+    assert len(lines) == 1 and "predefined_time.m_x = 0.7" in lines[0] and "0.0 < m_x < 0.5" in lines[0]
 
 
 def test_cli_simulate_writes_its_files(tmp_path, capsys):

@@ -82,14 +82,14 @@ def _finite_or_flagged(metrics):
 
 positive = st.floats(1e-3, 1e3)
 values = st.fixed_dictionaries({
-    "controller.T_x": st.floats(0.01, 100.0),
-    "controller.T_y": st.floats(0.01, 100.0),
-    "controller.m_y": st.floats(1e-3, 0.499),
-    "controller.sigma_y": st.floats(1e-2, 10.0),
-    "controller.T_w": st.floats(0.01, 10.0),
-    "controller.m_w": st.floats(1e-3, 0.499),
-    "controller.k_d": st.floats(0.0, 1e3),
-    "controller.gamma_r": st.floats(1e-4, 10.0),
+    "outer.T_x": st.floats(0.01, 100.0),
+    "outer.T_y": st.floats(0.01, 100.0),
+    "predefined_time.m_y": st.floats(1e-3, 0.499),
+    "predefined_time.sigma_y": st.floats(1e-2, 10.0),
+    "inner.T_w": st.floats(0.01, 10.0),
+    "predefined_time.m_w": st.floats(1e-3, 0.499),
+    "inner.k_d": st.floats(0.0, 1e3),
+    "compensator.gamma_r": st.floats(1e-4, 10.0),
     "robot.mass": st.floats(0.1, 100.0),
     "limits.torque": st.one_of(st.just(math.inf), positive),
     "initial.pose": st.lists(st.floats(-1e4, 1e4), min_size=3, max_size=3),
@@ -118,7 +118,7 @@ def test_huge_horizons_are_rejected_before_compiling():
 
 
 def test_mismatched_rule_widths_and_duplicate_noise_keys():
-    for sets in (["controller.fnn_width=[1, 2]"], ["noise.position_std=0.1", "noise.position_covariance=0.01"]):
+    for sets in (["compensator.fnn_width=[1, 2]"], ["noise.position_std=0.1", "noise.position_covariance=0.01"]):
         try:
             fm.load_config("nominal", config={"noise": {"position_std": 0.1, "position_covariance": 0.01}}
                            if "noise" in sets[0] else None, sets=[] if "noise" in sets[0] else sets)

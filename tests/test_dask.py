@@ -218,10 +218,10 @@ def test_tuning_verification_on_the_cluster_gives_the_local_rows(executor):
     from fmomr_jax.experiments import tuning
 
     cfg = fm.load_config("nominal", sets=["settings.t_final=0.1", "limits.torque=1e3"])
-    spec = tuning.parse_spec({"fields": ["controller.T_y"], "train_runs": 4, "held_out_runs": 7,
+    spec = tuning.parse_spec({"fields": ["outer.T_y"], "train_runs": 4, "held_out_runs": 7,
                               "vary": {"initial.pose": {"disk": 0.5}}})
     _, batch = tuning.draw_batches(cfg, spec)
-    values = {"controller.T_y": 0.4}
+    values = {"outer.T_y": 0.4}
     local = tuning.verification_metrics(cfg, values, batch)
     # 7 runs in tasks of 3 lanes: 3 tasks, the last one padded with copies of its last run.
     remote = tuning.verification_metrics(cfg, values, batch, Recording(executor), chunk=3)
@@ -240,7 +240,7 @@ def test_tune_verifies_on_the_cluster_with_the_local_outcome(executor):
     from fmomr_jax.experiments import tuning
 
     cfg = fm.load_config("nominal", sets=["settings.t_final=0.1", "limits.torque=1e3"])
-    spec = tuning.parse_spec({"fields": ["controller.T_y", "controller.sigma_y"], "steps": 1, "learning_rate": 0.1,
+    spec = tuning.parse_spec({"fields": ["outer.T_y", "predefined_time.sigma_y"], "steps": 1, "learning_rate": 0.1,
                               "train_runs": 4, "held_out_runs": 4, "rounds": 2, "round_runs": 8, "target": 1.0,
                               "vary": {"initial.pose": {"disk": 0.5}}})
     local = tuning.tune(cfg, spec, log=None)
@@ -270,7 +270,7 @@ def test_tune_verifies_on_the_cluster_with_the_local_outcome(executor):
 def test_tune_flags_unreachable_scheduler_exit_1_and_missing_dask_exit_2(tmp_path, capsys, monkeypatch):
     path = tmp_path / "tune.toml"
     path.write_text(tomli_w.dumps({"preset": "nominal", "settings": {"t_final": 0.1},
-                                   "tune": {"fields": ["controller.T_y"], "steps": 1, "train_runs": 2}}))
+                                   "tune": {"fields": ["outer.T_y"], "steps": 1, "train_runs": 2}}))
     out = tmp_path / "out"
     assert cli.main(["tune", str(path), "--out", str(out), "--executor", "dask", "--scheduler", "tcp://127.0.0.1:9",
                      "--connect-timeout", "1"]) == 1

@@ -27,7 +27,7 @@ def _batch(n, t_final=0.05, torque_limit=2000.0):
     poses = np.column_stack([rng.uniform(-1, 1, n), rng.uniform(0, 2, n), rng.uniform(-0.5, 0.5, n)])
     poses[-1] = np.nan  # a failed run, last: the padding copies it
     T_y = np.linspace(0.3, 0.9, n)
-    return cfg, fm.replace(cfg.params, **{"initial.pose": jnp.asarray(poses), "controller.T_y": jnp.asarray(T_y)})
+    return cfg, fm.replace(cfg.params, **{"initial.pose": jnp.asarray(poses), "outer.T_y": jnp.asarray(T_y)})
 
 
 @pytest.mark.skipif(USER_CHOSE or jax.default_backend() != "cpu", reason="the device count was chosen by the user")
@@ -59,7 +59,7 @@ def test_gradient_through_the_split_equals_one_device():
     key = axes_key(params)
 
     def loss(T_x, where):
-        p = fm.replace(params, **{"controller.T_x": T_x})
+        p = fm.replace(params, **{"outer.T_x": T_x})
         return jnp.sum(simulate_batch_keyed(p, cfg.settings, key, where).metrics["ise"])
 
     split = jax.grad(loss)(jnp.asarray(0.5), devices.local_devices())

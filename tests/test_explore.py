@@ -22,10 +22,10 @@ def explorer():
 
 def test_a_slider_shows_what_simulate_gives_for_its_value_without_compiling(explorer):
     before = explorer.compilations()
-    explorer.controls["controller.T_y"].value = 0.4
+    explorer.controls["outer.T_y"].value = 0.4
     explorer.controls["initial.pose.x"].value = 0.3
     assert explorer.compilations() == before  # a value change never compiles
-    cfg = fm.load_config("nominal", sets=["settings.t_final=0.5", "controller.T_y=0.4",
+    cfg = fm.load_config("nominal", sets=["settings.t_final=0.5", "outer.T_y=0.4",
                                           "initial.pose=[0.3, 0.0, 0.0]"])
     one = fm.simulate(cfg.params, cfg.settings.replace(record=True))
     np.testing.assert_array_equal(explorer.last["error"], np.asarray(one.series["error"]))
@@ -58,33 +58,35 @@ def test_a_static_choice_compiles_once_and_switching_back_hits_the_session_cache
     np.testing.assert_array_equal(np.asarray(explorer.values()["predefined_time"]["rho2"]), [0.4] * 4)
     # No slider that changes nothing: beside the arctangent g the paper's m and sigma are unread,
     # and so is the noise, which the nominal preset keeps off; the text field refuses them.
-    assert not any(p.startswith(("controller.m_", "controller.sigma_", "noise.")) for p in explorer.controls)
-    assert "controller.T_y" in explorer.controls and "controller.k_d" in explorer.controls
+    assert not any(p.startswith(("predefined_time.m_", "predefined_time.sigma_", "noise.")) for p in explorer.controls)
+    assert "outer.T_y" in explorer.controls and "inner.k_d" in explorer.controls
     assert not explorer.apply_text("controller.m_y=0.3")
-    assert explorer.error.startswith("set controller.m_y changes nothing: the loop as configured does not read "
-                                     "outer.m_y")
+    assert explorer.error == ("set controller.m_y is predefined_time.m_y: the predefined_time component is arctan, "
+                              "which has no m_y; its fields are rho2")
+    assert not explorer.apply_text("noise.seed=3")
+    assert explorer.error.startswith("set noise.seed changes nothing: the loop as configured does not read ")
     explorer.static["predefined_time"].value = "paper"
     assert "predefined_time.rho2" not in explorer.controls
-    assert "controller.m_y" in explorer.controls and "controller.sigma_w" in explorer.controls
+    assert "predefined_time.m_y" in explorer.controls and "predefined_time.sigma_w" in explorer.controls
 
 
 def test_a_bad_free_text_value_shows_the_clis_line_in_the_widget(explorer, capsys):
-    assert cli.main(["simulate", "--preset", "nominal", "--set", "controller.T_y=-1"]) == 2
+    assert cli.main(["simulate", "--preset", "nominal", "--set", "outer.T_y=-1"]) == 2
     line = capsys.readouterr().err.strip().removeprefix("fmomr simulate: error: ")
-    assert not explorer.apply_text("controller.T_y=-1")
+    assert not explorer.apply_text("outer.T_y=-1")
     assert explorer.error == line  # the same one line as the CLI, shown in the widget
     assert html.unescape(explorer.message.value).count(line) == 1 and "Traceback" not in explorer.message.value
     assert not explorer.apply_text("settings.dt=0.5")
     assert explorer.error.startswith("settings.dt = 0.5 is out of range")
-    assert explorer.apply_text("controller.k_d=3.0") and explorer.error == explorer.message.value == ""
-    assert explorer.controls["controller.k_d"].value == pytest.approx(3.0)
+    assert explorer.apply_text("inner.k_d=3.0") and explorer.error == explorer.message.value == ""
+    assert explorer.controls["inner.k_d"].value == pytest.approx(3.0)
 
 
 def test_a_dragged_slider_runs_only_its_last_value():
     ex = Explorer("nominal", batch=4, horizon=0.5, debounce_s=0.2)
     updates = ex.updates
     for v in (0.30, 0.35, 0.40, 0.45):  # a drag: four values inside the debounce window
-        ex.controls["controller.T_y"].value = v
+        ex.controls["outer.T_y"].value = v
     time.sleep(0.6)
     ex.flush()
     assert ex.updates == updates + 1
@@ -101,9 +103,9 @@ def _pixels(png: bytes) -> np.ndarray:
 
 def test_an_update_redraws_only_what_changed_and_shows_what_a_full_draw_shows():
     ex = Explorer("nominal", **SMALL)
-    ex.controls["controller.T_y"].value = 0.45
+    ex.controls["outer.T_y"].value = 0.45
     redraws, before = ex.redraws, _pixels(ex.image.value)
-    ex.controls["controller.T_y"].value = 0.44  # the data stay inside the axes: no full redraw
+    ex.controls["outer.T_y"].value = 0.44  # the data stay inside the axes: no full redraw
     assert ex.redraws == redraws
     shown = _pixels(ex.image.value)
     assert (shown != before).any(axis=2).sum() > 0  # the new values are drawn
@@ -113,8 +115,8 @@ def test_an_update_redraws_only_what_changed_and_shows_what_a_full_draw_shows():
     # Only the legends differ: a full draw puts them over the points, the update under them.
     assert (shown != full).any(axis=2).mean() < 0.005
     # Data outside the limits: the axes follow them, and the background is drawn again.
-    ex.controls["controller.T_y"].value = 0.05
-    ex.controls["controller.T_y"].value = 0.45
+    ex.controls["outer.T_y"].value = 0.05
+    ex.controls["outer.T_y"].value = 0.45
     assert ex.redraws > redraws
     ax = ex._artists["axes"][1, 1]
     assert ax.get_ylim()[1] >= 0.45 and ex._artists["bound"][1].get_ydata()[0] == pytest.approx(0.45)

@@ -238,12 +238,12 @@ def test_bad_search_tables_fail_in_one_line_before_compiling():
     cases = [
         ({"budget": 0}, "falsify.budget = 0 is out of range"),
         ({"methods": ["gradient", "anneal"]}, "falsify.methods: 'anneal' is unknown"),
-        ({"vary": {"controller.m_x": {"uniform": [0.1, 0.7]}}}, "falsify.vary.controller.m_x: uniform bound"),
-        ({"vary": {"controller.T_y": {"normal": [0.3, 0.1], "within": [0.1, 0.5]}}},
+        ({"vary": {"predefined_time.m_x": {"uniform": [0.1, 0.7]}}}, "falsify.vary.predefined_time.m_x: uniform bound"),
+        ({"vary": {"outer.T_y": {"normal": [0.3, 0.1], "within": [0.1, 0.5]}}},
          "normal is not a bounded set"),
         ({"vary": {"limits.torque": {"box": [[1.0, 2.0], [3.0, 4.0]]}}}, "falsify.vary.limits.torque: box low"),
         ({"vary": {"robot.wheels": {"box": [0.0, 1.0]}}}, "falsify.vary.robot.wheels"),
-        ({"vary": {"controller.T_y": {"uniform": [1e-4, 0.4]}}}, "settings.dt = 0.001 is out of range"),
+        ({"vary": {"outer.T_y": {"uniform": [1e-4, 0.4]}}}, "settings.dt = 0.001 is out of range"),
         ({"budgte": 3}, "did you mean 'budget'"),
         ({"line_search": [0.5, -1.0]}, "falsify.line_search = [0.5, -1.0] is out of range"),
         ({"line_search": []}, "falsify.line_search = [] is out of range"),
@@ -262,25 +262,25 @@ def test_bad_search_tables_fail_in_one_line_before_compiling():
 
 def test_a_gain_of_a_part_the_config_does_not_hold_fails_with_one_line():
     data = search()
-    data["settings"]["controller"] = "ptc_no_fnn"  # no T1FNN: nothing reads controller.gamma_r
-    data["falsify"]["vary"]["controller.gamma_r"] = {"uniform": [1e-3, 1e-2]}
+    data["settings"]["controller"] = "ptc_no_fnn"  # no T1FNN: nothing reads compensator.gamma_r
+    data["falsify"]["vary"]["compensator.gamma_r"] = {"uniform": [1e-3, 1e-2]}
     with pytest.raises(ConfigError) as err:
         load_falsify(data)
-    assert str(err.value).startswith("falsify.vary.controller.gamma_r: the compensator component is none")
+    assert str(err.value).startswith("falsify.vary.compensator.gamma_r: the compensator component is none")
     assert "\n" not in str(err.value)
 
 
 def test_a_box_on_a_number_searches_that_number():
     data = search()
-    data["falsify"]["vary"] = {"controller.k_d": {"box": [0.5, 2.0]}}
+    data["falsify"]["vary"] = {"inner.k_d": {"box": [0.5, 2.0]}}
     spec = load_falsify(data)
     assert spec.space.dim == 1
     z = np.array([[0.0], [0.5], [1.0]])
-    np.testing.assert_allclose(spec.space.columns(z)["controller.k_d"], [0.5, 1.25, 2.0])
+    np.testing.assert_allclose(spec.space.columns(z)["inner.k_d"], [0.5, 1.25, 2.0])
     params = spec.space.apply(spec.config.params, np.array([0.5]))
-    assert np.shape(fm.get_field(params, "controller.k_d")) == ()
-    assert float(fm.get_field(params, "controller.k_d")) == 1.25
-    assert spec.space.inputs(np.array([0.5])) == {"controller.k_d": 1.25}
+    assert np.shape(fm.get_field(params, "inner.k_d")) == ()
+    assert float(fm.get_field(params, "inner.k_d")) == 1.25
+    assert spec.space.inputs(np.array([0.5])) == {"inner.k_d": 1.25}
 
 
 def test_a_noisy_search_tells_the_sensor_its_seed_is_shared_and_each_point_is_its_own_run(monkeypatch):

@@ -127,8 +127,6 @@ def test_the_old_import_paths_of_components_and_the_paper_still_work():
 
     assert PaperOuter is fmomr_jax.PaperOuter
     cfg = fmomr_jax.load_config("nominal", {"components": {"outer": "fmomr_jax.controllers:PaperOuter"}},
-                                sets=["outer.T_x=1", "outer.T_y=0.5", "outer.T_theta=1", "outer.m_x=0.25",
-                                      "outer.m_y=0.25", "outer.m_theta=0.25", "outer.sigma_x=1",
-                                      "outer.sigma_y=1", "outer.sigma_theta=1"])
+                                sets=["outer.T_x=1", "outer.T_y=0.5", "outer.T_theta=1"])
     assert type(cfg.params.outer) is PaperOuter
     assert fmomr_jax.paper.scenario is importlib.import_module("fmomr_jax.paper.claims").scenario

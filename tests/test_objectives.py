@@ -10,7 +10,7 @@ import pytest
 import fmomr_jax as fm
 from fmomr_jax.experiments import objectives as ob
 
-PATHS = ("controller.T_y", "controller.m_y", "controller.sigma_y", "controller.k_d")
+PATHS = ("outer.T_y", "predefined_time.m_y", "predefined_time.sigma_y", "inner.k_d")
 # A short horizon with every term active: errors on all axes, moving wheels, a smooth torque limit
 # that the transient reaches, and a late target (0.1 T) inside the horizon.
 SETS = ["settings.t_final=0.1", "limits.torque=3e3", "settings.saturation=smooth",

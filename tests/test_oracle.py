@@ -45,8 +45,8 @@ STATE = ("pose", "wheel_speed", "compensator", "estimate", "estimator", "measure
 # amplifies rounding by orders of magnitude per sample, so two correct loops part after ~0.1 s.
 # Milder gains (and a torque limit, else the literal wheel law overflows at once) keep the
 # explicit branch healthy and comparable over the whole horizon.
-MILD = ["controller.m_x=0.4", "controller.m_y=0.4", "controller.m_theta=0.4", "controller.sigma_x=0.6",
-        "controller.sigma_y=0.6", "controller.sigma_theta=0.6", "controller.m_w=0.4", "controller.sigma_w=0.6"]
+MILD = ["predefined_time.m_x=0.4", "predefined_time.m_y=0.4", "predefined_time.m_theta=0.4", "predefined_time.sigma_x=0.6",
+        "predefined_time.sigma_y=0.6", "predefined_time.sigma_theta=0.6", "predefined_time.m_w=0.4", "predefined_time.sigma_w=0.6"]
 
 # name: (config --set items, what the case must show in its runs)
 CASES = {

@@ -50,31 +50,37 @@ class Leaky(fm.Compensator):
 def test_each_controller_is_its_bundle_and_its_gains_are_the_config_section(controller):
     cfg = load_config("paper", sets=[f"settings.controller={controller}"])
     p = cfg.params
-    for kind, cls in BUNDLES[controller].items():
+    for kind, cls in {**BUNDLES[controller], "predefined_time": fm.PaperPredefinedTime}.items():
         part = getattr(p, kind)
         assert (part is None) if cls is None else type(part) is cls, kind
         if part is not None:
             for name in cls.schema():
                 if name not in ("fnn_centres", "fnn_width"):  # the rule base is made (K, 4)
-                    assert float(fm.get_field(p, f"controller.{name}")) == cfg.data["controller"][name], name
+                    assert float(fm.get_field(p, f"{kind}.{name}")) == cfg.data[kind][name], name
 
 
-def test_controller_paths_name_the_owning_component_field():
+def test_controller_paths_are_an_alias_of_the_owning_component_field():
     p = load_config("paper").params
-    a = fm.replace(p, **{"controller.T_y": 0.7, "controller.k_d": 3.0, "controller.gamma_r": 9.0})
-    b = fm.replace(p, **{"outer.T_y": 0.7, "inner.k_d": 3.0, "compensator.gamma_r": 9.0})
+    a = fm.replace(p, **{"controller.T_y": 0.7, "controller.k_d": 3.0, "controller.gamma_r": 9.0,
+                         "controller.m_y": 0.3})
+    b = fm.replace(p, **{"outer.T_y": 0.7, "inner.k_d": 3.0, "compensator.gamma_r": 9.0, "predefined_time.m_y": 0.3})
     assert jax.tree_util.tree_all(jax.tree_util.tree_map(lambda x, y: bool(jnp.all(x == y)), a, b))
     assert float(a.outer.T_y) == 0.7 and float(a.inner.k_d) == 3.0 and float(a.compensator.gamma_r) == 9.0
+    assert float(a.predefined_time.m_y) == 0.3
     assert fm.params.resolve_path(p, "controller.fnn_width") == "compensator.fnn_width"
-    assert fm.params.config_path(p, "outer.T_y") == "controller.T_y"
+    assert fm.params.resolve_path(p, "controller.sigma_w") == "predefined_time.sigma_w"
+    # Outputs use the one name: the component's own path.
+    assert fm.params.config_path(p, "outer.T_y") == "outer.T_y"
+    assert fm.params.config_path(p, "predefined_time.m_y") == "predefined_time.m_y"
     assert fm.params.config_path(p, "initial.pose") == "initial.pose"
     # A gain that the params' components do not have is an error, not a silent no-op.
-    with pytest.raises(ValueError, match=r"^controller.kp_x: the outer component is fmomr_jax.model.controllers:PaperOuter;"):
-        fm.replace(p, **{"controller.kp_x": 2.0})
+    for path in ("outer.kp_x", "controller.kp_x"):
+        with pytest.raises(ValueError, match=rf"^{path}: the outer component is fmomr_jax.model.controllers:PaperOuter;"):
+            fm.replace(p, **{path: 2.0})
     smc = load_config("paper", sets=["settings.controller=smc"]).params
-    with pytest.raises(ValueError, match=r"^controller.gamma_r: the compensator component is none;"):
-        fm.replace(smc, **{"controller.gamma_r": 2.0})
-    assert float(fm.replace(smc, **{"controller.kp_x": 2.0}).outer.kp_x) == 2.0
+    with pytest.raises(ValueError, match=r"^compensator.gamma_r: the compensator component is none;"):
+        fm.replace(smc, **{"compensator.gamma_r": 2.0})
+    assert float(fm.replace(smc, **{"outer.kp_x": 2.0}).outer.kp_x) == 2.0
 
 
 def test_the_controller_is_a_choice_of_components_not_a_setting_of_the_loop(tmp_path):
@@ -95,17 +101,17 @@ def test_the_controller_is_a_choice_of_components_not_a_setting_of_the_loop(tmp_
         one = fm.simulate(cfg.params, cfg.settings)  # every run starts from the preset's pose
         np.testing.assert_allclose(rows["iae.y"].to_numpy(), float(one.metrics["iae"][1]), rtol=1e-12)
     # A gain the group's components lack is refused before anything runs.
-    bad = path.read_text() + '"controller.kp_x" = { uniform = [1.0, 2.0] }\n'
+    bad = path.read_text() + '"outer.kp_x" = { uniform = [1.0, 2.0] }\n'
     path.write_text(bad)
-    with pytest.raises(fm.ConfigError, match=r"^sweep.vary.controller.kp_x: the outer component is "
+    with pytest.raises(fm.ConfigError, match=r"^sweep.vary.outer.kp_x: the outer component is "
                                              r"fmomr_jax.model.controllers:PaperOuter"):
         sweep(str(path), progress=False, plots=False, log=lambda *_: None)
 
 
 def test_components_replace_parts_of_a_bundle_and_keep_the_rest():
-    paper = load_config("paper").data["controller"]
-    outer = {k: paper[k] for k in fm.PaperOuter.schema()}
-    inner = {k: paper[k] for k in fm.PaperInner.schema()}
+    paper = load_config("paper").data
+    outer = {k: paper["outer"][k] for k in fm.PaperOuter.schema()}
+    inner = {k: paper["inner"][k] for k in fm.PaperInner.schema()}
     # smc's bundle with both laws replaced by the paper's, and no compensator: ptc_no_fnn, bitwise.
     data = {"components": {"outer": "paper", "inner": "paper"}, "outer": outer, "inner": inner}
     mixed = load_config("paper", data, sets=["settings.controller=smc", *SHORT])
@@ -251,7 +257,7 @@ def test_the_reference_is_a_component_a_user_brings_in_a_file(tmp_path):
     np.testing.assert_allclose(np.asarray(result.final_state.pose)[:2], [0.3, -0.2], atol=0.02)
     moved = fm.simulate(fm.replace(held.params, **{"reference.x": -0.1}), held.settings)  # a traced field
     np.testing.assert_allclose(np.asarray(moved.final_state.pose)[0], -0.1, atol=0.02)
-    with pytest.raises(fm.ConfigError, match=r"^reference.radius is not a known key"):
+    with pytest.raises(fm.ConfigError, match=r"^--set reference.radius is not a known key"):
         load_config(config=config, sets=["reference.radius=1.0"])
     flat = load_config(config=config, sets=["components.reference=mylab_ref:Flat"])
     with pytest.raises(TypeError, match=r"^components.reference = mylab_ref:Flat: at\(t\) failed: ValueError: it "

@@ -14,6 +14,7 @@ from fmomr_jax.model.predefined_time import (
     PREDEFINED_TIME_FUNCTIONS,
     ArctanFunction,
     PaperFunction,
+    PaperPredefinedTime,
     PredefinedTimeFunction,
     exact_rate,
     exact_rate_from,
@@ -40,8 +41,20 @@ def arctan_phi(e, rho2=0.4):
 
 
 def test_both_are_registered():
-    assert PREDEFINED_TIME_FUNCTIONS["paper"] is PaperFunction
+    assert PREDEFINED_TIME_FUNCTIONS["paper"] is PaperPredefinedTime
     assert PREDEFINED_TIME_FUNCTIONS["arctan"] is ArctanFunction
+
+
+def test_the_papers_h_in_the_loops_is_one_paper_function_per_loop_with_its_own_m_and_sigma():
+    values = dict(m_x=0.1, m_y=0.2, m_theta=0.3, m_w=0.4, sigma_x=0.5, sigma_y=0.6, sigma_theta=0.7, sigma_w=0.8)
+    loops = PaperPredefinedTime(**{k: jnp.asarray(v) for k, v in values.items()})
+    for i, name in enumerate(("x", "y", "theta", "w")):
+        one = loops.loop(i)
+        assert isinstance(one, PaperFunction)
+        assert (float(one.m), float(one.sigma)) == (values[f"m_{name}"], values[f"sigma_{name}"])
+    # A vector-field function takes element i instead.
+    arctan = ArctanFunction(rho2=jnp.asarray([0.1, 0.2, 0.3, 0.4]))
+    assert [float(arctan.loop(i).rho2) for i in range(4)] == [0.1, 0.2, 0.3, 0.4]
 
 
 @pytest.mark.parametrize("e0", [1.0, -0.7, 0.05, 3.0])

@@ -110,17 +110,18 @@ def test_the_nudges_are_values_and_never_recompile():
 
 
 def test_what_each_shipped_loop_leaves_unread():
-    """The unread fields, named: the m and sigma of the paper's laws beside another g, the
-    noise's with the noise off, the T1FNN's with no compensator."""
+    """The unread fields, named: the noise's with the noise off, h's wheel loop under the
+    sliding-mode wheel law."""
     unread = {name: {p for p, _ in _leaves_with_paths(params)} - read_paths(params, settings)
               for name, params, settings in CONFIGS}
     assert unread["paper (ptc, filter, noise)"] == set()
     noise = {"sensor.position_std", "sensor.velocity_std", "sensor.seed"}
     assert unread["nominal (noise off)"] == noise
-    paper_function = {f"outer.{g}_{a}" for g in ("m", "sigma") for a in ("x", "y", "theta")} | {"inner.m_w",
-                                                                                             "inner.sigma_w"}
-    assert unread["arctan"] == noise | paper_function
-    assert unread["a user's g"] == noise | paper_function
+    # Another g: the paper's m and sigma are gone with h, so nothing of it is left unread.
+    assert unread["arctan"] == noise
+    assert unread["a user's g"] == noise
+    # The sliding-mode wheel law has no predefined-time term: h's wheel-loop m and sigma.
+    assert unread["smc"] == {"predefined_time.m_w", "predefined_time.sigma_w"}
     assert unread["a user's outer law"] >= noise
 
 
@@ -144,17 +145,31 @@ def _write(tmp_path, text):
     return path
 
 
-MESSAGE = (r"controller.m_y changes nothing: the loop as configured does not read outer.m_y of "
-           r"fmomr_jax.model.controllers:PaperOuter \(the predefined-time function is mylab:ExpClass, with fields q; "
-           r"of outer it reads T_x, T_y, T_theta\)$")
+def _write_smc(tmp_path, text):
+    path = tmp_path / "smc.toml"
+    path.write_text('preset = "nominal"\n[settings]\ncontroller = "smc"\nt_final = 0.2\n' + textwrap.dedent(text))
+    return path
+
+
+# The sliding-mode wheel law has no predefined-time term: the wheel loop's m and sigma of h are
+# unread (the outer axes' are read: the FP baseline's predicted band entry uses h).
+MESSAGE = (r"predefined_time.m_w changes nothing: the loop as configured does not read predefined_time.m_w of "
+           r"fmomr_jax.model.predefined_time:PaperPredefinedTime \(of predefined_time it reads m_x, m_y, m_theta, "
+           r"sigma_x, sigma_y, sigma_theta\)$")
+# Beside a user's g, the paper's m and sigma are not fields at all; their alias says whose they were.
+ALIAS = (r"controller.m_y is predefined_time.m_y: the predefined_time component is mylab:ExpClass, which has no "
+         r"m_y; its fields are q$")
 
 
 def test_a_sweep_of_a_gain_the_loop_does_not_read_is_an_error_before_compiling(tmp_path):
     from fmomr_jax.experiments.sweep import sweep
 
-    path = _write(tmp_path, '[sweep]\nruns = 8\nseed = 0\n[sweep.vary]\n"controller.m_y" = { uniform = [0.1, 0.4] }\n')
     before = fm.simulate._cache_size()
+    path = _write_smc(tmp_path, '[sweep]\nruns = 8\nseed = 0\n[sweep.vary]\n"predefined_time.m_w" = { uniform = [0.1, 0.4] }\n')
     with pytest.raises(fm.ConfigError, match=r"^sweep.vary." + MESSAGE):
+        sweep(str(path), progress=False, plots=False, log=lambda *_: None)
+    path = _write(tmp_path, '[sweep]\nruns = 8\nseed = 0\n[sweep.vary]\n"controller.m_y" = { uniform = [0.1, 0.4] }\n')
+    with pytest.raises(fm.ConfigError, match=r"^sweep.vary." + ALIAS):
         sweep(str(path), progress=False, plots=False, log=lambda *_: None)
     assert fm.simulate._cache_size() == before
     # The function's own parameter is swept by its name.
@@ -166,33 +181,45 @@ def test_a_sweep_of_a_gain_the_loop_does_not_read_is_an_error_before_compiling(t
 def test_a_tuning_of_a_gain_the_loop_does_not_read_is_an_error(tmp_path):
     from fmomr_jax.experiments.tuning import load_tuning_file, tune
 
-    path = _write(tmp_path, '[tune]\nfields = ["controller.T_y", "controller.m_y"]\nsteps = 1\ntrain_runs = 2\n'
-                            'held_out_runs = 2\n')
+    path = _write_smc(tmp_path, '[tune]\nfields = ["outer.kp_y", "predefined_time.m_w"]\nsteps = 1\ntrain_runs = 2\n'
+                                'held_out_runs = 2\n')
     cfg, spec, _ = load_tuning_file(str(path))
     with pytest.raises(fm.ConfigError, match=r"^tune.fields: " + MESSAGE):
+        tune(cfg, spec, log=None)
+    path = _write(tmp_path, '[tune]\nfields = ["outer.T_y", "controller.m_y"]\nsteps = 1\ntrain_runs = 2\n')
+    cfg, spec, _ = load_tuning_file(str(path))
+    with pytest.raises(fm.ConfigError, match=r"^tune.fields: predefined_time.m_y is not a known key: allowed \['q'\]$"):
         tune(cfg, spec, log=None)
 
 
 def test_a_search_over_a_gain_the_loop_does_not_read_is_an_error(tmp_path):
     from fmomr_jax.experiments.falsification import load_falsify
 
-    path = _write(tmp_path, '[falsify]\nbudget = 8\n[falsify.vary]\n"controller.m_y" = { box = [0.1, 0.4] }\n')
+    path = _write_smc(tmp_path, '[falsify]\nbudget = 8\n[falsify.vary]\n"predefined_time.m_w" = { box = [0.1, 0.4] }\n')
     with pytest.raises(fm.ConfigError, match=r"^falsify.vary." + MESSAGE):
+        load_falsify(str(path))
+    path = _write(tmp_path, '[falsify]\nbudget = 8\n[falsify.vary]\n"controller.m_y" = { box = [0.1, 0.4] }\n')
+    with pytest.raises(fm.ConfigError, match=r"^falsify.vary." + ALIAS):
         load_falsify(str(path))
 
 
 def test_a_set_the_loop_does_not_read_is_an_error(tmp_path, capsys):
     from fmomr_jax.cli import main
 
+    path = _write_smc(tmp_path, "")
+    assert main(["simulate", "--config", str(path), "--set", "predefined_time.m_w=0.3"]) == 2
+    assert capsys.readouterr().err.strip().endswith(MESSAGE.replace("\\", "").rstrip("$"))
     path = _write(tmp_path, "")
     assert main(["simulate", "--config", str(path), "--set", "controller.m_y=0.3"]) == 2
-    assert capsys.readouterr().err.strip().endswith(MESSAGE.replace("\\", "").rstrip("$"))
-    # A user's outer law: the paper's T_y is not a field of the loop at all.
+    assert capsys.readouterr().err.strip().endswith(ALIAS.replace("\\", "").rstrip("$"))
+    # A user's outer law: the paper's K_p is not a field of the loop at all; its own T_y is.
     law = ROOT / "examples" / "user_outer_law"
-    with pytest.raises(fm.ConfigError, match=r"^--set controller.T_y: the outer component is "
-                                             r"bounded_arctan:BoundedArctanLaw"):
-        load_config("nominal", {"components": {"outer": "bounded_arctan:BoundedArctanLaw"}},
-                    sets=["controller.T_y=0.3"], base_dir=law)
+    data = {"components": {"outer": "bounded_arctan:BoundedArctanLaw"}}
+    with pytest.raises(fm.ConfigError, match=r"^--set controller.kp_x is outer.kp_x: the outer component is "
+                                             r"bounded_arctan:BoundedArctanLaw, which has no kp_x; its fields are "
+                                             r"T_x, T_y, T_theta, alpha_x"):
+        load_config("nominal", data, sets=["controller.kp_x=3"], base_dir=law)
+    assert float(load_config("nominal", data, sets=["controller.T_y=0.3"], base_dir=law).params.outer.T_y) == 0.3
     # The noise off: its seed changes nothing, and the message names the option.
     with pytest.raises(fm.ConfigError, match=r"^--set noise.seed changes nothing: .* of "
                                              r"fmomr_jax.model.sensor:GaussianNoise \(its options: enabled = false"):
@@ -204,12 +231,12 @@ def test_a_sweep_or_search_set_the_loop_does_not_read_is_an_error(tmp_path):
     from fmomr_jax.experiments.falsification import load_falsify
     from fmomr_jax.experiments.sweep import load_sweep
 
-    path = _write(tmp_path, '[sweep]\nruns = 2\nseed = 0\n[sweep.vary]\n"predefined_time.q" = { uniform = [0.3, 0.7] }\n')
+    path = _write_smc(tmp_path, '[sweep]\nruns = 2\nseed = 0\n[sweep.vary]\n"outer.kp_y" = { uniform = [3, 7] }\n')
     with pytest.raises(fm.ConfigError, match=r"^--set " + MESSAGE):
-        load_sweep(str(path), sets=["controller.m_y=0.3"])
-    assert load_sweep(str(path), sets=["controller.T_y=0.3"]).config.data["controller"]["T_y"] == 0.3
+        load_sweep(str(path), sets=["predefined_time.m_w=0.3"])
+    assert load_sweep(str(path), sets=["outer.T_y=0.3"]).config.data["outer"]["T_y"] == 0.3
     path = _write(tmp_path, '[falsify]\nbudget = 8\n[falsify.vary]\n"predefined_time.q" = { box = [0.3, 0.7] }\n')
-    with pytest.raises(fm.ConfigError, match=r"^--set " + MESSAGE):
+    with pytest.raises(fm.ConfigError, match=r"^--set " + ALIAS):
         load_falsify(str(path), sets=["controller.m_y=0.3"])
 
 
@@ -219,7 +246,7 @@ def test_a_set_read_by_one_group_of_a_sweep_is_accepted(tmp_path):
     path = tmp_path / "controllers.toml"
     path.write_text('preset = "nominal"\n[settings]\nt_final = 0.2\n[sweep]\nruns = 4\nseed = 1\n'
                     '[sweep.vary]\n"settings.controller" = { grid = ["ptc", "smc"] }\n')
-    load_sweep(str(path), sets=["controller.kp_x=3.0"])  # smc's groups read it, ptc's do not
+    load_sweep(str(path), sets=["outer.kp_x=3.0"])  # smc's groups read it, ptc's do not
     with pytest.raises(fm.ConfigError, match=r"^--set noise.seed changes nothing"):
         load_sweep(str(path), sets=["noise.seed=3"])  # no group does (the noise is off)
 

@@ -45,13 +45,13 @@ tiny = tiny_sweep
         (lambda d: d["sweep"]["vary"]["limits"].update(torque={"log_uniform": [-1.0, 1e2]}),
          "sweep.vary.limits.torque: log_uniform = [-1.0, 100.0] is out of range: allowed 0 < low < high"),
         (lambda d: d["sweep"]["vary"].update(controller={"m_y": {"uniform": [0.1, 0.7]}}),
-         "sweep.vary.controller.m_y: uniform bound controller.m_y = 0.7 is out of range: allowed 0.0 < m_y < 0.5"),
+         "sweep.vary.predefined_time.m_y: uniform bound predefined_time.m_y = 0.7 is out of range: allowed 0.0 < m_y < 0.5"),
         (lambda d: d["sweep"]["vary"].update(controller={"T_y": {"unifrom": [0.3, 1.0]}}),
          "(did you mean 'uniform'?)"),
         (lambda d: d["sweep"]["vary"].update(controller={"T_yy": {"uniform": [0.3, 1.0]}}),
-         "sweep.vary.controller.T_yy is not a known field"),
+         "sweep.vary.controller.T_yy is not a known key: allowed controller.KEY for KEY in"),
         (lambda d: d["sweep"]["vary"].update(controller={"fnn_centres": {"uniform": [0.3, 1.0]}}),
-         "sweep.vary.controller.fnn_centres cannot vary: it sets the rule base's shape"),
+         "sweep.vary.compensator.fnn_centres cannot vary: it sets the rule base's shape"),
         (lambda d: d["sweep"]["vary"].update(noise={"seed": {"choice": [1, 2]}}),
          "sweep.vary.noise.seed cannot vary: each run gets its own seed from (sweep seed, run id)"),
         (lambda d: d["sweep"]["vary"].update(settings={"dt": {"uniform": [1e-3, 2e-3]}}),
@@ -60,7 +60,7 @@ tiny = tiny_sweep
          "can leave the field's range: allowed 0.0 < T_x; add within = [low, high] to truncate"),
         # Cross-field: dt must stay below the shortest T at every end of T's range.
         (lambda d: d["sweep"]["vary"].update(controller={"T_w": {"uniform": [1e-4, 0.2]}}),
-         "sweep.vary.controller.T_w = 0.0001: settings.dt = 0.001 is out of range: allowed 0 < dt < controller.T_w"),
+         "sweep.vary.inner.T_w = 0.0001: settings.dt = 0.001 is out of range: allowed 0 < dt < inner.T_w"),
     ],
 )
 def test_bad_sweep_files_give_one_clear_line(change, message):
@@ -78,7 +78,7 @@ def test_cli_bad_sweep_file_exits_2_with_one_line(tmp_path, capsys):
     path.write_text('preset = "nominal"\n[sweep]\nruns = 4\n[sweep.vary]\ncontroller.T_y = { uniform = [0.9, 0.3] }\n')
     assert cli.main(["sweep", str(path), "--out", str(tmp_path / "o")]) == 2
     err = capsys.readouterr().err.strip().splitlines()
-    assert err == ["fmomr sweep: error: sweep.vary.controller.T_y: uniform = [0.9, 0.3] has low >= high: "
+    assert err == ["fmomr sweep: error: sweep.vary.outer.T_y: uniform = [0.9, 0.3] has low >= high: "
                    "allowed low < high"]
     assert not (tmp_path / "o").exists()  # nothing written, nothing compiled
 
@@ -103,10 +103,10 @@ def test_shipped_sweep_files_validate(name):
 
 def _dists():
     table = tomllib.loads("""
-        controller.T_y = { uniform = [0.3, 1.0] }
-        controller.T_x = { normal = [1.0, 0.3], within = [0.6, 1.2] }
+        outer.T_y = { uniform = [0.3, 1.0] }
+        outer.T_x = { normal = [1.0, 0.3], within = [0.6, 1.2] }
         limits.twist = { log_uniform = [0.1, 10.0] }
-        controller.k_d = { choice = [1.0, 2.0, 4.0] }
+        inner.k_d = { choice = [1.0, 2.0, 4.0] }
         robot.mass = { grid = [5.0, 6.0] }
         noise.position_std = { grid = [0.0, 0.1, 0.2] }
         initial.pose = { disk = 2.0, heading = [-0.5, 1.0] }
@@ -128,7 +128,7 @@ def test_samples_depend_on_seed_and_run_id_only():
         if path in reordered:
             assert np.array_equal(values, reordered[path]), path
     other = D.sample(dists, 40, seed=8)
-    assert not np.array_equal(whole["controller.T_y"], other["controller.T_y"])
+    assert not np.array_equal(whole["outer.T_y"], other["outer.T_y"])
     assert np.array_equal(D.run_seeds(7, 40)[25:], D.run_seeds(7, 15, offset=25))
     assert len(set(D.run_seeds(7, 1000).tolist())) == 1000
 
@@ -153,9 +153,9 @@ def test_distribution_laws():
     z = NormalDist()
     a, b = (0.6 - 1.0) / 0.3, (1.2 - 1.0) / 0.3
     mean = 1.0 + 0.3 * (z.pdf(a) - z.pdf(b)) / (z.cdf(b) - z.cdf(a))
-    tx = s["controller.T_x"]
+    tx = s["outer.T_x"]
     assert tx.min() >= 0.6 and tx.max() <= 1.2 and abs(tx.mean() - mean) < 0.01
-    assert set(np.unique(s["controller.k_d"])) == {1.0, 2.0, 4.0}
+    assert set(np.unique(s["inner.k_d"])) == {1.0, 2.0, 4.0}
     # Grids: the cartesian product, every cell equally often (first grid field slowest).
     cells = list(zip(s["robot.mass"][:6], s["noise.position_std"][:6]))
     assert cells == [(5.0, 0.0), (5.0, 0.1), (5.0, 0.2), (6.0, 0.0), (6.0, 0.1), (6.0, 0.2)]

@@ -20,17 +20,17 @@ ROOT = Path(__file__).resolve().parent.parent
 
 def test_constraints_follow_the_schema_dt_and_user_bounds():
     s = fm.Settings()
-    assert tuning.constraint_for("controller.m_y", s) == tuning.Constraint("controller.m_y", 0.0, 0.5)
-    assert tuning.constraint_for("controller.T_y", s) == tuning.Constraint("controller.T_y", s.dt, math.inf)
-    assert tuning.constraint_for("controller.sigma_x", s).low == 0.0
-    assert tuning.constraint_for("controller.k_d", s) == tuning.Constraint("controller.k_d", 0.0, math.inf)
-    assert tuning.constraint_for("controller.gamma_r", s).low == 0.0
-    assert tuning.constraint_for("controller.T_y", s, (0.1, 0.5)) == tuning.Constraint("controller.T_y", 0.1, 0.5)
-    assert tuning.constraint_for("controller.m_x", s, (-1.0, 0.3)).low == 0.0  # intersected
+    assert tuning.constraint_for("predefined_time.m_y", s) == tuning.Constraint("predefined_time.m_y", 0.0, 0.5)
+    assert tuning.constraint_for("outer.T_y", s) == tuning.Constraint("outer.T_y", s.dt, math.inf)
+    assert tuning.constraint_for("predefined_time.sigma_x", s).low == 0.0
+    assert tuning.constraint_for("inner.k_d", s) == tuning.Constraint("inner.k_d", 0.0, math.inf)
+    assert tuning.constraint_for("compensator.gamma_r", s).low == 0.0
+    assert tuning.constraint_for("outer.T_y", s, (0.1, 0.5)) == tuning.Constraint("outer.T_y", 0.1, 0.5)
+    assert tuning.constraint_for("predefined_time.m_x", s, (-1.0, 0.3)).low == 0.0  # intersected
     with pytest.raises(ConfigError, match="settings.dt"):
         tuning.constraint_for("settings.dt", s)
     with pytest.raises(ConfigError, match="low >= high"):
-        tuning.constraint_for("controller.T_y", s, (0.5, 0.1))
+        tuning.constraint_for("outer.T_y", s, (0.5, 0.1))
 
 
 @pytest.mark.parametrize("low, high", [(0.0, 0.5), (1e-3, math.inf), (-math.inf, 2.0), (-math.inf, math.inf)])
@@ -46,16 +46,16 @@ def test_reparameterisation_satisfies_its_constraint_and_inverts(low, high):
 
 
 def test_a_start_on_a_bound_is_moved_inside():
-    c = tuning.Constraint("controller.T_y", 0.01, 0.5)
+    c = tuning.Constraint("outer.T_y", 0.01, 0.5)
     x = float(c.to_natural(jnp.asarray(c.to_unconstrained(0.5))))
     assert 0.01 < x < 0.5 and x == pytest.approx(0.5 - 0.02 * 0.49)
-    positive = tuning.Constraint("controller.gamma_r", 0.0, math.inf)
+    positive = tuning.Constraint("compensator.gamma_r", 0.0, math.inf)
     assert float(positive.to_natural(jnp.asarray(positive.to_unconstrained(0.01)))) == pytest.approx(0.01, rel=1e-14)
     assert float(positive.to_natural(jnp.asarray(positive.to_unconstrained(0.0)))) == pytest.approx(0.02)
 
 
 def _small_spec(**kw):
-    table = {"fields": ["controller.T_y", "controller.sigma_y", "controller.m_y", "controller.k_d"],
+    table = {"fields": ["outer.T_y", "predefined_time.sigma_y", "predefined_time.m_y", "inner.k_d"],
              "steps": 4, "learning_rate": 0.1, "train_runs": 3, "held_out_runs": 2,
              "objective": {"iae": 1.0, "late": 1.0, "late_fraction": 0.2},
              "vary": {"initial.pose": {"disk": 0.5}}}
@@ -66,7 +66,7 @@ def _small_spec(**kw):
 def test_a_few_steps_lower_the_loss_and_keep_the_constraints():
     # A deliberately slow start (T_y = 0.9 s, sigma_y = 1.5) on a 0.1 s horizon with a 0.18 s
     # target for y: descending shortens the y transient.
-    cfg = fm.load_config("nominal", sets=["settings.t_final=0.1", "controller.T_y=0.9", "controller.sigma_y=1.5"])
+    cfg = fm.load_config("nominal", sets=["settings.t_final=0.1", "outer.T_y=0.9", "predefined_time.sigma_y=1.5"])
     spec = _small_spec(held_out_runs=3)  # the same batch size as training: one compilation to verify
     lines = []
     result = tuning.tune(cfg, spec, log=lines.append)
@@ -77,7 +77,7 @@ def test_a_few_steps_lower_the_loss_and_keep_the_constraints():
     for path, value in result.tuned.items():
         c = tuning.constraint_for(path, cfg.settings)
         assert c.low < value < c.high, (path, value)
-    assert 0.0 < result.tuned["controller.m_y"] < 0.5
+    assert 0.0 < result.tuned["predefined_time.m_y"] < 0.5
     assert set(result.report["before"]) == {"train", "held_out"} == set(result.report["after"])
     assert result.report["kept_start"] is False  # no run holds either way: the descent's gains stand
 
@@ -105,12 +105,12 @@ def test_the_start_is_kept_when_every_path_holds_fewer_verification_runs(monkeyp
     assert result.report["kept_start"] is True and result.rounds[0]["start_within_bound"] == 1.0
     assert result.tuned == pytest.approx(start)
     assert any("the start is kept" in line for line in lines)
-    assert all(not np.allclose(p["tuned"]["controller.T_y"], start["controller.T_y"]) for p in result.report["paths"])
+    assert all(not np.allclose(p["tuned"]["outer.T_y"], start["outer.T_y"]) for p in result.report["paths"])
 
 
 def test_per_run_combination_without_clipping_equals_the_exact_gradient():
     cfg = fm.load_config("nominal", sets=["settings.t_final=0.02"])
-    spec = _small_spec(fields=["controller.T_y", "controller.m_y"], train_runs=2)
+    spec = _small_spec(fields=["outer.T_y", "predefined_time.m_y"], train_runs=2)
     reparam = tuning.Reparam([tuning.constraint_for(p, cfg.settings) for p in spec.fields])
     train, _ = tuning.draw_batches(cfg, spec)
     params = tuning.batched_params(cfg.params, train)
@@ -147,13 +147,13 @@ t_final = 0.05
 torque = 1e4
 
 [tune]
-fields = ["controller.T_y", "controller.m_y", "controller.sigma_y"]
+fields = ["outer.T_y", "predefined_time.m_y", "predefined_time.sigma_y"]
 steps = 5
 train_runs = 2
 held_out_runs = 2
 
 [tune.bounds]
-"controller.T_y" = [0.05, 0.5]
+"outer.T_y" = [0.05, 0.5]
 
 [tune.objective]
 iae = 1.0
@@ -175,7 +175,7 @@ def test_cli_writes_the_outputs_and_tuned_toml_loads_back(tmp_path, capsys):
     for name in ("tuned.toml", "sweep_tuned.toml", "sweep_initial.toml", "history.csv", "loss.png", "report.json"):
         assert (out / name).stat().st_size > 0, name
     rows = list(csv.DictReader((out / "history.csv").open()))
-    assert len(rows) == 3 and {"step", "loss", "grad_norm", "controller.T_y", "controller.m_y"} <= set(rows[0])
+    assert len(rows) == 3 and {"step", "loss", "grad_norm", "outer.T_y", "predefined_time.m_y"} <= set(rows[0])
     report = json.loads((out / "report.json").read_text())
     assert {"before", "after", "fields", "objective"} <= set(report)
     assert report["before"]["held_out"]["runs"] == 2
@@ -186,7 +186,7 @@ def test_cli_writes_the_outputs_and_tuned_toml_loads_back(tmp_path, capsys):
     for p, field in report["fields"].items():
         section, key = p.split(".")
         assert tuned.data[section][key] == pytest.approx(field["tuned"])
-    assert 0.05 < tuned.data["controller"]["T_y"] < 0.5
+    assert 0.05 < tuned.data["outer"]["T_y"] < 0.5
     m = fm.simulate(tuned.params, tuned.settings).metrics
     assert int(m["status"]) == 0
     assert cli.main(["simulate", "--config", str(out / "tuned.toml")]) == 0
@@ -194,10 +194,10 @@ def test_cli_writes_the_outputs_and_tuned_toml_loads_back(tmp_path, capsys):
     from fmomr_jax.experiments.sweep import load_sweep
 
     check = load_sweep(out / "sweep_tuned.toml")  # the verification sweep: tuned values, hard limits
-    assert check.config.data["controller"]["T_y"] == pytest.approx(report["fields"]["controller.T_y"]["tuned"])
+    assert check.config.data["outer"]["T_y"] == pytest.approx(report["fields"]["outer.T_y"]["tuned"])
     assert check.config.data["settings"]["saturation"] == "hard" and check.seed == 1
     initial = load_sweep(out / "sweep_initial.toml")
-    assert initial.config.data["controller"]["m_y"] == pytest.approx(report["fields"]["controller.m_y"]["initial"])
+    assert initial.config.data["predefined_time"]["m_y"] == pytest.approx(report["fields"]["predefined_time.m_y"]["initial"])
 
 
 @pytest.mark.parametrize("change, message", [
@@ -206,7 +206,7 @@ def test_cli_writes_the_outputs_and_tuned_toml_loads_back(tmp_path, capsys):
     ({"fields": ["settings.dt"], "bounds": {}}, "not a traced field"),
     ({"steps": 0}, "tune.steps = 0 is out of range"),
     ({"objective": {"aggregate": "max"}}, "tune.objective.aggregate"),
-    ({"bounds": {"controller.T_x": [0.1, 1.0]}}, "not a tuned field"),
+    ({"bounds": {"outer.T_x": [0.1, 1.0]}}, "not a tuned field"),
 ])
 def test_bad_tuning_files_fail_with_one_line(tmp_path, capsys, change, message):
     import tomllib
@@ -223,19 +223,19 @@ def test_bad_tuning_files_fail_with_one_line(tmp_path, capsys, change, message):
 
 
 def test_a_gain_of_a_part_the_config_does_not_hold_fails_with_one_line(tmp_path, capsys):
-    # Without the T1FNN (ptc_no_fnn) nothing reads controller.gamma_r: tuning it would tune nothing.
+    # Without the T1FNN (ptc_no_fnn) nothing reads compensator.gamma_r: tuning it would tune nothing.
     import tomllib
 
     import tomli_w
 
     data = tomllib.loads(TUNING_FILE)
     data["settings"]["controller"] = "ptc_no_fnn"
-    data["tune"]["fields"] = ["controller.T_y", "controller.gamma_r"]
+    data["tune"]["fields"] = ["outer.T_y", "compensator.gamma_r"]
     path = tmp_path / "bad.toml"
     path.write_text(tomli_w.dumps(data))
     assert cli.main(["tune", str(path), "--out", str(tmp_path / "o")]) == 2
     err = capsys.readouterr().err.strip()
-    assert "tune.fields: controller.gamma_r: the compensator component is none" in err, err
+    assert "tune.fields: compensator.gamma_r: the compensator component is none" in err, err
     assert len(err.splitlines()) == 1 and not (tmp_path / "o").exists()
 
 
@@ -249,7 +249,7 @@ def test_the_shipped_tuning_files_load_and_every_tuned_field_is_held(path):
 
 
 def _restart_case(**kw):
-    cfg = fm.load_config("nominal", sets=["settings.t_final=0.1", "controller.T_y=0.9", "controller.sigma_y=1.5"])
+    cfg = fm.load_config("nominal", sets=["settings.t_final=0.1", "outer.T_y=0.9", "predefined_time.sigma_y=1.5"])
     return cfg, _small_spec(**{"held_out_runs": 3, "steps": 3, **kw})
 
 
@@ -328,17 +328,17 @@ def test_bad_restart_and_round_keys_fail_with_one_line(change, message):
 def _toy_path(spec, shares, steps_seen):
     """run_path on loss sum (u - 3)^2 from u = 0 (the loss falls at every step), with a check
     that answers the given shares in the order it is called and records the u it was given."""
-    reparam = tuning.Reparam([tuning.Constraint("controller.k_d", -math.inf, math.inf)])
+    reparam = tuning.Reparam([tuning.Constraint("inner.k_d", -math.inf, math.inf)])
 
     def value_and_grad(u):
-        d = u["controller.k_d"] - 3.0
-        return (jnp.sum(d**2), {"status": jnp.zeros(1)}), {"controller.k_d": 2.0 * d}
+        d = u["inner.k_d"] - 3.0
+        return (jnp.sum(d**2), {"status": jnp.zeros(1)}), {"inner.k_d": 2.0 * d}
 
     def check(u):
-        steps_seen.append(float(u["controller.k_d"]))
+        steps_seen.append(float(u["inner.k_d"]))
         return {"within_bound_all_axes": shares[len(steps_seen) - 1]}
 
-    return tuning.run_path(value_and_grad, tuning.make_optimizer(spec), reparam, {"controller.k_d": jnp.asarray(0.0)},
+    return tuning.run_path(value_and_grad, tuning.make_optimizer(spec), reparam, {"inner.k_d": jnp.asarray(0.0)},
                            spec, lambda line: None, check=check)
 
 
@@ -346,10 +346,10 @@ def test_a_path_hands_back_its_best_verified_point_not_its_lowest_loss():
     spec = _small_spec(steps=8, patience=100, select_every=2)
     seen: list = []
     path = _toy_path(spec, [0.2, 0.5, 0.9, 0.9, 0.7], seen)
-    k_d = [row["controller.k_d"] for row in path["history"]]
+    k_d = [row["inner.k_d"] for row in path["history"]]
     assert seen == pytest.approx([k_d[s] for s in (0, 2, 4, 6, 8)])  # steps 0, K, 2K, ...
     assert path["lowest_step"] == 8 and path["selected_step"] == 6  # the tie at 0.9 goes to the lower loss
-    assert float(path["best_u"]["controller.k_d"]) == k_d[6] and path["best"] == path["history"][6]["loss"]
+    assert float(path["best_u"]["inner.k_d"]) == k_d[6] and path["best"] == path["history"][6]["loss"]
     assert path["verified"] == {"within_bound_all_axes": 0.9} and path["lowest"] == path["history"][8]["loss"]
     assert [row.get("verified_within_bound") for row in path["history"]] == [0.2, None, 0.5, None, 0.9, None, 0.9,
                                                                              None, 0.7]
@@ -360,20 +360,20 @@ def test_a_path_hands_back_its_best_verified_point_not_its_lowest_loss():
     # select_every = 0 (the default): the lowest-loss point, nothing verified.
     seen = []
     plain = _toy_path(_small_spec(steps=8, patience=100), [], seen)
-    assert seen == [] and float(plain["best_u"]["controller.k_d"]) == k_d[8] and "verified" not in plain
+    assert seen == [] and float(plain["best_u"]["inner.k_d"]) == k_d[8] and "verified" not in plain
 
 
 def test_tuning_with_select_every_hands_back_the_held_out_best_step(tmp_path, monkeypatch):
     cfg, spec = _restart_case(steps=4)
     plain = tuning.tune(cfg, spec, log=None)
-    t_y = [row["controller.T_y"] for row in plain.history]
+    t_y = [row["outer.T_y"] for row in plain.history]
     assert t_y == sorted(t_y, reverse=True)  # this start's descent shortens T_y at every step
     window = (t_y[3], t_y[1])  # the verification holds every run for steps 2 and 3 only (open window)
     real = tuning.verification_metrics
 
     def rigged(cfg_, values, batch, *args, **kw):
         out = dict(real(cfg_, values, batch, *args, **kw))
-        inside = window[0] - 1e-12 < float(values["controller.T_y"]) < window[1] - 1e-12
+        inside = window[0] - 1e-12 < float(values["outer.T_y"]) < window[1] - 1e-12
         out["within_bound"] = np.full(np.shape(out["within_bound"]), inside)
         return out
 

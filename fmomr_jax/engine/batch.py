@@ -112,7 +112,7 @@ def varying_fields(params: Params, axes) -> dict[str, frozenset]:
 
 def varying_from_paths(params: Params, paths) -> dict[str, frozenset]:
     """kind -> the traced fields of that component that ``paths`` name (config paths such as
-    ``controller.T_y``, resolved by :func:`~fmomr_jax.params.resolve_path`): for a batch whose
+    ``outer.T_y``, resolved by :func:`~fmomr_jax.params.resolve_path`): for a batch whose
     runs differ in those paths only (the falsifier's points)."""
     resolved = {resolve_path(params, path) for path in paths}
     return _varying(params, lambda kind, name: f"{kind}.{name}" in resolved)

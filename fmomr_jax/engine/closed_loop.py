@@ -29,7 +29,7 @@ import jax
 import jax.numpy as jnp
 
 from ..model.components import InnerInputs, PlantInputs, describe
-from ..model.controllers import LoopContext, add_coupling, axis_function, saturate
+from ..model.controllers import LoopContext, add_coupling, saturate
 from ..model.dynamics import inertia_matrix
 from ..model.kinematics import forward_jacobian, inverse_jacobian, rotate_to_body, rotate_to_world, wrap_angle
 from ..model.reference import reference_function
@@ -322,8 +322,8 @@ def check_components(params: Params, settings: Settings, dtype) -> None:
         calls.append(("disturbance", params.disturbance, "torque(wheel_speed, t)",
                       lambda d, w, t: d.torque(w, t), (v4, scalar), (4,)))
     if params.predefined_time is not None:
-        for what, fn in (("g(r)", lambda f, r: axis_function(f, 0).g(r)),
-                         ("g_inverse(y)", lambda f, r: axis_function(f, 0).g_inverse(r))):
+        for what, fn in (("loop(0).g(r)", lambda f, r: f.loop(0).g(r)),
+                         ("loop(0).g_inverse(y)", lambda f, r: f.loop(0).g_inverse(r))):
             calls.append(("predefined_time", params.predefined_time, what, fn, (scalar,), ()))
     for kind, part, what, call, args, shape in calls:
         name = f"components.{kind} = {describe(type(part))}"

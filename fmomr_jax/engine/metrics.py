@@ -20,7 +20,6 @@ import enum
 
 import jax.numpy as jnp
 
-from ..model.predefined_time import band_entry_time
 from .fastmath import max_abs
 
 
@@ -133,11 +132,10 @@ def overshoot(e0, e_max, e_min):
     return jnp.where(e0 > 0, jnp.minimum(e_min, 0.0), jnp.where(e0 < 0, jnp.maximum(e_max, 0.0), extreme))
 
 
-def finalize(carry, *, status, bound, settings, predicted=None, m=None, sigma=None):
-    """Per-run metrics from the carry. ``bound``: ``Float[Array, "3"]``.
-
-    ``predicted``: the band-entry times of the loop's outer law, ``Float[Array, "3"]``; None:
-    the paper's t_b (29)-(31) of h with ``m`` and ``sigma`` (``Float[Array, "3"]``)."""
+def finalize(carry, *, status, bound, settings, predicted):
+    """Per-run metrics from the carry. ``bound``: ``Float[Array, "3"]``; ``predicted``: the
+    band-entry times the loop's outer law predicts from e0 (the paper's t_b of (29)-(31) for
+    its own), ``Float[Array, "3"]``."""
     n = settings.n_steps
     last = carry["last_outside"]
     dtype = carry["iae"].dtype
@@ -149,8 +147,7 @@ def finalize(carry, *, status, bound, settings, predicted=None, m=None, sigma=No
         "e0": carry["e0"],
         "settling_time": settling,
         "bound": bound,
-        "predicted": (band_entry_time(carry["e0"], settings.band, bound, m, sigma) if predicted is None
-                      else predicted),
+        "predicted": predicted,
         "within_bound": settling <= bound,  # NaN (never settled) compares False
         "overshoot": overshoot(carry["e0"], carry["e_max"], carry["e_min"]),
         "iae": carry["iae"],

@@ -37,6 +37,7 @@ import dataclasses
 import math
 import types
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -129,8 +130,9 @@ def constants(params, settings) -> LoopConstants:
     if controller is None:
         raise ValueError(f"the components {held} are not one of the paper's controllers: the NumPy loop "
                          f"implements those four only")
-    function = getattr(params, "predefined_time", None)
-    if function is not None and type(function).__name__ != "ArctanFunction":
+    function: Any = getattr(params, "predefined_time", None)
+    paper_h = type(function).__name__ == "PaperPredefinedTime"
+    if not paper_h and type(function).__name__ != "ArctanFunction":
         raise ValueError(f"components.predefined_time = {type(function).__name__} is not implemented by the NumPy "
                          f"loop: allowed 'paper' or 'arctan'")
     if settings.reference is not None:
@@ -155,10 +157,10 @@ def constants(params, settings) -> LoopConstants:
                              f"{', '.join(map(repr, allowed))}")
     r = params.robot
     estimator = getattr(params, "estimator", None)
-    # The gains of the paper's components, by their [controller] names; one a component lacks
-    # (K_p under the predefined-time law) is NaN: the loop below never reads it.
+    # The gains of the paper's components and h's m, sigma, by their field names; one a
+    # component lacks (K_p under the predefined-time law) is NaN: the loop below never reads it.
     gains: dict = {}
-    for part in (params.outer, params.inner, params.compensator):
+    for part in (params.outer, params.inner, params.compensator, function if paper_h else None):
         if part is not None:
             gains.update({f.name: np.asarray(getattr(part, f.name)) for f in dataclasses.fields(part)})
     c = types.SimpleNamespace(**{k: gains.get(k, np.nan) for k in (
@@ -196,8 +198,8 @@ def constants(params, settings) -> LoopConstants:
         saturation=settings.saturation, reference=chosen["reference"], uncertainty=chosen["uncertainty"],
         coupling=bool(settings.coupling), filter=estimator is not None, noise=bool(params.sensor.enabled),
         substeps=int(settings.substeps),
-        function="paper" if function is None else "arctan",
-        rho2=None if function is None else np.broadcast_to(np.asarray(function.rho2, float), (4,)).copy(),
+        function="paper" if paper_h else "arctan",
+        rho2=None if paper_h else np.broadcast_to(np.asarray(function.rho2, dtype=np.float64), (4,)).copy(),
     )
 
 

@@ -9,10 +9,10 @@ anything compiles: a path the loop as configured does not read is a one-line
 "Does the loop read it" is not a hand list. The closed loop of the params' own components is
 traced once (a few samples, every series recorded) and JAX's dead-code elimination of that
 program says which of its inputs any output depends on (:func:`read_paths`). So a user's
-component is checked the way the paper's are: a field its methods never use, a parameter of
-the paper's law that the predefined-time function in its place has no use for (``outer.m_y``
-when ``[components] predefined_time`` names another g), the noise's standard deviations with the
-noise off, all come out unread. The analysis is structural: a parameter that enters the program
+component is checked the way the paper's are: a field its methods never use, the wheel loop's
+m and sigma of the paper's h under the sliding-mode wheel law (``predefined_time.m_w`` with
+``settings.controller = "smc"``), the noise's standard deviations with the noise off, all come
+out unread. The analysis is structural: a parameter that enters the program
 counts as read even where its value happens not to matter (a limit that never binds).
 
 The trace costs about as much as tracing one run: a median 1.30 s for the paper preset, first
@@ -81,7 +81,7 @@ def _options(part) -> str:
 
 
 def check_read(params: Params, settings: Settings, path: str, where: str = "") -> str:
-    """Refuse ``path`` (a config path: ``controller.T_y``, ``outer.T_y``, ``noise.seed``) if it
+    """Refuse ``path`` (a config path: ``outer.T_y``, its alias ``controller.T_y``, ``noise.seed``) if it
     names a parameter the loop as configured does not read; return its path in ``params``.
 
     Raises:

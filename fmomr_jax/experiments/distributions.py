@@ -4,8 +4,8 @@ A sweep file's ``[sweep.vary]`` table names config fields (``section.key``) and 
 distribution, as a one-key inline table (TOML dotted keys or quoted keys both work)::
 
     [sweep.vary]
-    controller.T_y   = { uniform = [0.3, 1.0] }                 # low, high
-    controller.T_x   = { normal = [1.0, 0.1], within = [0.5, 2] }  # mean, std; truncated
+    outer.T_y        = { uniform = [0.3, 1.0] }                 # low, high
+    outer.T_x        = { normal = [1.0, 0.1], within = [0.5, 2] }  # mean, std; truncated
     limits.torque    = { log_uniform = [1e2, 1e5] }             # low, high (both > 0)
     settings.dt      = { choice = [1e-3, 2e-3] }                # uniform over the values
     noise.position_std = { grid = [0.0, 0.05, 0.1] }            # cartesian product of grids
@@ -42,7 +42,7 @@ from typing import Any
 import numpy as np
 
 from ..config import SCHEMA as _SCHEMA
-from ..config import schema_for, validate_value
+from ..config import canonical_path, schema_for, validate_value
 from ..errors import ConfigError, did_you_mean
 
 KINDS = ("uniform", "normal", "log_uniform", "choice", "grid", "disk")
@@ -51,8 +51,8 @@ STATIC_KINDS = ("choice", "grid")
 _EXTRA = {"normal": ("within",), "disk": ("heading", "centre")}
 # Fields a sweep cannot vary: rule bases change shapes, the seed is set per run, enabled is static.
 _FIXED = {
-    "controller.fnn_centres": "it sets the rule base's shape",
-    "controller.fnn_width": "it is tied to the rule base's shape",
+    "compensator.fnn_centres": "it sets the rule base's shape",
+    "compensator.fnn_width": "it is tied to the rule base's shape",
     "noise.seed": "each run gets its own seed from (sweep seed, run id)",
     "noise.enabled": "it is static; use a separate sweep file",
     "noise.position_covariance": "vary noise.position_std instead",
@@ -92,7 +92,7 @@ class Distribution:
 
 
 def _flatten(table: dict, prefix: str = "") -> dict[str, Any]:
-    """``{"controller": {"T_y": {"uniform": ...}}}`` and ``{"controller.T_y": {...}}`` alike."""
+    """``{"outer": {"T_y": {"uniform": ...}}}`` and ``{"outer.T_y": {...}}`` alike."""
     out = {}
     for key, value in table.items():
         path = f"{prefix}.{key}" if prefix else str(key)
@@ -260,8 +260,30 @@ def parse_vary(table: dict, cfg_data: dict | None = None) -> list[Distribution]:
         raise ConfigError(f"[sweep.vary] = {_show(table)} has the wrong type: allowed a table of field = distribution")
     start = reference_start(cfg_data) if cfg_data is not None else (0.0, 0.0, 0.0)
     schema = schema_for(cfg_data)
-    flat = _flatten(table)
+    flat = canonical_table(_flatten(table), schema, (cfg_data or {}).get("components"), "sweep.vary.")
     return [parse_one(path, spec, start, schema) for path, spec in flat.items()]
+
+
+def canonical_vary(table: dict, where: str = "sweep.vary.") -> dict:
+    """A ``[sweep.vary]``-style table, flat, each path under its one name."""
+    return canonical_table(_flatten(table), None, where=where)
+
+
+def canonical_table(flat: dict, schema, named=None, where: str = "") -> dict:
+    """``{path: value}`` with each path under its one name (``controller.T_y`` is ``outer.T_y``:
+    :func:`~fmomr_jax.config.canonical_path`); a field named twice is an error."""
+    out: dict = {}
+    written: dict = {}
+    for path, value in flat.items():
+        try:
+            name = canonical_path(path, schema, named)
+        except ConfigError as err:
+            raise ConfigError(f"{where}{err}") from None
+        if name in out:
+            raise ConfigError(f"{where}{name} is given twice (as {written[name]} and {path}): allowed each "
+                              f"field once")
+        out[name], written[name] = value, path
+    return out
 
 
 # ---------------------------------------------------------------------------------------------

@@ -52,7 +52,6 @@ import numpy as np
 from ..config import (
     Config,
     ConfigError,
-    field_is_traced,
     load_config,
     merge,
     parse_set,
@@ -71,8 +70,6 @@ from . import distributions
 
 # Scalar fields shown as sliders, by section (vector fields: one slider sets every entry).
 _SLIDERS = {
-    "controller": ("T_x", "T_y", "T_theta", "m_x", "m_y", "m_theta", "sigma_x", "sigma_y", "sigma_theta",
-                   "T_w", "m_w", "sigma_w", "k_d", "gamma_r"),
     "limits": ("twist", "wheel_speed", "torque"),
     "noise": ("position_std", "velocity_std"),
 }
@@ -153,7 +150,7 @@ class Explorer:
         schema = schema_for(self.data)
         controls = {}
         sections = dict(_SLIDERS)
-        for kind in ("outer", "inner", "disturbance", "predefined_time"):
+        for kind in ("outer", "inner", "compensator", "predefined_time", "disturbance"):
             if kind in self.data:
                 sections[kind] = tuple(self.data[kind])
         cfg = Config(self.data)
@@ -211,7 +208,7 @@ class Explorer:
         }
         for name, dropdown in self.static.items():
             dropdown.observe(lambda change, name=name: self._static_changed(name, change["new"]), names="value")
-        self.text = w.Text(placeholder="SECTION.KEY=VALUE, e.g. controller.T_y=0.4", description="set",
+        self.text = w.Text(placeholder="SECTION.KEY=VALUE, e.g. outer.T_y=0.4", description="set",
                            layout=w.Layout(width="420px"), continuous_update=False)
         self.text.observe(lambda change: self.apply_text(change["new"]), names="value")
         self.message = w.HTML(value="")
@@ -323,13 +320,12 @@ class Explorer:
         if not text:
             return False
         try:
-            section, key, value = parse_set(text, None)
+            section, key, value = parse_set(text, None)  # its one name: controller.T_y is outer.T_y
             data = merge(self.data, {section: {key: value}})
-            cfg = load_config(None, data)  # the CLI's checks: known path, type, range, cross-field
-            if field_is_traced(f"{section}.{key}", schema_for(cfg.data)):
-                check_read(cfg.params, cfg.settings, f"{section}.{key}", "set ")  # and --set's: it changes something
+            # The CLI's checks, as for --set: known path, type, range, cross-field, and read by the loop.
+            load_config(None, self.data, sets=[text])
         except ConfigError as err:
-            self._show_error(str(err))
+            self._show_error(str(err).removeprefix("--"))
             return False
         if not self._accept(data):
             return False

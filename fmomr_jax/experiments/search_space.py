@@ -5,7 +5,7 @@ plus ``box`` for a vector field searched component by component::
 
     [falsify.vary]
     initial.pose = { disk = 1.0, heading = [-0.5, 0.5] }  # start position in a disk, heading offset
-    controller.T_y = { uniform = [0.3, 0.5] }              # an interval (a vector field: one number for all)
+    outer.T_y = { uniform = [0.3, 0.5] }                  # an interval (a vector field: one number for all)
     limits.torque = { log_uniform = [1e2, 1e4] }           # an interval searched in log units
     disturbance.phase = { box = [0.0, 6.283] }             # each component in [low, high]
     disturbance.amplitude = { box = [[0, 0, 0, 0], [50, 50, 50, 60]] }  # per-component bounds
@@ -231,7 +231,7 @@ def parse_space(table: dict, cfg_data: dict) -> SearchSpace:
                           f"{{ uniform = [low, high] }}, {{ log_uniform = ... }}, {{ box = [low, high] }} or "
                           f"initial.pose = {{ disk = R, heading = [low, high] }}")
     schema = schema_for(cfg_data)
-    flat = _flatten(table)
+    flat = D.canonical_table(_flatten(table), schema, cfg_data.get("components"), "falsify.vary.")
     entries: list[Entry] = []
     offset = 0
     for path, spec in flat.items():

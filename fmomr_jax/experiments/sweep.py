@@ -172,7 +172,7 @@ def _check_corners(spec: SweepSpec, sets=()):
             raise ConfigError(f"sweep.vary {combo}: {err}") from None
         params, settings = group_params(spec, combo), group_settings(spec, combo)
         for d in spec.traced:
-            # A gain of a part it lacks (controller.kp_x under ptc), or one the loop does not read.
+            # A gain of a part it lacks (outer.kp_x under ptc), or one the loop does not read.
             check_read(params, settings, d.path, "sweep.vary.")
             ends = {"uniform": d.args, "log_uniform": d.args, "normal": d.within or (), "choice": d.values,
                     "grid": d.values}.get(d.kind, ())

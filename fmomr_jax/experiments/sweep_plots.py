@@ -1,8 +1,8 @@
 """Figures of a sweep, from the results table: settling against initial error, a histogram of
 settling time / T, and a map of where the bound holds over the first two varied fields.
 
-The analytic curves are the core's nominal band-entry time t_b(e0) = T (h(|e0|) - h(b)) of
-(29)-(31) (:func:`fmomr_jax.model.predefined_time.band_entry_time`) and the bound T itself.
+The analytic curves are the laws' nominal band-entry time t_b(e0) = T (g(|e0|) - g(b)), (29)-(31)
+with the paper's h (:meth:`~fmomr_jax.model.controllers.PaperOuter.band_entry_time`), and the bound T itself.
 """
 
 from __future__ import annotations
@@ -18,8 +18,6 @@ import numpy as np  # noqa: E402
 from ..engine.metrics import AXES  # noqa: E402
 
 _UNITS = {"x": "m", "y": "m", "theta": "rad"}
-_GAINS = {"x": ("T_x", "m_x", "sigma_x"), "y": ("T_y", "m_y", "sigma_y"),
-          "theta": ("T_theta", "m_theta", "sigma_theta")}
 
 
 def _col(table, name):
@@ -27,46 +25,27 @@ def _col(table, name):
 
 
 def analytic_curves(spec, e0_max: dict, points: int = 200) -> dict:
-    """``{axis: (e0 grid, t_b(e0), T)}`` at the base config's gains; None for an axis whose gains vary."""
-    import jax.numpy as jnp
-
-    from ..model.predefined_time import band_entry_time
-
-    ctrl = spec.config.data["controller"]
-    band = float(spec.config.data["settings"]["band"])
-    varied = {d.path for d in spec.distributions}
-    if spec.config.data.get("components"):
-        return _component_curves(spec, e0_max, varied, points)
-    out: dict[str, tuple | None] = {}
-    for axis in AXES:
-        names = _GAINS[axis]
-        if any(f"controller.{n}" in varied for n in names):
-            out[axis] = None
-            continue
-        T, m, sigma = (float(ctrl[n]) for n in names)
-        e0 = np.linspace(0.0, max(float(e0_max[axis]), 2 * band), points)
-        t_b = np.asarray(band_entry_time(jnp.asarray(e0), band, T, m, sigma))
-        out[axis] = (e0, t_b, T)
-    return out
-
-
-def _component_curves(spec, e0_max: dict, varied: set, points: int) -> dict:
-    """The analytic curves of a loop with components, from the laws' own prediction."""
+    """``{axis: (e0 grid, t_b(e0), T)}`` of the laws' own prediction at the base config's values
+    (the paper's t_b (29)-(31) for its laws); None for an axis whose curve the sweep varies."""
     import jax.numpy as jnp
 
     from ..engine.closed_loop import band_entry_curve, settling_bound
 
+    varied = {d.path for d in spec.distributions}
     params, settings = spec.config.params, spec.config.settings
     band = settings.band
-    moving = any(p.split(".")[0] in ("outer", "predefined_time") for p in varied)
+    per_axis = {axis: {f"outer.T_{axis}", f"predefined_time.m_{axis}", f"predefined_time.sigma_{axis}"}
+                for axis in AXES}
+    # A varied field of the outer law or the function that is not one axis's own moves every curve.
+    moving = any(p.split(".")[0] in ("outer", "predefined_time") and not any(p in names for names in per_axis.values())
+                 for p in varied)
     top = max(max(float(v) for v in e0_max.values()), 2 * band)
     grid = np.linspace(0.0, top, points)
     t_b = np.asarray(band_entry_curve(params, settings, jnp.asarray(grid)))
     T = np.asarray(settling_bound(params))
     out: dict[str, tuple | None] = {}
     for i, axis in enumerate(AXES):
-        gains_vary = any(f"controller.{n}" in varied for n in _GAINS[axis])
-        if moving or gains_vary or not np.all(np.isfinite(t_b[:, i])):
+        if moving or varied & per_axis[axis] or not np.all(np.isfinite(t_b[:, i])):
             out[axis] = None
             continue
         keep = grid <= max(float(e0_max[axis]), 2 * band)

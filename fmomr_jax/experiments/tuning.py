@@ -43,13 +43,14 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ..config import SCHEMA, Config, field_is_traced, load_config, read_toml, schema_for
+from ..config import SCHEMA, Config, field_is_traced, fold_alias, load_config, read_toml, schema_for
 from ..engine.devices import local_devices, map_over_devices
 from ..engine.metrics import AXES, STATUS_NAMES
 from ..engine.programs import ensure_headroom
 from ..engine.reads import check_read
 from ..errors import ConfigError
 from ..params import Params, Settings, get_field, replace
+from . import distributions as D
 from . import objectives
 
 OPTIMIZERS = ("adam", "adamw", "adabelief", "nadam", "radam", "rmsprop", "sgd", "lion", "yogi", "lamb")
@@ -108,9 +109,12 @@ def constraint_for(path: str, settings: Settings, bounds=None, schema=None) -> C
     """The constraint of a traced field: its schema range (``schema``: the config's,
     :func:`~fmomr_jax.config.schema_for`), dt < T, then the user's [low, high]."""
     schema = schema or SCHEMA
+    section, _, key = path.partition(".")
+    if section in schema and section not in ("settings", "components") and key not in schema[section]:
+        raise ConfigError(f"tune.fields: {path} is not a known key: allowed {sorted(schema[section])}")
     if not field_is_traced(path, schema):
         raise ConfigError(f"tune.fields: {path!r} is not a traced field: allowed SECTION.KEY outside [settings], "
-                          f"e.g. controller.T_y")
+                          f"e.g. outer.T_y")
     section, key = path.split(".")
     f = schema[section][key]
     if f.kind not in ("float", "vector"):
@@ -157,7 +161,7 @@ class TuneSpec:
     """What to tune and how: the ``[tune]`` table of a tuning file.
 
     Attributes:
-      fields: traced config paths to tune (``controller.T_y``, ...).
+      fields: traced config paths to tune (``outer.T_y``, ...).
       bounds: ``{path: (low, high)}``, narrowing each field's allowed range.
       steps: optimiser steps at most; patience / min_improvement: early stopping after
         ``patience`` steps without a relative improvement of the best loss by min_improvement.
@@ -273,11 +277,12 @@ def parse_spec(table: dict) -> TuneSpec:
     fields_ = table.get("fields")
     if not (isinstance(fields_, list) and fields_ and all(isinstance(f, str) for f in fields_)):
         raise ConfigError(f"tune.fields = {fields_!r} has the wrong type: allowed a non-empty list of field paths, "
-                          f"e.g. [\"controller.T_y\", \"controller.m_y\"]")
+                          f"e.g. [\"outer.T_y\", \"predefined_time.m_y\"]")
     if len(set(fields_)) != len(fields_):
         raise ConfigError(f"tune.fields = {fields_!r} names a field twice: allowed each field once")
+    fields_ = list(D.canonical_table({f: None for f in fields_}, None, where="tune.fields: "))
     bounds = {}
-    for path, b in _flat(table.get("bounds", {})).items():
+    for path, b in D.canonical_table(_flat(table.get("bounds", {})), None, where="tune.bounds.").items():
         if path not in fields_:
             raise ConfigError(f"tune.bounds.{path} is not a tuned field: allowed one of {fields_}")
         if not (isinstance(b, list) and len(b) == 2 and all(isinstance(v, (int, float)) and not isinstance(v, bool)
@@ -296,6 +301,7 @@ def parse_spec(table: dict) -> TuneSpec:
     vary = table.get("vary", {})
     if not isinstance(vary, dict):
         raise ConfigError(f"tune.vary = {vary!r} has the wrong type: allowed a table of field = distribution")
+    vary = D.canonical_vary(vary, "tune.vary.")
     return TuneSpec(
         fields=tuple(fields_),
         bounds=bounds,
@@ -331,7 +337,7 @@ def _target(table: dict) -> float:
 
 
 def _flat(table: dict, prefix: str = "") -> dict:
-    """``{"controller": {"T_y": [..]}}`` and ``{"controller.T_y": [..]}`` alike."""
+    """``{"outer": {"T_y": [..]}}`` and ``{"outer.T_y": [..]}`` alike."""
     out = {}
     for key, value in table.items():
         path = f"{prefix}.{key}" if prefix else str(key)
@@ -356,7 +362,7 @@ def load_tuning_file(path, sets=()) -> tuple[Config, TuneSpec, dict]:
         raise ConfigError(f"{name}: [tune] is missing: allowed a tuning file with a [tune] table (fields = [...])")
     cfg = load_config(None, data, sets, extra_sections=("tune",), base_dir=Path(path).parent if is_path else None)
     spec = parse_spec(table)
-    overrides = {k: v for k, v in data.items() if k != "tune"}
+    overrides = fold_alias({k: v for k, v in data.items() if k != "tune"})  # one name per field
     if "components" in cfg.data:
         # The resolved table: its search path is absolute, so the files written elsewhere
         # (tuned.toml, the verification sweeps) still find a component next to this file.
@@ -776,10 +782,13 @@ def _runs(batch) -> int:
 
 def perturbed_start(u: dict, spec: TuneSpec, round_index: int, path: int) -> dict:
     """Path ``path``'s start: ``u`` plus a normal draw of std ``restart_spread`` per entry, from
-    its own stream (seed, round, path), in the unconstrained variable (so inside the bounds)."""
+    its own stream (seed, round, path), in the unconstrained variable (so inside the bounds).
+    The entries draw in the order of ``[tune] fields`` in every round, whatever order ``u``'s
+    keys have (an optimiser's output sorts them by name): a field's draw never depends on how
+    the fields are named."""
     rng = np.random.default_rng([spec.seed, round_index, path])
-    return {p: jnp.asarray(np.asarray(v) + spec.restart_spread * rng.standard_normal(np.shape(v)),
-                           jnp.asarray(v).dtype) for p, v in u.items()}
+    return {p: jnp.asarray(np.asarray(u[p]) + spec.restart_spread * rng.standard_normal(np.shape(u[p])),
+                           jnp.asarray(u[p]).dtype) for p in spec.fields}
 
 
 def choose_path(paths: list) -> int:

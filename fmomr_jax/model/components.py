@@ -151,9 +151,10 @@ def static_fields(cls) -> tuple[str, ...]:
 
 def section_schema(kind: str, cls) -> dict[str, Field]:
     """The config section of a component of ``kind``: its fields. A predefined-time function
-    serves both loops, so each of its parameters is a vector over (x, y, theta, w)."""
+    serves the four loops, so each of its parameters is a vector over (x, y, theta, w), unless
+    the class names a field per loop itself (``vector_fields = False``)."""
     fields = cls.schema()
-    if kind == "predefined_time":
+    if kind == "predefined_time" and getattr(cls, "vector_fields", True):
         fields = {k: dataclasses.replace(f, kind="vector", size=4, doc=(f.doc + "; over x, y, theta, w").lstrip("; "))
                   for k, f in fields.items()}
     return fields
@@ -181,7 +182,8 @@ class OuterLaw(Component):
           error: body-frame error (e_x, e_y, e_theta), ``Float[Array, "3"]``.
           feedforward: reference velocity in the body frame, ``Float[Array, "3"]``.
           context: :class:`~fmomr_jax.model.controllers.LoopContext`: ``dt`` (Ts, a Python float),
-            ``discretization`` and the loop's predefined-time ``function`` (None: the paper's h).
+            ``discretization`` and the loops' predefined-time ``function`` (``function.loop(i)``
+            is axis i's).
         """
         raise NotImplementedError(f"{describe(type(self))} must define twist(error, feedforward, context)")
 

@@ -1,5 +1,5 @@
 """Control laws: the outer position loop (7), (8), (11), the inner wheel-speed loop (12)-(15),
-(20), and the baselines of Sec. 5.1 (MODEL.md section 9).
+(20), and the baselines of Sec. 5.1 (docs/model.md).
 
 Outer loop (11), body-frame error e = (e_x, e_y, e_th):
     v_x = phi_x(e_x)/T_x + X_d' cos th + Y_d' sin th   [+ w_z e_y with coupling]
@@ -20,24 +20,14 @@ from __future__ import annotations
 
 from typing import Any, NamedTuple
 
-import jax
 import jax.numpy as jnp
 
 from ..registry import register
-from .components import InnerLaw, OuterLaw, component, param
+from .components import Component, InnerLaw, OuterLaw, component, describe, param
 from .fuzzy import T1FNN
-from .predefined_time import RATES, band_entry_time
+from .predefined_time import PaperPredefinedTime
 
 CONTROLLERS = ("ptc", "ptc_no_fnn", "smc", "fpfnnsmc")
-
-
-def uses_network(controller: str) -> bool:
-    """Whether the controller adds the T1FNN compensation F_hat (and adapts it)."""
-    return controller in ("ptc", "fpfnnsmc")
-
-
-def uses_predefined_time(controller: str) -> bool:
-    return controller in ("ptc", "ptc_no_fnn")
 
 
 def saturate(x, limit, mode: str = "hard"):
@@ -53,23 +43,28 @@ def saturate(x, limit, mode: str = "hard"):
     return jnp.where(finite, safe_limit * jnp.tanh(x / safe_limit), x)
 
 
-def axis_function(function, i: int):
-    """Axis ``i``'s predefined-time function: its parameters are vectors over (x, y, theta, w)."""
-    return jax.tree_util.tree_map(lambda a: a[i], function)
+def loop_function(context, law: str):
+    """The loop's predefined-time function (``context.function``), or one line saying it is missing."""
+    if context.function is None:
+        raise ValueError(f"{law} needs a predefined-time function: params.predefined_time is None; allowed "
+                         f"a PredefinedTimeFunction (fmomr_jax.PaperPredefinedTime for the paper's h)")
+    return context.function
 
 
-def band_entry_times(function, e0, band, T):
-    """t_b = T (g(|e0|) - g(band)) per axis (x, y, theta) of a predefined-time function."""
-    return jnp.stack([axis_function(function, i).band_entry_time(e0[i], band, T[i]) for i in range(3)])
-
-
-def predefined_time_rate(function, e, T, m, sigma, *, discretization, dt):
-    """phi(e)/T (or its exact-flow form) of ``function``; ``None`` is the paper's h with (m, sigma)."""
-    if function is None:
-        return RATES[discretization](e, T, m, sigma, dt)
+def predefined_time_rate(function, e, T, *, discretization, dt):
+    """phi(e)/T of one loop's predefined-time function (6), or under the default ``exact``
+    discretization the rate that moves e along the nominal solution for one sample (docs/model.md)."""
     if discretization == "exact":
         return function.exact_rate(e, T, dt)
     return function.explicit_rate(e, T, dt)
+
+
+def band_entry_times(function, e0, band, T):
+    """t_b = T (g(|e0|) - g(band)) per axis (x, y, theta) of the loops' predefined-time function."""
+    joint = function.axes()
+    if joint is not None:
+        return joint.band_entry_time(e0, band, T)
+    return jnp.stack([function.loop(i).band_entry_time(e0[i], band, T[i]) for i in range(3)])
 
 
 def add_coupling(twist, error):
@@ -78,40 +73,11 @@ def add_coupling(twist, error):
     return twist + jnp.stack([w_z * error[1], -w_z * error[0], jnp.zeros_like(w_z)])
 
 
-def outer_law(error, feedforward, gains, *, controller, discretization, coupling, dt, function=None):
-    """Commanded body twist (v_x, v_y, w_z) from the body-frame error and the feedforward.
-
-    ``gains`` = (T, m, sigma, kp), each ``Float[Array, "3"]`` over (x, y, theta); ``function``:
-    the predefined-time function g (parameters over x, y, theta, w), ``None`` for the paper's h.
-    """
-    T, m, sigma, kp = gains
-    if uses_predefined_time(controller):
-        # One axis at a time (performance): with (T, m, sigma) per axis, a batched (B, 3) rate
-        # reads them at stride 3 and XLA's CPU code for it did not vectorise (13 % of the loop).
-        feedback = jnp.stack([
-            predefined_time_rate(None if function is None else axis_function(function, i), error[i], T[i], m[i],
-                                 sigma[i], discretization=discretization, dt=dt)
-            for i in range(3)])
-    else:
-        feedback = kp * error
-    twist = feedback + feedforward
-    if coupling:
-        twist = add_coupling(twist, error)
-    return twist
-
-
-def inner_law(wheel_error, wheel_speed, wheel_speed_d_dot, network_term, inertia, damping, p, *,
-              controller, discretization, dt, function=None):
-    """Wheel torques tau from (20) (or the SMC baseline), before any torque limit."""
-    if uses_predefined_time(controller):
-        G = predefined_time_rate(None if function is None else axis_function(function, 3), wheel_error, p.T_w,
-                                 p.m_w, p.sigma_w, discretization=discretization, dt=dt)
-    else:
-        G = p.smc_gain * jnp.clip(wheel_error / p.smc_boundary, -1.0, 1.0)
-    tau = inertia @ (wheel_speed_d_dot + G) + damping * wheel_speed + p.k_d * wheel_error
-    if uses_network(controller):
-        tau = tau + network_term
-    return tau
+def wheel_torque(inputs, G, k_d):
+    """tau = M (omega_d' + G) + D omega + k_d e_w + F_hat, the common form of (20) and the SMC
+    baseline, with G the law's own rate term."""
+    tau = inputs.inertia @ (inputs.wheel_speed_d_dot + G) + inputs.damping * inputs.wheel_speed + k_d * inputs.wheel_error
+    return tau + inputs.network_term
 
 
 # ---------------------------------------------------------------------------------------------
@@ -125,7 +91,7 @@ class LoopContext(NamedTuple):
 
     dt: float  # the sample time Ts
     discretization: str  # settings.discretization: 'exact' | 'explicit'
-    function: Any  # the predefined-time function of [components], None for the paper's h
+    function: Any  # the loops' predefined-time function (params.predefined_time): loop(i) is loop i's
     substeps: int = 1  # settings.substeps: the plant's integrator steps per sample
     k: Any = None  # the sample index, an int32 scalar (None outside the loop's step)
 
@@ -133,84 +99,81 @@ class LoopContext(NamedTuple):
 @register("outer", "paper")
 @component
 class PaperOuter(OuterLaw):
-    """The paper's position law (11) with the predefined-time function of the loop: the same
-    computation as ``settings.controller = "ptc"``'s outer loop, gains in its own fields."""
+    """The paper's position law (11): v = phi(e)/T + the feedforward per axis, with phi the
+    loop's predefined-time function (``predefined_time``: the paper's h, with its m and sigma,
+    unless a user's g replaces it). It owns the predefined times; the function owns its shape."""
 
     T_x: Any = param(low=0.0, unit="s", doc="predefined time of x", above_dt=True)
     T_y: Any = param(low=0.0, unit="s", doc="predefined time of y", above_dt=True)
     T_theta: Any = param(low=0.0, unit="s", doc="predefined time of theta", above_dt=True)
-    m_x: Any = param(low=0.0, high=0.5)
-    m_y: Any = param(low=0.0, high=0.5)
-    m_theta: Any = param(low=0.0, high=0.5)
-    sigma_x: Any = param(low=0.0)
-    sigma_y: Any = param(low=0.0)
-    sigma_theta: Any = param(low=0.0)
 
     def twist(self, error, feedforward, context):
-        gains = (jnp.stack([self.T_x, self.T_y, self.T_theta]), jnp.stack([self.m_x, self.m_y, self.m_theta]),
-                 jnp.stack([self.sigma_x, self.sigma_y, self.sigma_theta]), None)
-        return outer_law(error, feedforward, gains, controller="ptc", discretization=context.discretization,
-                         coupling=False, dt=context.dt, function=context.function)
+        function = loop_function(context, describe(type(self)))
+        # One axis at a time (performance): with the times per axis, a batched (B, 3) rate reads
+        # them at stride 3 and XLA's CPU code for it did not vectorise (13 % of the loop).
+        # The times stacked and indexed: the same program as the hand-written loop's, so a
+        # gradient sums in the same order and tuning gives bit for bit the numbers it gave.
+        T = self.settling_bound()
+        feedback = jnp.stack([
+            predefined_time_rate(function.loop(i), error[i], T[i], discretization=context.discretization, dt=context.dt)
+            for i in range(3)])
+        return feedback + feedforward
 
     def band_entry_time(self, e0, band, context):
-        T = self.settling_bound()
-        if context.function is not None:
-            return band_entry_times(context.function, e0, band, T)
-        return band_entry_time(e0, band, T, jnp.stack([self.m_x, self.m_y, self.m_theta]),
-                               jnp.stack([self.sigma_x, self.sigma_y, self.sigma_theta]))
+        function = loop_function(context, describe(type(self)))
+        return band_entry_times(function, e0, band, self.settling_bound())
 
 
 @register("inner", "paper")
 @component
 class PaperInner(InnerLaw):
-    """The paper's wheel-speed law (20), the network term added as the controller adapts it."""
+    """The paper's wheel-speed law (20): G = phi_w(e_w)/T_w of the loops' predefined-time
+    function (its wheel loop), the network term added as the compensator adapts it."""
 
     T_w: Any = param(low=0.0, unit="s", doc="predefined time of the wheel speeds", above_dt=True)
-    m_w: Any = param(low=0.0, high=0.5)
-    sigma_w: Any = param(low=0.0)
     k_d: Any = param(low=0.0, low_open=False)
 
     def torque(self, inputs, context):
-        return inner_law(inputs.wheel_error, inputs.wheel_speed, inputs.wheel_speed_d_dot, inputs.network_term,
-                         inputs.inertia, inputs.damping, self, controller="ptc",
-                         discretization=context.discretization, dt=context.dt, function=context.function)
+        function = loop_function(context, describe(type(self)))
+        G = predefined_time_rate(function.loop(3), inputs.wheel_error, self.T_w,
+                                 discretization=context.discretization, dt=context.dt)
+        return wheel_torque(inputs, G, self.k_d)
 
 
 @register("outer", "proportional")
 @component
 class ProportionalOuter(PaperOuter):
-    """The FP baseline of Sec. 5.1: v = K_p e + the feedforward (MODEL.md section 9). It keeps
-    the paper's T, m and sigma as the promise a comparison holds it to (the ``bound`` and
-    ``predicted`` metrics, as for the law it is compared with); the law itself uses K_p alone."""
+    """The FP baseline of Sec. 5.1: v = K_p e + the feedforward (docs/model.md). It keeps the
+    paper's predefined times (and the loops' predefined-time function gives their curve) as the
+    promise a comparison holds it to (the ``bound`` and ``predicted`` metrics, as for the law it
+    is compared with); the law itself uses K_p alone."""
 
     kp_x: Any = param(low=0.0, low_open=False, unit="1/s")
     kp_y: Any = param(low=0.0, low_open=False, unit="1/s")
     kp_theta: Any = param(low=0.0, low_open=False, unit="1/s")
 
     def twist(self, error, feedforward, context):
-        gains = (None, None, None, jnp.stack([self.kp_x, self.kp_y, self.kp_theta]))
-        return outer_law(error, feedforward, gains, controller="smc", discretization=context.discretization,
-                         coupling=False, dt=context.dt)
+        return jnp.stack([self.kp_x, self.kp_y, self.kp_theta]) * error + feedforward
 
 
 @register("inner", "sliding_mode")
 @component
 class SlidingModeInner(InnerLaw):
     """The SMC baseline of Sec. 5.1: tau = M (omega_d' + lambda_s sat(e_w / boundary)) + D omega
-    + k_d e_w, plus the compensator's term (MODEL.md section 9)."""
+    + k_d e_w, plus the compensator's term (docs/model.md)."""
 
     k_d: Any = param(low=0.0, low_open=False)
     smc_gain: Any = param(low=0.0, low_open=False, unit="rad/s^2", doc="lambda_s")
     smc_boundary: Any = param(low=0.0, unit="rad/s", doc="boundary layer")
 
     def torque(self, inputs, context):
-        return inner_law(inputs.wheel_error, inputs.wheel_speed, inputs.wheel_speed_d_dot, inputs.network_term,
-                         inputs.inertia, inputs.damping, self, controller="fpfnnsmc",
-                         discretization=context.discretization, dt=context.dt)
+        G = self.smc_gain * jnp.clip(inputs.wheel_error / self.smc_boundary, -1.0, 1.0)
+        return wheel_torque(inputs, G, self.k_d)
 
 
-#: The components each ``settings.controller`` is made of (None: no compensator). Their
-#: parameters are the config's ``[controller]`` section, under the same names.
+#: The components each ``settings.controller`` is made of (None: no compensator). Every one
+#: of them holds the loops' predefined-time function too (``predefined_time``, the paper's h
+#: unless ``[components]`` names another).
 BUNDLES: dict[str, dict[str, Any]] = {
     "ptc": {"outer": PaperOuter, "inner": PaperInner, "compensator": T1FNN},
     "ptc_no_fnn": {"outer": PaperOuter, "inner": PaperInner, "compensator": None},
@@ -218,19 +181,27 @@ BUNDLES: dict[str, dict[str, Any]] = {
     "fpfnnsmc": {"outer": ProportionalOuter, "inner": SlidingModeInner, "compensator": T1FNN},
 }
 
-PAPER_CLASSES = (PaperOuter, ProportionalOuter, PaperInner, SlidingModeInner, T1FNN)
+#: The paper's components by kind. A config's ``[outer]``, ``[inner]``, ``[compensator]`` and
+#: ``[predefined_time]`` sections hold the fields of all of a kind's (one file serves every
+#: ``settings.controller``); the components a controller is made of read their own.
+PAPER_CLASSES: dict[str, tuple[type[Component], ...]] = {
+    "outer": (PaperOuter, ProportionalOuter),
+    "inner": (PaperInner, SlidingModeInner),
+    "compensator": (T1FNN,),
+    "predefined_time": (PaperPredefinedTime,),
+}
 
-#: ``[controller]`` key -> the kind of the component that owns it (``controller.T_y`` is the
-#: outer law's ``T_y``, ``controller.gamma_r`` the compensator's).
+#: ``[controller]`` key -> the one section it stands for: ``controller.T_y`` is ``outer.T_y``,
+#: ``controller.m_y`` is ``predefined_time.m_y``, ``controller.gamma_r`` is ``compensator.gamma_r``.
+#: The config reads ``[controller]`` (and ``controller.KEY`` paths) as this alias, on input only.
 CONTROLLER_KEYS: dict[str, str] = {
-    key: cls.kind for cls in PAPER_CLASSES for key in cls.schema()
+    key: kind for kind, classes in PAPER_CLASSES.items() for cls in classes for key in cls.schema()
 }
 
 
-def controller_schema():
-    """The ``[controller]`` section: the fields of the paper's components, one section for all."""
-    out = {}
-    for cls in PAPER_CLASSES:
+def paper_section(kind: str) -> dict:
+    """The config section of the paper's components of ``kind``: the fields of all of them."""
+    out: dict = {}
+    for cls in PAPER_CLASSES[kind]:
         out.update(cls.schema())
     return out
-

@@ -28,8 +28,9 @@ pattern keeps NaN out of the unselected branch's gradient).
 half of this module works for any: :func:`exact_step` (the exact sample of the nominal system),
 :func:`exact_rate_from`, :func:`phi_from` (the literal gain by autodiff), :func:`numeric_inverse`
 (for a g given without its inverse), and the classes :class:`PaperFunction` (h, with the fast
-rate above) and :class:`ArctanFunction` ((2/pi) arctan r)^(1 - rho2)), registered by name in
-:data:`PREDEFINED_TIME_FUNCTIONS`.
+rate above, on one loop), :class:`PaperPredefinedTime` (h in the four loops, with m and sigma
+per loop: the loops' default) and :class:`ArctanFunction` ((2/pi) arctan r)^(1 - rho2)),
+registered by name in :data:`PREDEFINED_TIME_FUNCTIONS`.
 """
 
 from __future__ import annotations
@@ -204,14 +205,35 @@ def numeric_inverse(g, y):
     return r + (correction - jax.lax.stop_gradient(correction))
 
 
+LOOPS = ("x", "y", "theta", "w")
+"""The four loops a predefined-time function serves: the outer law's axes and the wheel loop."""
+
+
 class PredefinedTimeFunction(Component):
     """Base of the family: a subclass gives :meth:`g` (elementwise on magnitudes) and, if it has
     one, :meth:`g_inverse` (else the numeric inverse is used) and a faster :meth:`exact_rate`.
     Parameters are the :func:`~fmomr_jax.model.components.param` fields of the subclass (traced leaves:
     vmapped, differentiated); decorate it with :func:`~fmomr_jax.model.components.component`.
+
+    In the loop one component serves the four loops (:data:`LOOPS`): each law asks for its
+    loop's function with :meth:`loop`. By default every parameter is a vector over the four
+    loops in the config (``p = [0.4, 0.4, 0.4, 0.4]``) and :meth:`loop` takes element i; a
+    class that names a field per loop itself (:class:`PaperPredefinedTime`: ``m_x`` ...
+    ``sigma_w``) sets ``vector_fields = False`` and overrides :meth:`loop`.
     """
 
     kind: ClassVar[str] = "predefined_time"
+    vector_fields: ClassVar[bool] = True
+
+    def loop(self, i: int) -> "PredefinedTimeFunction":
+        """The function of loop ``i`` (0, 1, 2: x, y, theta of the outer law; 3: the wheels)."""
+        return jax.tree_util.tree_map(lambda a: a[i], self)
+
+    def axes(self) -> "PredefinedTimeFunction | None":
+        """The outer law's three loops as one function whose parameters are vectors over
+        (x, y, theta), for what is computed for the three axes at once (the predicted band
+        entry); None (the default): loop by loop, with :meth:`loop`."""
+        return None
 
     def g(self, r):
         raise NotImplementedError
@@ -265,6 +287,38 @@ class PaperFunction(PredefinedTimeFunction):
 
 
 @component
+class PaperPredefinedTime(PredefinedTimeFunction):
+    """The paper's h (10) in all four loops, with its own m and sigma per loop: the outer law's
+    axes x, y, theta and the wheel loop w (Table 3: 0.2 each). The loops' default
+    predefined-time function; :meth:`loop` gives one loop's :class:`PaperFunction`."""
+
+    vector_fields: ClassVar[bool] = False
+
+    m_x: Any = param(0.2, low=0.0, high=0.5, doc="m of h in the x loop")
+    m_y: Any = param(0.2, low=0.0, high=0.5, doc="m of h in the y loop")
+    m_theta: Any = param(0.2, low=0.0, high=0.5, doc="m of h in the theta loop")
+    m_w: Any = param(0.2, low=0.0, high=0.5, doc="m of h in the wheel loop")
+    sigma_x: Any = param(0.2, low=0.0, doc="sigma of h in the x loop")
+    sigma_y: Any = param(0.2, low=0.0, doc="sigma of h in the y loop")
+    sigma_theta: Any = param(0.2, low=0.0, doc="sigma of h in the theta loop")
+    sigma_w: Any = param(0.2, low=0.0, doc="sigma of h in the wheel loop")
+
+    def loop(self, i: int) -> PaperFunction:
+        if i < 3:  # an axis: indexed from the stacked axes, as :meth:`axes` gives them (the
+            # program of the hand-written loop, so a gradient sums in the same order)
+            return jax.tree_util.tree_map(lambda a: a[i], self.axes())
+        return PaperFunction(self.m_w, self.sigma_w)
+
+    def axes(self) -> PaperFunction:
+        return PaperFunction(jnp.stack([self.m_x, self.m_y, self.m_theta]),
+                             jnp.stack([self.sigma_x, self.sigma_y, self.sigma_theta]))
+
+    def g(self, r):
+        raise TypeError("PaperPredefinedTime serves four loops, each with its own m and sigma: call "
+                        "loop(i).g(r) (i = 0, 1, 2, 3 for x, y, theta, w)")
+
+
+@component
 class ArctanFunction(PredefinedTimeFunction):
     """g(r) = ((2/pi) arctan r)^(1 - rho2), 0 < rho2 < 1 (Jimenez-Rodriguez et al. 2020,
     arXiv 2001.08318), with g^-1(y) = tan((pi/2) y^(1/(1 - rho2))).
@@ -293,7 +347,7 @@ def register_predefined_time_function(name: str, cls: type | None = None):
 def _register_builtins():
     from ..registry import register, registered
 
-    register("predefined_time", "paper", PaperFunction)
+    register("predefined_time", "paper", PaperPredefinedTime)
     register("predefined_time", "arctan", ArctanFunction)
     return registered("predefined_time")
 

@@ -102,9 +102,9 @@ def baseline_grid_search(kp=(3.0, 5.0, 7.0, 10.0, 15.0), smc_gain=(300.0, 1000.0
     for controller in ("smc", "fpfnnsmc"):
         cfg = scenario("noisy", controller, t_final, sets=[("settings", "record", False)])
         dt = cfg.settings.dt
-        p = replace(cfg.params, **{"controller.kp_x": grid[:, 0], "controller.kp_y": grid[:, 0],
-                                   "controller.kp_theta": grid[:, 0], "controller.smc_gain": grid[:, 1],
-                                   "controller.smc_boundary": grid[:, 2], "noise.seed": seed})
+        p = replace(cfg.params, **{"outer.kp_x": grid[:, 0], "outer.kp_y": grid[:, 0],
+                                   "outer.kp_theta": grid[:, 0], "inner.smc_gain": grid[:, 1],
+                                   "inner.smc_boundary": grid[:, 2], "noise.seed": seed})
         m = simulate_batch(p, cfg.settings).metrics
         iae = np.asarray(m["iae"]).sum(axis=1)
         iae = np.where(np.asarray(m["status"]) == 0, iae, np.inf)

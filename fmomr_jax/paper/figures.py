@@ -377,8 +377,9 @@ def sensitivity(t_final: float = 10.0, sets=(), kinds=("clean", "noisy")) -> lis
         for controller in ("ptc", "fpfnnsmc"):
             cfg = paper.scenario(kind, controller, t_final, sets=[*sets, ("settings", "record", False)])
             p = cfg.params
-            c = cfg.data["controller"]
-            default = {"kp": float(c["kp_x"]), "smc_gain": float(c["smc_gain"]), "smc_boundary": float(c["smc_boundary"])}
+            outer, inner = cfg.data["outer"], cfg.data["inner"]
+            default = {"kp": float(outer["kp_x"]), "smc_gain": float(inner["smc_gain"]),
+                       "smc_boundary": float(inner["smc_boundary"])}
             gains = {k: np.array([(v[3] or {}).get(k, d) for v in SENSITIVITY_VARIANTS]) for k, d in default.items()}
             changes: dict[str, Any] = {
                 "limits.twist": jnp.asarray(np.repeat([[v[1]] for v in SENSITIVITY_VARIANTS], 3, axis=1)),
@@ -386,8 +387,8 @@ def sensitivity(t_final: float = 10.0, sets=(), kinds=("clean", "noisy")) -> lis
             }
             if controller != "ptc":  # the baselines' gains (ptc's components have none of them)
                 changes.update({
-                    "controller.kp_x": gains["kp"], "controller.kp_y": gains["kp"], "controller.kp_theta": gains["kp"],
-                    "controller.smc_gain": gains["smc_gain"], "controller.smc_boundary": gains["smc_boundary"],
+                    "outer.kp_x": gains["kp"], "outer.kp_y": gains["kp"], "outer.kp_theta": gains["kp"],
+                    "inner.smc_gain": gains["smc_gain"], "inner.smc_boundary": gains["smc_boundary"],
                 })
             p = replace(p, **changes)
             m = {k: np.asarray(v) for k, v in simulate_batch(p, cfg.settings).metrics.items()}
@@ -430,12 +431,12 @@ def conditions_note(runs: dict) -> str:
     s = runs["clean", "ptc"].config.settings
     c = runs["clean", "ptc"].config.data
     lim = c["limits"]
-    ctrl = c["controller"]
+    outer, inner = c["outer"], c["inner"]
     return (f"Conditions: Ts = {s.dt:g} s, horizon {s.t_final:g} s, noise-free (preset `nominal`), settling band "
             f"{s.band:g} (m or rad); limits: twist {lim['twist'][0]:g} (m/s, m/s, rad/s), "
             f"torque {lim['torque'][0]:g} N m; "
-            f"baseline gains kp = {ctrl['kp_x']:g}, {ctrl['kp_y']:g}, {ctrl['kp_theta']:g} 1/s, "
-            f"smc_gain = {ctrl['smc_gain']:g} rad/s^2, smc_boundary = {ctrl['smc_boundary']:g} rad/s.")
+            f"baseline gains kp = {outer['kp_x']:g}, {outer['kp_y']:g}, {outer['kp_theta']:g} 1/s, "
+            f"smc_gain = {inner['smc_gain']:g} rad/s^2, smc_boundary = {inner['smc_boundary']:g} rad/s.")
 
 
 def write_all(out, t_final: float = 10.0, sets=(), with_sensitivity: bool = True) -> list[Path]:

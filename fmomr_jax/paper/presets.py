@@ -1,6 +1,6 @@
 """Named presets, as plain nested dictionaries in the TOML config's form.
 
-- ``paper``: Tables 2-3 of the paper, measurement noise as MODEL.md section 7 (position
+- ``paper``: Tables 2-3 of the paper, measurement noise as docs/model.md (position
   std 0.1 m = sqrt(R), velocity std sqrt(20) m/s = sqrt(Q)), band 0.05 (the noise leaves a
   floor of about 0.013 m rms, so a 0.02 band is never entered for good).
 - ``nominal``: the same robot and gains, noise off, band 0.02; uncertainty and network on.
@@ -44,31 +44,32 @@ _PAPER: dict[str, dict[str, Any]] = {
         "I_w": 6.921,
         "damping": [1.0, 1.0, 1.0, 1.0],
     },
-    "controller": {
+    # The laws' gains (Table 3), each in the section of its component's kind. [outer] and
+    # [inner] hold the gains of the proposed laws and of the baselines (settings.controller
+    # chooses which laws the loop is made of, and they read their own).
+    "outer": {
         "T_x": 1.0,
         "T_y": 0.5,
         "T_theta": 1.0,
-        "m_x": 0.2,
-        "m_y": 0.2,
-        "m_theta": 0.2,
-        "sigma_x": 0.2,
-        "sigma_y": 0.2,
-        "sigma_theta": 0.2,
-        "T_w": 0.2,
-        "m_w": 0.2,
-        "sigma_w": 0.2,
-        "k_d": 2.0,
-        "gamma_r": 0.01,
-        "fnn_centres": [-100.0, -50.0, 0.0, 50.0, 100.0],
-        "fnn_width": 5.0,
-        # Baseline gains (MODEL.md section 9), chosen by paper.baseline_grid_search: the best
-        # mean IAE of smc and fpfnnsmc under the paper's noise and the reproduction limits
+        # Baseline gains (docs/model.md), chosen by paper.baseline_grid_search: the best mean
+        # IAE of smc and fpfnnsmc under the paper's noise and the reproduction limits
         # (docs/reproduction.md). smc_gain / smc_boundary = 500 1/s = 0.5 / Ts.
         "kp_x": 7.0,
         "kp_y": 7.0,
         "kp_theta": 7.0,
-        "smc_gain": 1e4,
-        "smc_boundary": 20.0,
+    },
+    "inner": {"T_w": 0.2, "k_d": 2.0, "smc_gain": 1e4, "smc_boundary": 20.0},
+    "compensator": {"gamma_r": 0.01, "fnn_centres": [-100.0, -50.0, 0.0, 50.0, 100.0], "fnn_width": 5.0},
+    # The paper's h (10) in every loop: m and sigma per loop.
+    "predefined_time": {
+        "m_x": 0.2,
+        "m_y": 0.2,
+        "m_theta": 0.2,
+        "m_w": 0.2,
+        "sigma_x": 0.2,
+        "sigma_y": 0.2,
+        "sigma_theta": 0.2,
+        "sigma_w": 0.2,
     },
     "filter": {"Q": [20.0, 20.0, 20.0], "R": [0.01, 0.01, 0.01]},
     "noise": {
