@@ -43,7 +43,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ..config import SCHEMA, Config, field_is_traced, fold_alias, load_config, read_toml, schema_for
+from ..config import SCHEMA, Config, check_path, field_is_traced, fold_alias, load_config, read_toml, schema_for
 from ..engine.devices import local_devices, map_over_devices
 from ..engine.metrics import AXES, STATUS_NAMES
 from ..engine.programs import ensure_headroom
@@ -110,8 +110,8 @@ def constraint_for(path: str, settings: Settings, bounds=None, schema=None) -> C
     :func:`~fmomr_jax.config.schema_for`), dt < T, then the user's [low, high]."""
     schema = schema or SCHEMA
     section, _, key = path.partition(".")
-    if section in schema and section not in ("settings", "components") and key not in schema[section]:
-        raise ConfigError(f"tune.fields: {path} is not a known key: allowed {sorted(schema[section])}")
+    if section in schema and section not in ("settings", "components"):
+        check_path(path, schema, what="tune.fields: ")  # a key the section lacks: the config's one line
     if not field_is_traced(path, schema):
         raise ConfigError(f"tune.fields: {path!r} is not a traced field: allowed SECTION.KEY outside [settings], "
                           f"e.g. outer.T_y")
