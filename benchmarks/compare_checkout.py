@@ -26,9 +26,11 @@ from pathlib import Path
 import jax
 import jax.numpy as jnp
 import numpy as np
+from checkout_modules import module
 
 import fmomr_jax as fm
-from fmomr_jax import batch as fm_batch
+
+fm_batch = module("batch")
 
 
 def _numpy_loop():
@@ -114,9 +116,9 @@ def main(batch=4096, steps=300, repeats=5):
     key = axes_key(params)
     t_trace = time.perf_counter()
     try:  # split over the local devices as simulate_batch does, where the checkout can
-        from fmomr_jax.devices import local_devices
+        local_devices = module("devices").local_devices
         lowered = simulate_batch_keyed.lower(params, cfg.settings, key, local_devices())
-    except ImportError:  # a checkout from before fmomr_jax/devices.py: one device
+    except (ImportError, AttributeError):  # a checkout from before fmomr_jax/devices.py: one device
         lowered = simulate_batch_keyed.lower(params, cfg.settings, key)
     t_compile = time.perf_counter()
     compiled = lowered.compile()

@@ -1,7 +1,7 @@
 """The closed loop's throughput limit on this machine: work per run-step times the cost of each op.
 
 1. Work per run-step, counted from the loop itself: the jaxpr of one unbatched ``lax.scan`` body
-   of ``fmomr_jax.closed_loop.simulate_unjitted`` (nested calls followed), each primitive weighted by its
+   of ``fmomr_jax.engine.closed_loop.simulate_unjitted`` (nested calls followed), each primitive weighted by its
    output size, split into transcendental calls (exp, log, sin, ...) and the rest (flops:
    add, mul, compare, select, ...). XLA's ``cost_analysis`` of the compiled batched loop is
    printed beside it (it counts after fusion, which may duplicate work).
@@ -39,8 +39,11 @@ import numpy as np
 
 jax.config.update("jax_enable_x64", True)
 
+from checkout_modules import module  # noqa: E402
+
 import fmomr_jax as fm  # noqa: E402 (after x64 is on)
-from fmomr_jax.closed_loop import simulate_unjitted  # noqa: E402
+
+simulate_unjitted = module("closed_loop").simulate_unjitted
 
 TRANSCENDENTAL = {"exp", "exp2", "log", "log1p", "expm1", "sin", "cos", "tan", "atan2", "pow", "tanh", "logistic",
                   "sqrt", "rsqrt", "erf", "atan", "asin", "acos"}
@@ -105,7 +108,7 @@ def work_per_run_step(cfg):
 
 
 def _jax_cost(op, batch, devices, steps=50, chain=8, repeats=7):
-    from fmomr_jax.devices import map_over_devices  # here: --counts-only runs on older checkouts
+    map_over_devices = module("devices").map_over_devices  # here: --counts-only runs on older checkouts
 
     def body(x, _):
         for _ in range(chain):
@@ -143,7 +146,7 @@ def op_costs(batch):
     cheap arithmetic runs no faster split). The machine does each op at least as fast as the
     cheaper of the two.
     """
-    from fmomr_jax.devices import local_devices
+    local_devices = module("devices").local_devices
 
     out = {"jax_split": {}, "jax_one_device": {}, "numpy": {}}
     for name, op in MICRO.items():
@@ -198,7 +201,7 @@ def main():
     print(_describe(counts))
     report = {"lanes": args.lanes, "counts": counts}
     if not args.counts_only:
-        from fmomr_jax.devices import local_devices
+        local_devices = module("devices").local_devices
 
         costs = op_costs(args.lanes)
         print(f"op cost, ns per element over {args.lanes} lanes (load average {os.getloadavg()[0]:.2f}); XLA split over "

@@ -2,31 +2,19 @@
 network controller for a Mecanum-wheeled omnidirectional mobile robot (Qin et al., Processes
 2023, 11(1), 23).
 
-float64 is the default (the controller's exponentials need it): importing the package turns on
-``jax_enable_x64``. ``settings.dtype = "float32"`` runs the loop in single precision.
-It also asks JAX for one CPU device per core (unless you chose a count; ``JAX_NUM_CPU_DEVICES=1``
-keeps one), so that batches run on every core: :mod:`fmomr_jax.engine.devices`. And it turns on JAX's
-persistent compilation cache in the user's cache directory (``FMOMR_JAX_CACHE_DIR=off`` keeps it
-off; a cache the user chose for JAX is kept): :mod:`fmomr_jax.engine.cache`. A process that
-compiles program after program frees them all before it reaches the kernel's cap on memory
-mappings, and :func:`release_compiled` does so on demand: :mod:`fmomr_jax.engine.programs`.
+Importing the package sets three process-wide defaults where the user has not chosen:
+float64, one JAX CPU device per core, and JAX's persistent compilation cache.
+``FMOMR_JAX_DEFAULTS=off`` is the one opt-out. What each does, what counts as the user's
+choice, and why at import: :mod:`fmomr_jax.process` (``print(fmomr_jax.process.applied)``).
+A process that compiles program after program frees them all before it reaches the kernel's
+cap on memory mappings, and :func:`release_compiled` does so on demand:
+:mod:`fmomr_jax.engine.programs`.
 """
 
-import jax
+from . import process  # noqa: E402
 
-jax.config.update("jax_enable_x64", True)
-
-from .moved import install as _install_moved_names  # noqa: E402
-
-_install_moved_names()  # the modules' names before the layered layout: fmomr_jax/moved.py
-
-from .engine.devices import use_cpu_cores  # noqa: E402
-
-use_cpu_cores()
-
-from .engine.cache import use_default_cache  # noqa: E402
-
-use_default_cache()  # JAX's persistent compilation cache in the user's cache directory: fmomr_jax/engine/cache.py
+if not process.opted_out():
+    process.apply_defaults()
 
 from .config import Config, ConfigError, load_config  # noqa: E402
 from .engine.batch import batch_axes, simulate_batch, simulate_initial_conditions  # noqa: E402

@@ -16,7 +16,6 @@ from __future__ import annotations
 import copy
 import math
 import tomllib
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -513,7 +512,9 @@ def build_params(cfg: dict):
 
 def build_settings(cfg: dict):
     from .params import Settings
+    from .process import require_dtype
 
+    require_dtype(cfg["settings"]["dtype"])  # float64 without x64: one line, not a silent float32
     s = dict(cfg["settings"])
     s.pop("controller")  # a choice of components: build_params makes them (BUNDLES)
     s.pop("filter")  # the Kalman filter or none: a component too (components_of)
@@ -523,24 +524,112 @@ def build_settings(cfg: dict):
     return Settings(**s)
 
 
-@dataclass
-class Config:
-    """A validated config: ``data`` (nested dict), and the pytrees built from it."""
+class _FrozenDict(dict):
+    """A config's table that refuses changes: the params and settings of a :class:`Config` are
+    built from its data once, so a change to the data afterwards would silently not reach
+    them. ``copy.deepcopy`` gives plain, changeable dicts and lists, to build another Config."""
 
-    data: dict
+    def _refuse(self, *_, **__):
+        raise TypeError("a Config is frozen: its params and settings are built from its data once; change a "
+                        "copy (copy.deepcopy(cfg.data)) and make another Config, or use load_config(sets=[...])")
+
+    __setitem__ = __delitem__ = _refuse
+    clear = pop = popitem = setdefault = update = __ior__ = _refuse  # type: ignore[assignment]
+
+    def __deepcopy__(self, memo):
+        return {k: copy.deepcopy(v, memo) for k, v in self.items()}
+
+    def __copy__(self):
+        return dict(self)
+
+    def __reduce__(self):  # pickles (Dask) as the plain dict, frozen again on the other side
+        return (_freeze, (copy.deepcopy(self),))
+
+
+class _FrozenList(list):
+    """A config's array that refuses changes (see :class:`_FrozenDict`)."""
+
+    _refuse = _FrozenDict._refuse
+    __setitem__ = __delitem__ = __iadd__ = __imul__ = _refuse  # type: ignore[assignment]
+    append = clear = extend = insert = pop = remove = reverse = sort = _refuse  # type: ignore[assignment]
+
+    def __deepcopy__(self, memo):
+        return [copy.deepcopy(v, memo) for v in self]
+
+    def __copy__(self):
+        return list(self)
+
+    def __reduce__(self):
+        return (_freeze, (copy.deepcopy(self),))
+
+
+def _freeze(value):
+    if isinstance(value, dict):
+        return _FrozenDict({k: _freeze(v) for k, v in value.items()})
+    if isinstance(value, list):
+        return _FrozenList(_freeze(v) for v in value)
+    return value
+
+
+class Config:
+    """A validated config: ``data`` (nested dict), and the pytrees built from it, once.
+
+    Frozen: ``data`` refuses changes (a change would not reach the params and settings already
+    built). To change a value, ``load_config(..., sets=["SECTION.KEY=VALUE"])``, or
+    ``Config(validate(d))`` with ``d = copy.deepcopy(cfg.data)`` changed.
+    """
+
+    __slots__ = ("_data", "_params", "_settings")
+    _data: dict
+    _params: Any
+    _settings: Any
+
+    def __init__(self, data: dict):
+        object.__setattr__(self, "_data", _freeze(data))
+        object.__setattr__(self, "_params", None)
+        object.__setattr__(self, "_settings", None)
+
+    def __setattr__(self, name, value):
+        raise AttributeError(f"a Config is frozen: cannot set {name!r}")
+
+    def __eq__(self, other):
+        return isinstance(other, Config) and self._data == other._data
+
+    __hash__ = None  # type: ignore[assignment]
+
+    def __repr__(self) -> str:
+        return f"Config({dict(self._data)!r})"
+
+    def __reduce__(self):
+        return (Config, (copy.deepcopy(self._data),))
+
+    @property
+    def data(self) -> dict:
+        """The validated config, section -> key -> value (read-only)."""
+        return self._data
 
     @property
     def params(self):
-        return build_params(self.data)
+        """The :class:`~fmomr_jax.params.Params` of :attr:`data`, built on first use."""
+        if self._params is None:
+            import jax
+
+            # Concrete arrays even when first read inside a jit or scan: a cached tracer would leak.
+            with jax.ensure_compile_time_eval():
+                object.__setattr__(self, "_params", build_params(self._data))
+        return self._params
 
     @property
     def settings(self):
-        return build_settings(self.data)
+        """The :class:`~fmomr_jax.params.Settings` of :attr:`data`, built on first use."""
+        if self._settings is None:
+            object.__setattr__(self, "_settings", build_settings(self._data))
+        return self._settings
 
     def to_toml(self) -> str:
         import tomli_w
 
-        return tomli_w.dumps(self.data)
+        return tomli_w.dumps(copy.deepcopy(self._data))
 
 
 def _is_file(source) -> bool:

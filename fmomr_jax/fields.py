@@ -1,13 +1,15 @@
 """One config field's kind, range and unit, and the check of a value against it.
 
 The one validation engine: :data:`fmomr_jax.config.SCHEMA` is made of these, a component's
-parameters declare theirs with :func:`fmomr_jax.model.components.param`, and the ``[sweep]`` and
-``[tune]`` tables check their bounds with the same :func:`check_value`. A bad value raises
+parameters declare theirs with :func:`fmomr_jax.model.components.param`, and the job tables
+(``[sweep]``, ``[tune]``, ``[tune.objective]``, ``[falsify]``) declare their keys, ranges and
+defaults the same way and are checked by :func:`check_table`. A bad value raises
 :class:`~fmomr_jax.errors.ConfigError` with one line naming the field, the value and the range.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 from typing import Any
@@ -17,9 +19,22 @@ import numpy as np
 from .errors import ConfigError, did_you_mean
 
 
+class _NoDefault:
+    def __repr__(self) -> str:
+        return "NO_DEFAULT"
+
+
+NO_DEFAULT: Any = _NoDefault()
+"""A :class:`Field`'s default when it has none: :func:`check_table` requires the key."""
+
+
 @dataclass(frozen=True)
 class Field:
-    """One config field. ``kind``: 'float', 'int', 'bool', 'choice', 'vector', 'rules'."""
+    """One config field. ``kind``: 'float', 'int', 'bool', 'choice', 'vector', 'rules', and for
+    the job tables 'text' (a string), 'table' (a sub-table its job's parser reads) and 'list'
+    (entries each checked against ``item``, at least ``min_size``, each once if ``distinct``).
+    ``words``: strings accepted as themselves (``"measure"``); ``default``: the value of a key
+    a table leaves out (:func:`check_table`)."""
 
     kind: str
     size: int = 0  # vector length (a scalar is broadcast to it)
@@ -32,6 +47,11 @@ class Field:
     doc: str = ""
     unit: str = ""
     above_dt: bool = False  # a time that must exceed settings.dt (a predefined time): the config checks it, the tuner keeps it
+    default: Any = NO_DEFAULT
+    item: "Field | None" = None
+    min_size: int = 0
+    distinct: bool = False
+    words: tuple = ()
 
     @property
     def rank(self) -> int:
@@ -39,6 +59,16 @@ class Field:
         return {"vector": 1, "rules": 2}.get(self.kind, 0)
 
     def range_text(self, name: str = "x") -> str:
+        words = "".join(f'"{w}" or ' for w in self.words)
+        if words:
+            return words + dataclasses.replace(self, words=()).range_text(name)
+        if self.kind in ("text", "table"):
+            return self.doc or ("text" if self.kind == "text" else "a table")
+        if self.kind == "list":
+            assert self.item is not None
+            size = {0: "a list", 1: "a non-empty list"}.get(self.min_size, f"a list of at least {self.min_size} entries")
+            once = ", each once" if self.distinct else ""
+            return f"{size}, each {self.item.range_text('entry')}{once}"
         if self.kind == "choice":
             return f"one of {list(self.choices)}"
         if self.kind == "bool":
@@ -90,6 +120,31 @@ def _number(path, value, field: Field) -> float:
 
 def check_value(path: str, value: Any, field: Field) -> Any:
     """Check one value against its field; return it normalised (floats, full-length lists)."""
+    if isinstance(value, str) and value in field.words:
+        return value
+    if field.kind == "text":
+        if not isinstance(value, str):
+            _fail(path, value, field, "has the wrong type")
+        return value
+    if field.kind == "table":
+        if not isinstance(value, dict):
+            _fail(path, value, field, "has the wrong type")
+        return value
+    if field.kind == "list":
+        assert field.item is not None
+        if not isinstance(value, (list, tuple)):
+            _fail(path, value, field, "has the wrong type")
+        if len(value) < field.min_size:
+            _fail(path, list(value), field)
+        try:
+            out = [check_value(path, v, field.item) for v in value]
+        except ConfigError as err:
+            if field.item.kind == "choice":
+                raise ConfigError(f"{path}: {err}".replace(f"{path}: {path} = ", f"{path}: ")) from None
+            _fail(path, list(value), field)
+        if field.distinct and len(set(map(repr, out))) != len(out):
+            _fail(path, list(value), field, "names an entry twice")
+        return out
     if field.kind == "bool":
         if not isinstance(value, bool):
             _fail(path, value, field, "has the wrong type")
@@ -128,3 +183,35 @@ def check_value(path: str, value: Any, field: Field) -> Any:
             raise ConfigError(f"{path} = {show_value(value)} is out of range: allowed {field.doc}, each > 0")
         return value if isinstance(value, (list, tuple)) else float(value)
     raise AssertionError(field.kind)
+
+
+def check_table(section: str, table: Any, fields: dict[str, Field]) -> dict:
+    """A job table (``[sweep]``, ``[tune]``, ...) checked against its declared ``fields``: every
+    key known, every value in its field's range (normalised), every key left out given its
+    field's default. One line naming the key, the value and the range if not.
+
+    Raises:
+      ConfigError: an unknown key (with the nearest known one), a value out of range, a
+        required key missing, or a table that is not a table.
+    """
+    if not isinstance(table, dict):
+        raise ConfigError(f"[{section}] = {show_value(table)} has the wrong type: allowed a table with keys "
+                          f"{sorted(fields)}")
+    for key in table:
+        if key not in fields:
+            raise ConfigError(f"{section}.{key} is not a known key: allowed {sorted(fields)}"
+                              f"{did_you_mean(str(key), fields)}")
+    out = {}
+    for key, field in fields.items():
+        if key in table:
+            out[key] = check_value(f"{section}.{key}", table[key], field)
+        elif field.default is not NO_DEFAULT:
+            out[key] = field.default
+        else:
+            raise ConfigError(f"{section}.{key} is missing: allowed {field.range_text(key)}")
+    return out
+
+
+def defaults(fields: dict[str, Field]) -> dict:
+    """The default of each field that has one (a job spec's dataclass defaults come from here)."""
+    return {k: f.default for k, f in fields.items() if f.default is not NO_DEFAULT}

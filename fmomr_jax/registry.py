@@ -73,6 +73,24 @@ def _import(path: str, search_path) -> Any:
     return obj
 
 
+# The modules' names before the packages model/, engine/, experiments/, paper/ and cli/ (0.1.0's
+# layout): a config naming a component by one of them gets the new name in its error.
+_LAYERS = {
+    "model": ("components", "kinematics", "dynamics", "plant", "reference", "predefined_time", "controllers",
+              "fuzzy", "kalman", "sensor"),
+    "engine": ("closed_loop", "batch", "metrics", "margin", "devices", "fastmath", "cache", "numpy_loop", "bench"),
+    "experiments": ("sweep", "sweep_store", "sweep_summary", "sweep_plots", "distributions", "tuning", "objectives",
+                    "falsification", "search_space", "falsify_report", "executor", "explore"),
+}
+BEFORE_THE_LAYOUT = {f"fmomr_jax.{m}": f"fmomr_jax.{layer}.{m}" for layer, modules in _LAYERS.items() for m in modules}
+"""Old module name -> its module now, for the hint of :func:`lookup`'s error."""
+
+
+def _renamed(module_name: str, attr: str) -> str:
+    new = BEFORE_THE_LAYOUT.get(module_name)
+    return f"; it is {new!r} now: write \"{new}:{attr}\"" if new else ""
+
+
 def lookup(kind: str, spec: str, search_path=()) -> type:
     """The class a config's ``components.<kind> = spec`` names.
 
@@ -98,13 +116,13 @@ def lookup(kind: str, spec: str, search_path=()) -> type:
     except ModuleNotFoundError as err:
         dirs = ", ".join(str(d) for d in search_path) or "none"
         raise ConfigError(f"{where}: no module named {err.name!r} on sys.path or in the config's "
-                          f"directories ({dirs})") from None
+                          f"directories ({dirs}){_renamed(module_name, attr)}") from None
     except AttributeError:
-        raise ConfigError(f"{where}: module {module_name!r} has no {attr!r}") from None
+        raise ConfigError(f"{where}: module {module_name!r} has no {attr!r}{_renamed(module_name, attr)}") from None
     if not (isinstance(cls, type) and issubclass(cls, base)):
         raise ConfigError(f"{where} is not a component of this kind: allowed a subclass of "
                           f"fmomr_jax.{base.__name__}")
     return cls
 
 
-__all__ = ["KINDS", "base_class", "lookup", "register", "registered"]
+__all__ = ["BEFORE_THE_LAYOUT", "KINDS", "base_class", "lookup", "register", "registered"]

@@ -92,11 +92,12 @@ def input_columns(params: Params) -> dict:
 def to_dataframe(result, params: Params | None = None):
     """One row per run of a :class:`~fmomr_jax.SimulationResult` (an unbatched result is one
     row): the batched inputs of ``params`` (when given), then the metrics and the status.
-    Needs pandas (``pip install pandas``)."""
+    Needs pandas, the package's ``pandas`` extra (``pip install 'fmomr_jax[pandas]'``)."""
     try:
         import pandas as pd
     except ImportError:
-        raise ImportError("SimulationResult.to_dataframe needs pandas: pip install pandas") from None
+        raise ImportError("SimulationResult.to_dataframe needs pandas: pip install 'fmomr_jax[pandas]' "
+                          "(or pip install pandas)") from None
     import jax
 
     metrics = {k: np.asarray(v) for k, v in result.metrics.items()}

@@ -1,3 +1,4 @@
+import copy
 import json
 import subprocess
 import sys
@@ -11,7 +12,7 @@ from fmomr_jax.config import ConfigError, parse_set
 
 
 def test_presets_differ_only_where_documented():
-    paper, nominal = fm.load_config("paper").data, fm.load_config("nominal").data
+    paper, nominal = copy.deepcopy(fm.load_config("paper").data), fm.load_config("nominal").data
     assert paper["noise"]["enabled"] and not nominal["noise"]["enabled"]
     assert paper["settings"]["band"] == 0.05 and nominal["settings"]["band"] == 0.02
     paper["noise"]["enabled"], paper["settings"]["band"] = False, 0.02

@@ -5,17 +5,19 @@
   the command line;
 - no module imports another module's private (``_``-prefixed) name;
 - the imports a module makes when it is loaded form no cycle;
-- every module's name before the layout is an alias of the same module object now.
+- the package puts no import hook on ``sys.meta_path``: a module's name before the layout is
+  not found, and a config that names a component by one gets the new name in its error.
 """
 
 import ast
 import importlib
+import sys
 from pathlib import Path
 
 import pytest
 
 import fmomr_jax
-from fmomr_jax.moved import MOVED
+from fmomr_jax.registry import BEFORE_THE_LAYOUT
 
 PACKAGE = Path(fmomr_jax.__file__).resolve().parent
 
@@ -117,16 +119,25 @@ def test_the_module_level_imports_form_no_cycle():
             visit(node)
 
 
-@pytest.mark.parametrize("old", sorted(MOVED))
-def test_a_module_name_before_the_layout_is_the_same_module(old):
-    assert importlib.import_module(old) is importlib.import_module(MOVED[old])
+def test_the_package_puts_no_import_hook_on_the_path():
+    assert not [f for f in sys.meta_path if type(f).__module__.startswith("fmomr_jax")]
+    with pytest.raises(ModuleNotFoundError):
+        importlib.import_module("fmomr_jax.closed_loop")
 
 
-def test_the_old_import_paths_of_components_and_the_paper_still_work():
-    from fmomr_jax.controllers import PaperOuter  # a config of before the layout may name it so
+@pytest.mark.parametrize("old", sorted(BEFORE_THE_LAYOUT))
+def test_a_module_name_before_the_layout_is_gone_and_its_new_name_is_listed(old):
+    assert importlib.import_module(BEFORE_THE_LAYOUT[old]).__name__ == BEFORE_THE_LAYOUT[old]
+    with pytest.raises(ModuleNotFoundError):
+        importlib.import_module(old)
 
-    assert PaperOuter is fmomr_jax.PaperOuter
-    cfg = fmomr_jax.load_config("nominal", {"components": {"outer": "fmomr_jax.controllers:PaperOuter"}},
+
+def test_a_component_named_by_a_module_name_before_the_layout_gets_the_new_name():
+    with pytest.raises(fmomr_jax.ConfigError) as err:
+        fmomr_jax.load_config("nominal", {"components": {"outer": "fmomr_jax.controllers:PaperOuter"}})
+    assert len(str(err.value).splitlines()) == 1
+    assert "it is 'fmomr_jax.model.controllers' now: write \"fmomr_jax.model.controllers:PaperOuter\"" in str(err.value)
+    cfg = fmomr_jax.load_config("nominal", {"components": {"outer": "fmomr_jax.model.controllers:PaperOuter"}},
                                 sets=["outer.T_x=1", "outer.T_y=0.5", "outer.T_theta=1"])
-    assert type(cfg.params.outer) is PaperOuter
+    assert type(cfg.params.outer) is fmomr_jax.PaperOuter
     assert fmomr_jax.paper.scenario is importlib.import_module("fmomr_jax.paper.claims").scenario

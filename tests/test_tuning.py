@@ -315,10 +315,10 @@ def test_counterexample_rounds_add_the_violators_and_stop_at_the_target():
 
 
 @pytest.mark.parametrize("change, message", [
-    ({"restarts": 0}, "tune.restarts = 0 is out of range: allowed an integer >= 1"),
-    ({"target": 1.5}, "tune.target = 1.5 is out of range: allowed a share 0 < target <= 1"),
-    ({"rounds": 1.5}, "tune.rounds = 1.5 is out of range"),
-    ({"select_every": -1}, "tune.select_every = -1 is out of range: allowed an integer >= 0"),
+    ({"restarts": 0}, "tune.restarts = 0 is out of range: allowed an integer, 1 <= restarts"),
+    ({"target": 1.5}, "tune.target = 1.5 is out of range: allowed 0.0 < target <= 1.0"),
+    ({"rounds": 1.5}, "tune.rounds = 1.5 has the wrong type: allowed an integer, 1 <= rounds"),
+    ({"select_every": -1}, "tune.select_every = -1 is out of range: allowed an integer, 0 <= select_every"),
 ])
 def test_bad_restart_and_round_keys_fail_with_one_line(change, message):
     with pytest.raises(fm.ConfigError, match=message.replace("(", r"\(").replace(")", r"\)")):

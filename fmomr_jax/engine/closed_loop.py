@@ -34,6 +34,7 @@ from ..model.dynamics import inertia_matrix
 from ..model.kinematics import forward_jacobian, inverse_jacobian, rotate_to_body, rotate_to_world, wrap_angle
 from ..model.reference import reference_function
 from ..params import Params, Settings, cast
+from ..process import require_dtype
 from . import metrics
 from .fastmath import materialise, matvec, max_abs, sincos, sincos_at
 
@@ -400,6 +401,7 @@ class System:
 def make_system(params: Params, settings: Settings) -> System:
     """The :class:`System` of ``params`` under ``settings``: cast, checked (user models and
     components, at trace time), and its constants derived."""
+    require_dtype(settings.dtype)  # float64 with x64 off: one line, not a float32 loop
     dtype = jnp.dtype(settings.dtype)
     params = cast(params, dtype)
     check_user_models(params, settings, dtype)

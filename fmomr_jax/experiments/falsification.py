@@ -63,7 +63,8 @@ from ..config import Config, check_sets_read, read_job_file, resolve
 from ..engine import margin as M
 from ..engine.programs import ProgramStore
 from ..engine.reads import check_read
-from ..errors import ConfigError, did_you_mean
+from ..errors import ConfigError
+from ..fields import Field, check_table, check_value, defaults
 from .progress import progress_bar
 from .search_space import SearchSpace, parse_space
 
@@ -71,23 +72,28 @@ METHODS = ("gradient", "cmaes", "sobol", "lhs", "random")
 DEFAULT_METHODS = ("gradient", "cmaes", "sobol", "random")
 _STREAMS = {"random": 1, "sobol": 2, "lhs": 3, "cmaes": 4, "gradient": 5}
 
-FALSIFY_KEYS = {
-    "budget": "closed-loop simulations per method, an integer >= 1",
-    "methods": f"a list of methods, each one of {list(METHODS)}",
-    "seed": "an integer, 0 <= seed < 2**31",
-    "vary": "a table of field = set",
-    "description": "free text",
-    "temperature": "tau of the smooth margin, a number > 0 (normalised units)",
-    "block": "lanes of the compiled forward batch, an integer >= 1",
-    "starts": "gradient starts, vmapped together, an integer >= 1",
-    "screen": "share of the gradient budget spent on the random screen, 0 < screen < 1",
-    "learning_rate": "Adam's step in normalised coordinates, a number > 0",
-    "line_search": "fractions of each Adam step tried by forward runs, a list of numbers > 0",
-    "cmaes_population": "CMA-ES population, an integer >= 2",
-    "cmaes_sigma": "CMA-ES initial step in normalised coordinates, a number > 0",
-    "gradient_cost": "\"measure\" or the cost of one gradient evaluation in forward runs, a number > 0",
-    "smooth_saturation": "true or false: gradients with smooth limits (verdicts always hard)",
+_POSITIVE = Field("float", low=0.0)
+FALSIFY_TABLE = {
+    "budget": Field("int", low=1, low_open=False, default=1000, doc="closed-loop simulations per method"),
+    "methods": Field("list", item=Field("choice", choices=METHODS), min_size=1, distinct=True,
+                     default=DEFAULT_METHODS),
+    "seed": Field("int", low=0, low_open=False, high=2**31, default=0),
+    "vary": Field("table", default={}, doc="a table of field = set"),
+    "description": Field("text", default="", doc="free text"),
+    "temperature": Field("float", low=0.0, default=M.DEFAULT_TEMPERATURE, doc="tau of the smooth margin (normalised units)"),
+    "block": Field("int", low=1, low_open=False, default=32, doc="lanes of the compiled forward batch"),
+    "starts": Field("int", low=1, low_open=False, default=16, doc="gradient starts, vmapped together"),
+    "screen": Field("float", low=0.0, high=1.0, default=0.02, doc="share of the gradient budget spent on the random screen"),
+    "learning_rate": Field("float", low=0.0, default=1.5, doc="Adam's step in normalised coordinates"),
+    "line_search": Field("list", item=_POSITIVE, min_size=1, default=(1.0,), doc="fractions of each Adam step tried"),
+    "cmaes_population": Field("int", low=2, low_open=False, default=32),
+    "cmaes_sigma": Field("float", low=0.0, default=0.3, doc="CMA-ES initial step in normalised coordinates"),
+    "gradient_cost": Field("float", low=0.0, words=("measure",), default="measure",
+                           doc="the cost of one gradient evaluation in forward runs"),
+    "smooth_saturation": Field("bool", default=True, doc="gradients with smooth limits (verdicts always hard)"),
 }
+"""The ``[falsify]`` table: each key's range and default (:func:`fmomr_jax.fields.check_table`)."""
+_DEFAULT = defaults(FALSIFY_TABLE)
 
 
 @dataclass(frozen=True)
@@ -96,19 +102,19 @@ class FalsifySpec:
 
     config: Config
     space: SearchSpace
-    budget: int = 1000
-    methods: tuple = DEFAULT_METHODS
-    seed: int = 0
-    temperature: float = M.DEFAULT_TEMPERATURE
-    block: int = 32
-    starts: int = 16
-    screen: float = 0.02
-    learning_rate: float = 1.5
-    line_search: tuple = (1.0,)
-    cmaes_population: int = 32
-    cmaes_sigma: float = 0.3
-    gradient_cost: float | None = None  # None: measure
-    smooth_saturation: bool = True
+    budget: int = _DEFAULT["budget"]
+    methods: tuple = _DEFAULT["methods"]
+    seed: int = _DEFAULT["seed"]
+    temperature: float = _DEFAULT["temperature"]
+    block: int = _DEFAULT["block"]
+    starts: int = _DEFAULT["starts"]
+    screen: float = _DEFAULT["screen"]
+    learning_rate: float = _DEFAULT["learning_rate"]
+    line_search: tuple = _DEFAULT["line_search"]
+    cmaes_population: int = _DEFAULT["cmaes_population"]
+    cmaes_sigma: float = _DEFAULT["cmaes_sigma"]
+    gradient_cost: float | None = None  # None: measure (the table's "measure")
+    smooth_saturation: bool = _DEFAULT["smooth_saturation"]
     table: dict = field(default_factory=dict)
     source: str = ""
 
@@ -126,37 +132,10 @@ def _plain(x):
     return x
 
 
-def _bad(key, value):
-    raise ConfigError(f"falsify.{key} = {value!r} is out of range: allowed {FALSIFY_KEYS[key]}")
-
-
-def _int_key(table, key, default, low, high=None):
-    v = table.get(key, default)
-    if isinstance(v, bool) or not isinstance(v, int) or v < low or (high is not None and v >= high):
-        _bad(key, v)
-    return v
-
-
-def _float_key(table, key, default, low=0.0, high=None):
-    v = table.get(key, default)
-    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v <= low or \
-            (high is not None and v >= high):
-        _bad(key, v)
-    return float(v)
-
-
 def parse_methods(value) -> tuple:
     """``["gradient", "cmaes"]`` or ``"gradient,cmaes"`` -> a tuple of known method names."""
     items = [m.strip() for m in value.split(",")] if isinstance(value, str) else value
-    if not (isinstance(items, (list, tuple)) and items and all(isinstance(m, str) for m in items)):
-        _bad("methods", value)
-    for m in items:
-        if m not in METHODS:
-            raise ConfigError(f"falsify.methods: {m!r} is unknown: allowed one of {list(METHODS)}"
-                              f"{did_you_mean(m, METHODS)}")
-    if len(set(items)) != len(items):
-        raise ConfigError(f"falsify.methods = {list(items)} names a method twice: allowed each method once")
-    return tuple(items)
+    return tuple(check_value("falsify.methods", items, FALSIFY_TABLE["methods"]))
 
 
 def load_falsify(source, sets=(), budget=None, methods=None, seed=None) -> FalsifySpec:
@@ -172,45 +151,31 @@ def load_falsify(source, sets=(), budget=None, methods=None, seed=None) -> Falsi
     if not isinstance(table, dict):
         raise ConfigError(f"{name}: no [falsify] table: allowed a config file with [falsify] budget, methods, "
                           f"seed and [falsify.vary]")
-    for key in table:
-        if key not in FALSIFY_KEYS:
-            raise ConfigError(f"falsify.{key} is not a known key: allowed {sorted(FALSIFY_KEYS)}"
-                              f"{did_you_mean(key, FALSIFY_KEYS)}")
+    def check(table):  # methods may also be "gradient,cmaes"
+        given = {**table, "methods": list(parse_methods(table["methods"]))} if "methods" in table else table
+        return check_table("falsify", given, FALSIFY_TABLE)
+
+    check(table)  # the file's table first: its own keys and values
     table = dict(table)
     for key, value in (("budget", budget), ("methods", methods), ("seed", seed)):
         if value is not None:
-            table[key] = value
+            table[key] = value  # as given (the search's identity keeps it so)
+    checked = check(table)
     base_dir = Path(source).parent if isinstance(source, (str, Path)) else None
     cfg_data = {k: v for k, v in data.items() if k != "falsify"}
-    config = Config(resolve(None, cfg_data, sets, base_dir=base_dir))
-    config.data["settings"]["record"] = False
+    resolved = resolve(None, cfg_data, sets, base_dir=base_dir)
+    resolved["settings"]["record"] = False
+    config = Config(resolved)
     check_sets_read(config, sets)  # a --set that changes nothing: one line, before compiling
-    cost = table.get("gradient_cost", "measure")
-    if cost != "measure":
-        cost = _float_key(table, "gradient_cost", 1.0)
-    smooth = table.get("smooth_saturation", True)
-    if not isinstance(smooth, bool):
-        _bad("smooth_saturation", smooth)
-    fractions = table.get("line_search", [1.0])
-    if not (isinstance(fractions, list) and fractions and all(
-            isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) and v > 0 for v in fractions)):
-        _bad("line_search", fractions)
     spec = FalsifySpec(
         config=config,
-        space=parse_space(table.get("vary", {}), config.data),
-        budget=_int_key(table, "budget", 1000, 1),
-        methods=parse_methods(table.get("methods", list(DEFAULT_METHODS))),
-        seed=_int_key(table, "seed", 0, 0, 2**31),
-        temperature=_float_key(table, "temperature", M.DEFAULT_TEMPERATURE),
-        block=_int_key(table, "block", 32, 1),
-        starts=_int_key(table, "starts", 16, 1),
-        screen=_float_key(table, "screen", 0.02, 0.0, 1.0),
-        learning_rate=_float_key(table, "learning_rate", 1.5),
-        line_search=tuple(float(v) for v in fractions),
-        cmaes_population=_int_key(table, "cmaes_population", 32, 2),
-        cmaes_sigma=_float_key(table, "cmaes_sigma", 0.3),
-        gradient_cost=None if cost == "measure" else cost,
-        smooth_saturation=smooth,
+        space=parse_space(checked["vary"], config.data),
+        budget=checked["budget"], methods=tuple(checked["methods"]), seed=checked["seed"],
+        temperature=checked["temperature"], block=checked["block"], starts=checked["starts"],
+        screen=checked["screen"], learning_rate=checked["learning_rate"],
+        line_search=tuple(checked["line_search"]), cmaes_population=checked["cmaes_population"],
+        cmaes_sigma=checked["cmaes_sigma"], smooth_saturation=checked["smooth_saturation"],
+        gradient_cost=None if checked["gradient_cost"] == "measure" else checked["gradient_cost"],
         table=table,
         source=str(source) if isinstance(source, (str, Path)) else "",
     )

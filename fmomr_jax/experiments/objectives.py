@@ -48,12 +48,29 @@ import jax.numpy as jnp
 from ..engine.closed_loop import run_loop
 from ..engine.devices import local_devices, map_over_devices
 from ..engine.metrics import error_integrals
+from ..fields import Field, defaults
 from ..params import Params, Settings
 
 TERMS = ("iae", "ise", "itae", "outside", "late", "effort", "twist_effort", "saturation")
 AXIS_TERMS = ("iae", "ise", "itae", "outside", "late")
 AGGREGATES = ("mean", "soft_max", "cvar")
 
+
+OBJECTIVE_TABLE = {
+    **{term: Field("float", low=0.0, low_open=False, default=1.0 if term == "iae" else 10.0 if term == "late" else 0.0)
+       for term in TERMS},
+    "axis_weights": Field("vector", size=3, low=0.0, low_open=False, default=(1.0, 1.0, 1.0)),
+    "late_fraction": Field("float", low=0.0, default=1.0),
+    "late_width": Field("float", low=0.0, default=0.01, unit="s"),
+    "band_softness": Field("float", low=0.0, default=0.1),
+    "saturation_ratio": Field("float", low=0.0, default=0.9),
+    "saturation_width": Field("float", low=0.0, default=0.02),
+    "aggregate": Field("choice", choices=AGGREGATES, default="mean"),
+    "temperature": Field("float", low=0.0, default=1.0),
+    "cvar_alpha": Field("float", low=0.0, low_open=False, high=1.0, default=0.75),
+}
+"""The ``[tune.objective]`` table: each key's range and default (:class:`Objective`)."""
+_DEFAULT = defaults(OBJECTIVE_TABLE)
 
 @dataclass(frozen=True)
 class Objective:
@@ -71,23 +88,23 @@ class Objective:
       cvar_alpha: 'cvar' is the mean loss of the worst (1 - alpha) share of runs.
     """
 
-    iae: float = 1.0
-    ise: float = 0.0
-    itae: float = 0.0
-    outside: float = 0.0
-    late: float = 10.0
-    effort: float = 0.0
-    twist_effort: float = 0.0
-    saturation: float = 0.0
-    axis_weights: tuple = (1.0, 1.0, 1.0)
-    late_fraction: float = 1.0
-    late_width: float = 0.01
-    band_softness: float = 0.1
-    saturation_ratio: float = 0.9
-    saturation_width: float = 0.02
-    aggregate: str = "mean"
-    temperature: float = 1.0
-    cvar_alpha: float = 0.75
+    iae: float = _DEFAULT["iae"]
+    ise: float = _DEFAULT["ise"]
+    itae: float = _DEFAULT["itae"]
+    outside: float = _DEFAULT["outside"]
+    late: float = _DEFAULT["late"]
+    effort: float = _DEFAULT["effort"]
+    twist_effort: float = _DEFAULT["twist_effort"]
+    saturation: float = _DEFAULT["saturation"]
+    axis_weights: tuple = _DEFAULT["axis_weights"]
+    late_fraction: float = _DEFAULT["late_fraction"]
+    late_width: float = _DEFAULT["late_width"]
+    band_softness: float = _DEFAULT["band_softness"]
+    saturation_ratio: float = _DEFAULT["saturation_ratio"]
+    saturation_width: float = _DEFAULT["saturation_width"]
+    aggregate: str = _DEFAULT["aggregate"]
+    temperature: float = _DEFAULT["temperature"]
+    cvar_alpha: float = _DEFAULT["cvar_alpha"]
 
     def replace(self, **changes) -> "Objective":
         return dataclasses.replace(self, **changes)

@@ -58,19 +58,21 @@ import numpy as np
 from ..config import Config, merge, read_job_file, resolve, validate
 from ..engine.metrics import metric_columns
 from ..engine.programs import ProgramStore
-from ..errors import ConfigError, did_you_mean
+from ..errors import ConfigError
+from ..fields import Field, check_table
 from . import distributions as D
 from .progress import progress_bar
 
-SWEEP_KEYS = {
-    "runs": "number of runs, an integer >= 1",
-    "seed": "an integer, 0 <= seed < 2**31",
-    "chunk": "runs per chunk file, an integer >= 1",
-    "block": "lanes per device per compiled call, an integer >= 1",
-    "vary": "a table of field = distribution",
-    "description": "free text",
+SWEEP_TABLE = {
+    "runs": Field("int", low=1, low_open=False, high=2**32, default=1000, doc="number of runs"),
+    "seed": Field("int", low=0, low_open=False, high=2**31, default=0),
+    "chunk": Field("int", low=1, low_open=False, default=1024, doc="runs per chunk file"),
+    "block": Field("int", low=1, low_open=False, default=256, doc="lanes per device per compiled call"),
+    "vary": Field("table", default={}, doc="a table of field = distribution"),
+    "description": Field("text", default="", doc="free text"),
 }
-DEFAULTS = {"runs": 1000, "seed": 0, "chunk": 1024, "block": 256}
+"""The ``[sweep]`` table: each key's range and default (:func:`fmomr_jax.fields.check_table`)."""
+SIZES = ("runs", "seed", "chunk", "block")
 
 
 @dataclass(frozen=True)
@@ -100,12 +102,6 @@ class SweepSpec:
                 "runs": self.runs, "seed": self.seed, "chunk": self.chunk, "block": self.block}
 
 
-def _int(name, value, low, high=None):
-    if isinstance(value, bool) or not isinstance(value, int) or value < low or (high is not None and value >= high):
-        raise ConfigError(f"sweep.{name} = {value!r} is out of range: allowed {SWEEP_KEYS[name]}")
-    return value
-
-
 def load_sweep(sweep_file, sets=(), runs=None, chunk=None, seed=None, preset=None) -> SweepSpec:
     """Read and validate a sweep file (path or dict) before anything compiles.
 
@@ -117,26 +113,19 @@ def load_sweep(sweep_file, sets=(), runs=None, chunk=None, seed=None, preset=Non
     """
     data, table = read_job_file(sweep_file, "sweep", "sweep file", "sweeps/settling_bound.toml",
                                 "runs, seed, chunk and [sweep.vary]")
-    if not isinstance(table, dict):
-        raise ConfigError(f"sweep = {table!r} has the wrong type: allowed a table with keys {sorted(SWEEP_KEYS)}")
-    for key in table:
-        if key not in SWEEP_KEYS:
-            raise ConfigError(f"sweep.{key} is not a known key: allowed {sorted(SWEEP_KEYS)}"
-                              f"{did_you_mean(key, SWEEP_KEYS)}")
-    table = {**DEFAULTS, **table}
+    check_table("sweep", table, SWEEP_TABLE)  # the file's table first: its own keys and values
+    table = {**{k: SWEEP_TABLE[k].default for k in SIZES}, **table}  # as written, with the sizes' defaults
     for name, value in (("runs", runs), ("chunk", chunk), ("seed", seed)):
         if value is not None:
             table[name] = value
-    _int("runs", table["runs"], 1, 2**32)
-    _int("seed", table["seed"], 0, 2**31)
-    _int("chunk", table["chunk"], 1)
-    _int("block", table["block"], 1)
+    checked = check_table("sweep", table, SWEEP_TABLE)
     data = {k: v for k, v in data.items() if k != "sweep"}
     base_dir = Path(sweep_file).parent if isinstance(sweep_file, (str, Path)) else None
-    config = Config(resolve(preset, data, sets, base_dir=base_dir))
-    config.data["settings"]["record"] = False  # sweeps keep metrics only
-    dists = tuple(D.parse_vary(table.get("vary", {}), config.data))
-    spec = SweepSpec(config, dists, table["runs"], table["seed"], table["chunk"], table["block"],
+    resolved = resolve(preset, data, sets, base_dir=base_dir)
+    resolved["settings"]["record"] = False  # sweeps keep metrics only
+    config = Config(resolved)
+    dists = tuple(D.parse_vary(checked["vary"], config.data))
+    spec = SweepSpec(config, dists, checked["runs"], checked["seed"], checked["chunk"], checked["block"],
                      {k: v for k, v in table.items()}, str(sweep_file) if isinstance(sweep_file, (str, Path)) else "")
     _check_corners(spec, sets)
     return spec

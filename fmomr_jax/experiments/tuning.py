@@ -31,7 +31,6 @@ horizon at 1 ms keeps about 2 sqrt(N) carries per run instead of N.
 from __future__ import annotations
 
 import csv
-import dataclasses
 import json
 import math
 import time
@@ -49,6 +48,7 @@ from ..engine.metrics import AXES, STATUS_NAMES
 from ..engine.programs import ensure_headroom
 from ..engine.reads import check_read
 from ..errors import ConfigError
+from ..fields import Field, check_table, defaults
 from ..params import Params, Settings, get_field, replace
 from . import distributions as D
 from . import objectives
@@ -156,6 +156,36 @@ class Reparam:
 # ---------------------------------------------------------------------------------------------
 
 
+TUNE_TABLE = {
+    "fields": Field("list", item=Field("text", doc="a field path"), min_size=1, distinct=True,
+                    doc='field paths, e.g. ["outer.T_y", "predefined_time.m_y"]'),
+    "bounds": Field("table", default={}, doc="a table of field = [low, high]"),
+    "steps": Field("int", low=1, low_open=False, default=50),
+    "optimizer": Field("choice", choices=OPTIMIZERS, default="adam"),
+    "learning_rate": Field("float", low=0.0, default=0.05),
+    "clip_norm": Field("float", low=0.0, allow_inf=True, default=1.0),
+    "run_clip_norm": Field("float", low=0.0, allow_inf=True, default=math.inf),
+    "truncate": Field("bool", default=False),
+    "patience": Field("int", low=1, low_open=False, default=10),
+    "min_improvement": Field("float", low=0.0, low_open=False, default=1e-3),
+    "smooth_saturation": Field("bool", default=True),
+    "checkpoint_segments": Field("int", low=0, low_open=False, default=0),
+    "train_runs": Field("int", low=1, low_open=False, default=16),
+    "held_out_runs": Field("int", low=0, low_open=False, default=64),
+    "seed": Field("int", low=0, low_open=False, default=0),
+    "vary": Field("table", default={}, doc="a table of field = distribution"),
+    "objective": Field("table", default={}, doc="a table of the objective's weights (objectives.OBJECTIVE_TABLE)"),
+    "restarts": Field("int", low=1, low_open=False, default=1),
+    "restart_spread": Field("float", low=0.0, low_open=False, default=0.3),
+    "rounds": Field("int", low=1, low_open=False, default=1),
+    "round_runs": Field("int", low=1, low_open=False, default=256),
+    "target": Field("float", low=0.0, high=1.0, high_open=False, default=0.99),
+    "select_every": Field("int", low=0, low_open=False, default=0),
+}
+"""The ``[tune]`` table: each key's range and default (:func:`fmomr_jax.fields.check_table`)."""
+_DEFAULT = defaults(TUNE_TABLE)
+
+
 @dataclass(frozen=True)
 class TuneSpec:
     """What to tune and how: the ``[tune]`` table of a tuning file.
@@ -193,147 +223,50 @@ class TuneSpec:
 
     fields: tuple
     bounds: dict = field(default_factory=dict)
-    steps: int = 50
-    optimizer: str = "adam"
-    learning_rate: float = 0.05
-    clip_norm: float = 1.0
-    run_clip_norm: float = math.inf
-    truncate: bool = False
-    patience: int = 10
-    min_improvement: float = 1e-3
-    smooth_saturation: bool = True
-    checkpoint_segments: int = 0
-    train_runs: int = 16
-    held_out_runs: int = 64
-    seed: int = 0
+    steps: int = _DEFAULT["steps"]
+    optimizer: str = _DEFAULT["optimizer"]
+    learning_rate: float = _DEFAULT["learning_rate"]
+    clip_norm: float = _DEFAULT["clip_norm"]
+    run_clip_norm: float = _DEFAULT["run_clip_norm"]
+    truncate: bool = _DEFAULT["truncate"]
+    patience: int = _DEFAULT["patience"]
+    min_improvement: float = _DEFAULT["min_improvement"]
+    smooth_saturation: bool = _DEFAULT["smooth_saturation"]
+    checkpoint_segments: int = _DEFAULT["checkpoint_segments"]
+    train_runs: int = _DEFAULT["train_runs"]
+    held_out_runs: int = _DEFAULT["held_out_runs"]
+    seed: int = _DEFAULT["seed"]
     vary: dict = field(default_factory=dict)
     objective: objectives.Objective = objectives.Objective()
-    restarts: int = 1
-    restart_spread: float = 0.3
-    rounds: int = 1
-    round_runs: int = 256
-    target: float = 0.99
-    select_every: int = 0
-
-
-def _spec_error(key, value, allowed):
-    raise ConfigError(f"tune.{key} = {value!r} is out of range: allowed {allowed}")
-
-
-def _int(table, key, default, low):
-    v = table.get(key, default)
-    if isinstance(v, bool) or not isinstance(v, int) or v < low:
-        _spec_error(key, v, f"an integer >= {low}")
-    return v
-
-
-def _float(table, key, default, low=0.0, allow_zero=False, allow_inf=False):
-    v = table.get(key, default)
-    if isinstance(v, str) and allow_inf and v.lower() in ("inf", "none"):
-        return math.inf
-    ok = isinstance(v, (int, float)) and not isinstance(v, bool) and not math.isnan(v)
-    ok = ok and (v >= low if allow_zero else v > low) and (allow_inf or math.isfinite(v))
-    if not ok:
-        _spec_error(key, v, f"a number {'>=' if allow_zero else '>'} {low}" + (" (or inf)" if allow_inf else ""))
-    return float(v)
+    restarts: int = _DEFAULT["restarts"]
+    restart_spread: float = _DEFAULT["restart_spread"]
+    rounds: int = _DEFAULT["rounds"]
+    round_runs: int = _DEFAULT["round_runs"]
+    target: float = _DEFAULT["target"]
+    select_every: int = _DEFAULT["select_every"]
 
 
 def _objective(table: dict) -> objectives.Objective:
-    names = {f.name for f in dataclasses.fields(objectives.Objective)}
-    out = {}
-    for key, value in table.items():
-        if key not in names:
-            raise ConfigError(f"tune.objective.{key} is not a known key: allowed {sorted(names)}")
-        if key == "aggregate":
-            if value not in objectives.AGGREGATES:
-                raise ConfigError(f"tune.objective.aggregate = {value!r} is unknown: allowed one of "
-                                  f"{list(objectives.AGGREGATES)}")
-            out[key] = value
-        elif key == "axis_weights":
-            if not (isinstance(value, list) and len(value) == 3 and all(isinstance(v, (int, float)) and v >= 0
-                                                                       for v in value)):
-                raise ConfigError(f"tune.objective.axis_weights = {value!r} is out of range: allowed 3 numbers >= 0")
-            out[key] = tuple(float(v) for v in value)
-        elif key in objectives.TERMS:
-            out[key] = _float(table, key, 0.0, allow_zero=True)
-        elif key == "late_fraction":
-            out[key] = _float(table, key, 1.0)
-        elif key == "cvar_alpha":
-            v = table[key]
-            if not (isinstance(v, (int, float)) and 0 <= v < 1):
-                raise ConfigError(f"tune.objective.cvar_alpha = {v!r} is out of range: allowed 0 <= cvar_alpha < 1")
-            out[key] = float(v)
-        else:  # widths, ratio, temperature
-            out[key] = _float(table, key, 1.0)
-    return objectives.Objective(**out)
+    out = check_table("tune.objective", table, objectives.OBJECTIVE_TABLE)
+    return objectives.Objective(**{**out, "axis_weights": tuple(out["axis_weights"])})
 
 
 def parse_spec(table: dict) -> TuneSpec:
-    """Validate a ``[tune]`` table; one line naming field, value and allowed range if bad."""
-    known = {f.name for f in dataclasses.fields(TuneSpec)}
-    for key in table:
-        if key not in known:
-            raise ConfigError(f"tune.{key} is not a known key: allowed {sorted(known)}")
-    fields_ = table.get("fields")
-    if not (isinstance(fields_, list) and fields_ and all(isinstance(f, str) for f in fields_)):
-        raise ConfigError(f"tune.fields = {fields_!r} has the wrong type: allowed a non-empty list of field paths, "
-                          f"e.g. [\"outer.T_y\", \"predefined_time.m_y\"]")
-    if len(set(fields_)) != len(fields_):
-        raise ConfigError(f"tune.fields = {fields_!r} names a field twice: allowed each field once")
-    fields_ = list(D.canonical_table({f: None for f in fields_}, None, where="tune.fields: "))
+    """Validate a ``[tune]`` table (:data:`TUNE_TABLE`); one line naming field, value and
+    allowed range if bad."""
+    checked = check_table("tune", table, TUNE_TABLE)
+    fields_ = list(D.canonical_table({f: None for f in checked["fields"]}, None, where="tune.fields: "))
     bounds = {}
-    for path, b in D.canonical_table(_flat(table.get("bounds", {})), None, where="tune.bounds.").items():
+    for path, b in D.canonical_table(_flat(checked["bounds"]), None, where="tune.bounds.").items():
         if path not in fields_:
             raise ConfigError(f"tune.bounds.{path} is not a tuned field: allowed one of {fields_}")
         if not (isinstance(b, list) and len(b) == 2 and all(isinstance(v, (int, float)) and not isinstance(v, bool)
                                                             for v in b)):
             raise ConfigError(f"tune.bounds.{path} = {b!r} has the wrong type: allowed [low, high]")
         bounds[path] = (float(b[0]), float(b[1]))
-    optimizer = table.get("optimizer", "adam")
-    if optimizer not in OPTIMIZERS:
-        raise ConfigError(f"tune.optimizer = {optimizer!r} is unknown: allowed one of {list(OPTIMIZERS)}")
-    smooth = table.get("smooth_saturation", True)
-    if not isinstance(smooth, bool):
-        _spec_error("smooth_saturation", smooth, "true or false")
-    truncate = table.get("truncate", False)
-    if not isinstance(truncate, bool):
-        _spec_error("truncate", truncate, "true or false")
-    vary = table.get("vary", {})
-    if not isinstance(vary, dict):
-        raise ConfigError(f"tune.vary = {vary!r} has the wrong type: allowed a table of field = distribution")
-    vary = D.canonical_vary(vary, "tune.vary.")
-    return TuneSpec(
-        fields=tuple(fields_),
-        bounds=bounds,
-        steps=_int(table, "steps", 50, 1),
-        optimizer=optimizer,
-        learning_rate=_float(table, "learning_rate", 0.05),
-        clip_norm=_float(table, "clip_norm", 1.0, allow_inf=True),
-        run_clip_norm=_float(table, "run_clip_norm", math.inf, allow_inf=True),
-        patience=_int(table, "patience", 10, 1),
-        min_improvement=_float(table, "min_improvement", 1e-3, allow_zero=True),
-        smooth_saturation=smooth,
-        truncate=truncate,
-        checkpoint_segments=_int(table, "checkpoint_segments", 0, 0),
-        train_runs=_int(table, "train_runs", 16, 1),
-        held_out_runs=_int(table, "held_out_runs", 64, 0),
-        seed=_int(table, "seed", 0, 0),
-        vary=vary,
-        objective=_objective(table.get("objective", {})),
-        restarts=_int(table, "restarts", 1, 1),
-        restart_spread=_float(table, "restart_spread", 0.3, allow_zero=True),
-        rounds=_int(table, "rounds", 1, 1),
-        round_runs=_int(table, "round_runs", 256, 1),
-        target=_target(table),
-        select_every=_int(table, "select_every", 0, 0),
-    )
-
-
-def _target(table: dict) -> float:
-    v = table.get("target", 0.99)
-    if isinstance(v, bool) or not isinstance(v, (int, float)) or not 0 < v <= 1:
-        _spec_error("target", v, "a share 0 < target <= 1")
-    return float(v)
+    rest = {k: v for k, v in checked.items() if k not in ("fields", "bounds", "vary", "objective")}
+    return TuneSpec(fields=tuple(fields_), bounds=bounds, vary=D.canonical_vary(checked["vary"], "tune.vary."),
+                    objective=_objective(checked["objective"]), **rest)
 
 
 def _flat(table: dict, prefix: str = "") -> dict:
