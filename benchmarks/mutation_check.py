@@ -157,7 +157,7 @@ MUTANTS = [
       ("tests/test_objectives.py::test_aggregates_against_numpy",), "CVaR over the best runs"),
     M("run-clip-direction", "tuning", "fmomr_jax/experiments/tuning.py", "scale = weights * jnp.minimum(1.0, run_clip_norm",
       "scale = weights * jnp.maximum(1.0, run_clip_norm", ("tests/test_tuning.py",), "per-run clipping that amplifies"),
-    M("upper-bound-reparam", "tuning", "fmomr_jax/experiments/tuning.py", "return hi - jnp.exp(-u)", "return hi - jnp.exp(u)",
+    M("upper-bound-reparam", "tuning", "fmomr_jax/experiments/reparam.py", "return hi - jnp.exp(-u)", "return hi - jnp.exp(u)",
       ("tests/test_tuning.py",), "x = high - exp(u) does not invert"),
 ]
 

@@ -19,7 +19,9 @@ from pathlib import Path
 import numpy as np
 
 from fmomr_jax.experiments import distributions
-from fmomr_jax.experiments.tuning import draw_batches, load_tuning_file, verification_metrics, within_all_axes
+from fmomr_jax.experiments.tune_spec import load_tuning_file
+from fmomr_jax.experiments.tune_verify import verification_metrics, within_all_axes
+from fmomr_jax.experiments.tuning import draw_batches
 
 ROOT = Path(__file__).resolve().parents[1]
 

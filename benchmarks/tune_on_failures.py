@@ -28,7 +28,8 @@ import numpy as np
 from fmomr_jax.config import load_config, read_toml
 from fmomr_jax.engine.metrics import AXES
 from fmomr_jax.experiments.sweep import sweep
-from fmomr_jax.experiments.tuning import load_tuning_file, tune
+from fmomr_jax.experiments.tune_spec import load_tuning_file
+from fmomr_jax.experiments.tuning import tune
 from fmomr_jax.model.dynamics import inertia_matrix
 from fmomr_jax.model.kinematics import forward_jacobian
 

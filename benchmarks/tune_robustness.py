@@ -23,7 +23,9 @@ import numpy as np
 
 from fmomr_jax.config import Config, validate
 from fmomr_jax.experiments.sweep import sweep
-from fmomr_jax.experiments.tuning import load_tuning_file, tune, verification_sweep
+from fmomr_jax.experiments.tune_outputs import verification_sweep
+from fmomr_jax.experiments.tune_spec import load_tuning_file
+from fmomr_jax.experiments.tuning import tune
 
 ROOT = Path(__file__).resolve().parents[1]
 

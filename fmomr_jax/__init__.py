@@ -17,7 +17,8 @@ if not process.opted_out():
     process.apply_defaults()
 
 from .config import Config, ConfigError, load_config  # noqa: E402
-from .engine.batch import batch_axes, simulate_batch, simulate_initial_conditions  # noqa: E402
+from .engine.axes import batch_axes  # noqa: E402
+from .engine.batch import simulate_batch, simulate_initial_conditions  # noqa: E402
 from .engine.closed_loop import LoopState, SimulationResult, System, make_system, simulate, step, tracking_error  # noqa: E402
 from .engine.metrics import AXES, STATUS_NAMES, Status  # noqa: E402
 from .engine.programs import release as release_compiled  # noqa: E402

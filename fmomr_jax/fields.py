@@ -118,16 +118,15 @@ def _number(path, value, field: Field) -> float:
     return x
 
 
+_PLAIN = {"bool": bool, "text": str, "table": dict}
+
+
 def check_value(path: str, value: Any, field: Field) -> Any:
     """Check one value against its field; return it normalised (floats, full-length lists)."""
     if isinstance(value, str) and value in field.words:
         return value
-    if field.kind == "text":
-        if not isinstance(value, str):
-            _fail(path, value, field, "has the wrong type")
-        return value
-    if field.kind == "table":
-        if not isinstance(value, dict):
+    if field.kind in _PLAIN:  # a value of one Python type, taken as it is
+        if not isinstance(value, _PLAIN[field.kind]):
             _fail(path, value, field, "has the wrong type")
         return value
     if field.kind == "list":
@@ -145,10 +144,6 @@ def check_value(path: str, value: Any, field: Field) -> Any:
         if field.distinct and len(set(map(repr, out))) != len(out):
             _fail(path, list(value), field, "names an entry twice")
         return out
-    if field.kind == "bool":
-        if not isinstance(value, bool):
-            _fail(path, value, field, "has the wrong type")
-        return value
     if field.kind == "choice":
         if value not in field.choices:
             raise ConfigError(

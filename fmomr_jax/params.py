@@ -159,6 +159,16 @@ def resolve_path(params: Params, path: str) -> str:
     return f"{kind}.{key}"
 
 
+def leaf_path(key_path) -> str:
+    """The dotted name of a leaf from its pytree key path (``jax.tree_util.tree_leaves_with_path``):
+    ``outer.T_y``, ``initial.pose``."""
+    return ".".join(str(getattr(k, "name", getattr(k, "key", k))) for k in key_path)
+
+
+POSE_COLUMNS = ("initial.pose.x", "initial.pose.y", "initial.pose.theta")
+"""The columns of ``initial.pose`` in a table (sweeps, DataFrames): one per coordinate."""
+
+
 def config_path(params: Params, path: str) -> str:
     """The config's name of a path in ``params``: a parameter of the paper's Kalman filter or
     noise is ``filter.KEY`` or ``noise.KEY``; any other path (``outer.T_y``,

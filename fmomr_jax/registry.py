@@ -18,23 +18,28 @@ from .errors import ConfigError, did_you_mean
 
 KINDS = ("reference", "sensor", "outer", "inner", "compensator", "estimator", "plant", "disturbance",
          "predefined_time")
-"""The kinds of component a user can bring, each with its base class (:func:`base_class`)."""
+"""The kinds of component a user can bring, each with its base class (:data:`BASES`)."""
 
 _REGISTRY: dict[str, dict[str, type]] = {kind: {} for kind in KINDS}
 
 
-def base_class(kind: str) -> type:
-    """The class every component of ``kind`` derives from."""
-    from .model import components
-    from .model.predefined_time import PredefinedTimeFunction
+BASES = {"outer": "OuterLaw", "inner": "InnerLaw", "compensator": "Compensator", "estimator": "Estimator",
+         "reference": "Reference", "sensor": "Sensor", "plant": "Plant", "disturbance": "Disturbance",
+         "predefined_time": "PredefinedTimeFunction"}
+"""The name of the class (``fmomr_jax.<name>``) every component of a kind derives from."""
 
-    bases = {"outer": components.OuterLaw, "inner": components.InnerLaw, "compensator": components.Compensator,
-             "estimator": components.Estimator, "reference": components.Reference,
-             "sensor": components.Sensor, "plant": components.Plant,
-             "disturbance": components.Disturbance, "predefined_time": PredefinedTimeFunction}
-    if kind not in bases:
+
+def _check_kind(kind: str) -> None:
+    if kind not in BASES:
         raise ConfigError(f"component kind {kind!r} is unknown: allowed one of {list(KINDS)}{did_you_mean(kind, KINDS)}")
-    return bases[kind]
+
+
+def is_component_of(kind: str, cls: Any) -> bool:
+    """Whether ``cls`` is a component class of ``kind``: a subclass of the kind's base, which
+    each says by its ``kind`` class attribute (so the registry needs none of the model's modules)."""
+    from .model.components import Component  # the interfaces alone, which import nothing of the model
+
+    return isinstance(cls, type) and issubclass(cls, Component) and cls.kind == kind
 
 
 def register(kind: str, name: str, factory: type | None = None):
@@ -43,9 +48,9 @@ def register(kind: str, name: str, factory: type | None = None):
     Called without ``factory`` it returns a decorator. Returns the class."""
     if factory is None:
         return lambda cls: register(kind, name, cls)
-    base = base_class(kind)
-    if not (isinstance(factory, type) and issubclass(factory, base)):
-        raise TypeError(f"register({kind!r}, {name!r}, {factory!r}): allowed a subclass of {base.__name__}")
+    _check_kind(kind)
+    if not is_component_of(kind, factory):
+        raise TypeError(f"register({kind!r}, {name!r}, {factory!r}): allowed a subclass of {BASES[kind]}")
     if ":" in name or not name:
         raise ValueError(f"register({kind!r}, {name!r}): a name has no ':' (that marks an import path)")
     _REGISTRY[kind][name] = factory
@@ -54,7 +59,7 @@ def register(kind: str, name: str, factory: type | None = None):
 
 def registered(kind: str) -> dict[str, type]:
     """The registry of ``kind``, name -> class (the live dict)."""
-    base_class(kind)
+    _check_kind(kind)
     return _REGISTRY[kind]
 
 
@@ -98,7 +103,7 @@ def lookup(kind: str, spec: str, search_path=()) -> type:
       ConfigError: unknown name, a module that is not found, a missing attribute, or a class
         that is not a component of that kind; one line each.
     """
-    base = base_class(kind)
+    _check_kind(kind)
     where = f"components.{kind} = {spec!r}"
     if not isinstance(spec, str):
         raise ConfigError(f"{where} has the wrong type: allowed a registered name or \"module:Class\"")
@@ -119,10 +124,10 @@ def lookup(kind: str, spec: str, search_path=()) -> type:
                           f"directories ({dirs}){_renamed(module_name, attr)}") from None
     except AttributeError:
         raise ConfigError(f"{where}: module {module_name!r} has no {attr!r}{_renamed(module_name, attr)}") from None
-    if not (isinstance(cls, type) and issubclass(cls, base)):
+    if not is_component_of(kind, cls):
         raise ConfigError(f"{where} is not a component of this kind: allowed a subclass of "
-                          f"fmomr_jax.{base.__name__}")
+                          f"fmomr_jax.{BASES[kind]}")
     return cls
 
 
-__all__ = ["BEFORE_THE_LAYOUT", "KINDS", "base_class", "lookup", "register", "registered"]
+__all__ = ["BASES", "BEFORE_THE_LAYOUT", "KINDS", "is_component_of", "lookup", "register", "registered"]

@@ -10,7 +10,7 @@ import optax
 import pytest
 
 import fmomr_jax as fm
-from fmomr_jax.experiments import falsification, sweep, tuning
+from fmomr_jax.experiments import falsification, sweep, tune_spec, tuning
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -66,6 +66,6 @@ def test_a_bad_optimizer_is_refused_before_anything_compiles():
         fm.tune(TUNING, optimizer="adamm", log=None)
     with pytest.raises(TypeError, match=r"optax.GradientTransformation"):
         fm.tune(TUNING, optimizer=0.1, log=None)
-    cfg, spec, _ = tuning.load_tuning_file(TUNING)
+    cfg, spec, _ = tune_spec.load_tuning_file(TUNING)
     with pytest.raises(TypeError, match=r"needs its TuneSpec"):
         fm.tune(cfg, log=None)

@@ -251,8 +251,8 @@ def test_register_names_a_component_for_configs():
 
 def test_sweep_and_tuning_take_a_component_field_by_its_path(tmp_path):
     from fmomr_jax.config import schema_for
+    from fmomr_jax.experiments.reparam import constraint_for
     from fmomr_jax.experiments.sweep import load_sweep, sweep
-    from fmomr_jax.experiments.tuning import constraint_for
 
     config = write_law(tmp_path)
     data = {**__import__("tomllib").loads(config.read_text()),
@@ -299,7 +299,7 @@ def test_public_step_scanned_by_hand_is_simulate():
 def test_a_user_laws_predefined_time_is_kept_above_the_sample_time(tmp_path):
     """A field declared above_dt (the paper's T_x ... T_w, and the example law's own T) must
     exceed settings.dt: the config refuses it with one line, the tuner keeps it above dt."""
-    from fmomr_jax.experiments.tuning import constraint_for
+    from fmomr_jax.experiments.reparam import constraint_for
 
     law = Path(__file__).resolve().parents[1] / "examples/user_outer_law/sweep.toml"
     cfg = load_config(config=law, extra_sections=("sweep",))

@@ -215,16 +215,16 @@ def test_a_task_that_fails_raises_its_error_here_and_nothing_looks_complete(tmp_
 
 def test_tuning_verification_on_the_cluster_gives_the_local_rows(executor):
     import fmomr_jax as fm
-    from fmomr_jax.experiments import tuning
+    from fmomr_jax.experiments import tune_spec, tune_verify, tuning
 
     cfg = fm.load_config("nominal", sets=["settings.t_final=0.1", "limits.torque=1e3"])
-    spec = tuning.parse_spec({"fields": ["outer.T_y"], "train_runs": 4, "held_out_runs": 7,
+    spec = tune_spec.parse_spec({"fields": ["outer.T_y"], "train_runs": 4, "held_out_runs": 7,
                               "vary": {"initial.pose": {"disk": 0.5}}})
     _, batch = tuning.draw_batches(cfg, spec)
     values = {"outer.T_y": 0.4}
-    local = tuning.verification_metrics(cfg, values, batch)
+    local = tune_verify.verification_metrics(cfg, values, batch)
     # 7 runs in tasks of 3 lanes: 3 tasks, the last one padded with copies of its last run.
-    remote = tuning.verification_metrics(cfg, values, batch, Recording(executor), chunk=3)
+    remote = tune_verify.verification_metrics(cfg, values, batch, Recording(executor), chunk=3)
     assert sorted(remote) == sorted(local)
     for name in ("status", "within_bound"):
         np.testing.assert_array_equal(remote[name], local[name], err_msg=name)
@@ -237,10 +237,10 @@ def test_tuning_verification_on_the_cluster_gives_the_local_rows(executor):
 def test_tune_verifies_on_the_cluster_with_the_local_outcome(executor):
     # Slow: two tunings, each compiling its gradient per round (about 30 s each on 2 cores).
     import fmomr_jax as fm
-    from fmomr_jax.experiments import tuning
+    from fmomr_jax.experiments import tune_spec, tuning
 
     cfg = fm.load_config("nominal", sets=["settings.t_final=0.1", "limits.torque=1e3"])
-    spec = tuning.parse_spec({"fields": ["outer.T_y", "predefined_time.sigma_y"], "steps": 1, "learning_rate": 0.1,
+    spec = tune_spec.parse_spec({"fields": ["outer.T_y", "predefined_time.sigma_y"], "steps": 1, "learning_rate": 0.1,
                               "train_runs": 4, "held_out_runs": 4, "rounds": 2, "round_runs": 8, "target": 1.0,
                               "vary": {"initial.pose": {"disk": 0.5}}})
     local = tuning.tune(cfg, spec, log=None)

@@ -29,13 +29,13 @@ def test_a_slider_shows_what_simulate_gives_for_its_value_without_compiling(expl
                                           "initial.pose=[0.3, 0.0, 0.0]"])
     one = fm.simulate(cfg.params, cfg.settings.replace(record=True))
     np.testing.assert_array_equal(explorer.last["error"], np.asarray(one.series["error"]))
-    line = explorer._artists["error"][1]  # what the figure draws for e_y
+    line = explorer.view.artists["error"][1]  # what the figure draws for e_y
     np.testing.assert_array_equal(line.get_ydata(), np.asarray(one.series["error"])[:, 1])
-    assert explorer._artists["T"][1].get_xdata()[0] == pytest.approx(0.4)
+    assert explorer.view.artists["T"][1].get_xdata()[0] == pytest.approx(0.4)
     starts = explorer.starts(cfg.data)
     batch = fm.simulate_batch(fm.replace(cfg.params, **{"initial.pose": starts}), cfg.settings)
     np.testing.assert_array_equal(explorer.last["settling_time"], np.asarray(batch.metrics["settling_time"]))
-    offsets = explorer._artists["settling"][1].get_offsets()
+    offsets = explorer.view.artists["settling"][1].get_offsets()
     ok = np.asarray(batch.metrics["status"]) == 0
     np.testing.assert_array_equal(np.asarray(offsets)[:, 1], np.asarray(batch.metrics["settling_time"])[ok, 1])
     assert explorer.image.value[:4] == b"\x89PNG"
@@ -118,5 +118,5 @@ def test_an_update_redraws_only_what_changed_and_shows_what_a_full_draw_shows():
     ex.controls["outer.T_y"].value = 0.05
     ex.controls["outer.T_y"].value = 0.45
     assert ex.redraws > redraws
-    ax = ex._artists["axes"][1, 1]
-    assert ax.get_ylim()[1] >= 0.45 and ex._artists["bound"][1].get_ydata()[0] == pytest.approx(0.45)
+    ax = ex.view.artists["axes"][1, 1]
+    assert ax.get_ylim()[1] >= 0.45 and ex.view.artists["bound"][1].get_ydata()[0] == pytest.approx(0.45)

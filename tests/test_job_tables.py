@@ -8,19 +8,19 @@ import math
 import pytest
 
 from fmomr_jax.errors import ConfigError
-from fmomr_jax.experiments import falsification, objectives, sweep, tuning
+from fmomr_jax.experiments import falsification, objectives, sweep, tune_spec
 from fmomr_jax.fields import NO_DEFAULT, Field, check_table, check_value, defaults
 
 TABLES = {
     "sweep": sweep.SWEEP_TABLE,
-    "tune": tuning.TUNE_TABLE,
+    "tune": tune_spec.TUNE_TABLE,
     "tune.objective": objectives.OBJECTIVE_TABLE,
     "falsify": falsification.FALSIFY_TABLE,
 }
 
 # The spec each table fills, and the keys of the table that are not one of its fields.
 SPECS = {
-    "tune": (tuning.TuneSpec, set()),
+    "tune": (tune_spec.TuneSpec, set()),
     "tune.objective": (objectives.Objective, set()),
     "falsify": (falsification.FalsifySpec, {"vary", "description"}),
 }
@@ -91,15 +91,15 @@ def test_an_unknown_key_names_the_nearest_known_one(name):
 def test_a_table_left_empty_is_its_defaults_and_a_required_key_is_named():
     assert check_table("sweep", {}, sweep.SWEEP_TABLE) == defaults(sweep.SWEEP_TABLE)
     with pytest.raises(ConfigError, match=r"^tune.fields is missing: allowed a non-empty list"):
-        check_table("tune", {}, tuning.TUNE_TABLE)
-    assert tuning.parse_spec({"fields": ["outer.T_y"]}).run_clip_norm == math.inf
+        check_table("tune", {}, tune_spec.TUNE_TABLE)
+    assert tune_spec.parse_spec({"fields": ["outer.T_y"]}).run_clip_norm == math.inf
 
 
 def test_list_fields_check_each_entry_and_repeats():
     with pytest.raises(ConfigError, match=r"^tune.fields = \[\"outer.T_y\", \"outer.T_y\"\] names an entry twice"):
-        tuning.parse_spec({"fields": ["outer.T_y", "outer.T_y"]})
+        tune_spec.parse_spec({"fields": ["outer.T_y", "outer.T_y"]})
     with pytest.raises(ConfigError, match=r"^falsify.methods: 'anneal' is unknown: allowed one of"):
         falsification.parse_methods("gradient,anneal")
     assert falsification.parse_methods("gradient, cmaes") == ("gradient", "cmaes")
     with pytest.raises(ConfigError, match=r"^tune.objective.axis_weights = -1 is out of range: allowed a number or a list of 3"):
-        tuning.parse_spec({"fields": ["outer.T_y"], "objective": {"axis_weights": [1, -1, 1]}})
+        tune_spec.parse_spec({"fields": ["outer.T_y"], "objective": {"axis_weights": [1, -1, 1]}})

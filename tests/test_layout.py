@@ -85,11 +85,11 @@ def test_no_module_imports_another_modules_private_names():
     assert not bad, bad
 
 
-def test_the_module_level_imports_form_no_cycle():
+def _graph(*, module_level_only: bool) -> dict[str, set]:
     graph = {}
     for name, path in MODULES.items():
         targets = set()
-        for target, names in _imports(name, path, module_level_only=True):
+        for target, names in _imports(name, path, module_level_only=module_level_only):
             # "from pkg import module" imports that module; "from module import name" the module.
             for imported in names:
                 if f"{target}.{imported}" in MODULES:
@@ -98,8 +98,14 @@ def test_the_module_level_imports_form_no_cycle():
                 targets.add(target)
         graph[name] = targets - {name}
     # Loading a module loads its packages' __init__ first; those are light here except the top
-    # one, which imports its public names after everything else, so it is left out.
+    # one, which re-exports the public names (and which the CLI imports for __version__).
     graph["fmomr_jax"] = set()
+    for targets in graph.values():
+        targets.discard("fmomr_jax")
+    return graph
+
+
+def _assert_no_cycle(graph):
     state: dict[str, int] = {}
     stack: list[str] = []
 
@@ -117,6 +123,22 @@ def test_the_module_level_imports_form_no_cycle():
     for node in sorted(graph):
         if node not in state:
             visit(node)
+
+
+def test_the_module_level_imports_form_no_cycle():
+    _assert_no_cycle(_graph(module_level_only=True))
+
+
+def test_the_imports_inside_functions_form_no_cycle_either():
+    """An import inside a function still ties the two modules: no cycle through those either
+    (the search and its report share their records' module; the registry checks a component's
+    kind without importing the model; the results' tables import the engine's leaves only)."""
+    _assert_no_cycle(_graph(module_level_only=False))
+
+
+def test_the_cycle_check_finds_a_cycle():
+    with pytest.raises(AssertionError, match="import cycle: a -> b -> a"):
+        _assert_no_cycle({"a": {"b"}, "b": {"a"}})
 
 
 def test_the_package_puts_no_import_hook_on_the_path():
@@ -141,3 +163,15 @@ def test_a_component_named_by_a_module_name_before_the_layout_gets_the_new_name(
                                 sets=["outer.T_x=1", "outer.T_y=0.5", "outer.T_theta=1"])
     assert type(cfg.params.outer) is fmomr_jax.PaperOuter
     assert fmomr_jax.paper.scenario is importlib.import_module("fmomr_jax.paper.claims").scenario
+
+
+def test_the_registry_names_each_kinds_base_class_and_checks_the_kind():
+    from fmomr_jax.registry import BASES, KINDS, is_component_of
+
+    assert set(BASES) == set(KINDS)
+    for kind, name in BASES.items():
+        base = getattr(fmomr_jax, name)
+        assert base.kind == kind and is_component_of(kind, base)
+        assert not is_component_of("outer" if kind != "outer" else "inner", base)
+    with pytest.raises(TypeError, match=r"allowed a subclass of OuterLaw"):
+        fmomr_jax.register("outer", "not_a_law", fmomr_jax.PaperInner)

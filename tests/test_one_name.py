@@ -12,7 +12,7 @@ import pytest
 import fmomr_jax as fm
 from fmomr_jax.config import canonical_path, load_config, schema_for
 from fmomr_jax.experiments import distributions as D
-from fmomr_jax.experiments import tuning
+from fmomr_jax.experiments import tune_outputs, tune_spec, tuning
 from fmomr_jax.model.controllers import CONTROLLER_KEYS, PAPER_CLASSES
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -84,22 +84,22 @@ def test_outputs_use_the_one_name_whatever_name_the_input_used():
     (d,) = D.parse_vary({"controller": {"T_y": {"uniform": [0.3, 0.5]}}}, cfg.data)
     assert d.path == "outer.T_y"  # the sweep's column, its stream and its summary's key
     assert set(D.columns(D.sample([d], 4, seed=0))) == {"outer.T_y"}
-    spec = tuning.parse_spec({"fields": ["controller.T_y", "controller.m_y"],
+    spec = tune_spec.parse_spec({"fields": ["controller.T_y", "controller.m_y"],
                               "bounds": {"controller.T_y": [0.1, 0.5]},
                               "vary": {"controller.k_d": {"uniform": [1.0, 2.0]}}})
     assert spec.fields == ("outer.T_y", "predefined_time.m_y") and set(spec.bounds) == {"outer.T_y"}
     assert set(spec.vary) == {"inner.k_d"}
     # tuned.toml: the file's [controller] folded into the sections, the tuned values beside them.
-    _, _, overrides = tuning.load_tuning_file({"preset": "nominal", "controller": {"T_x": 0.9},
+    _, _, overrides = tune_spec.load_tuning_file({"preset": "nominal", "controller": {"T_x": 0.9},
                                                "tune": {"fields": ["controller.T_y"]}})
-    tuned = tuning.tuned_overrides(overrides, {"outer.T_y": 0.45})
+    tuned = tune_outputs.tuned_overrides(overrides, {"outer.T_y": 0.45})
     assert tuned == {"preset": "nominal", "outer": {"T_x": 0.9, "T_y": 0.45}}
     reread = load_config(None, tuned)
     assert (reread.data["outer"]["T_x"], reread.data["outer"]["T_y"]) == (0.9, 0.45)
 
 
 def test_a_restarts_perturbation_follows_the_fields_not_the_order_or_names_of_the_keys():
-    spec = tuning.parse_spec({"fields": ["outer.T_y", "predefined_time.m_y", "compensator.gamma_r"],
+    spec = tune_spec.parse_spec({"fields": ["outer.T_y", "predefined_time.m_y", "compensator.gamma_r"],
                               "restarts": 2, "seed": 3})
     u = {"outer.T_y": np.float64(0.1), "predefined_time.m_y": np.float64(-0.4), "compensator.gamma_r": np.float64(-4.6)}
     sorted_u = dict(sorted(u.items()))  # the order an optax update gives back

@@ -179,7 +179,8 @@ def test_a_sweep_of_a_gain_the_loop_does_not_read_is_an_error_before_compiling(t
 
 
 def test_a_tuning_of_a_gain_the_loop_does_not_read_is_an_error(tmp_path):
-    from fmomr_jax.experiments.tuning import load_tuning_file, tune
+    from fmomr_jax.experiments.tune_spec import load_tuning_file
+    from fmomr_jax.experiments.tuning import tune
 
     path = _write_smc(tmp_path, '[tune]\nfields = ["outer.kp_y", "predefined_time.m_w"]\nsteps = 1\ntrain_runs = 2\n'
                                 'held_out_runs = 2\n')
@@ -262,7 +263,7 @@ def test_every_shipped_job_file_names_only_what_its_loop_reads(path):
     from fmomr_jax.config import read_toml
     from fmomr_jax.experiments.falsification import load_falsify
     from fmomr_jax.experiments.sweep import load_sweep
-    from fmomr_jax.experiments.tuning import load_tuning_file
+    from fmomr_jax.experiments.tune_spec import load_tuning_file
 
     data = read_toml(path)
     if "sweep" in data:

@@ -13,29 +13,30 @@ import pytest
 import fmomr_jax as fm
 from fmomr_jax import cli
 from fmomr_jax.config import ConfigError, schema_for
-from fmomr_jax.experiments import tuning
+from fmomr_jax.experiments import tune_outputs, tune_spec, tune_verify, tuning
+from fmomr_jax.experiments.reparam import Constraint, Reparam, constraint_for
 
 ROOT = Path(__file__).resolve().parent.parent
 
 
 def test_constraints_follow_the_schema_dt_and_user_bounds():
     s = fm.Settings()
-    assert tuning.constraint_for("predefined_time.m_y", s) == tuning.Constraint("predefined_time.m_y", 0.0, 0.5)
-    assert tuning.constraint_for("outer.T_y", s) == tuning.Constraint("outer.T_y", s.dt, math.inf)
-    assert tuning.constraint_for("predefined_time.sigma_x", s).low == 0.0
-    assert tuning.constraint_for("inner.k_d", s) == tuning.Constraint("inner.k_d", 0.0, math.inf)
-    assert tuning.constraint_for("compensator.gamma_r", s).low == 0.0
-    assert tuning.constraint_for("outer.T_y", s, (0.1, 0.5)) == tuning.Constraint("outer.T_y", 0.1, 0.5)
-    assert tuning.constraint_for("predefined_time.m_x", s, (-1.0, 0.3)).low == 0.0  # intersected
+    assert constraint_for("predefined_time.m_y", s) == Constraint("predefined_time.m_y", 0.0, 0.5)
+    assert constraint_for("outer.T_y", s) == Constraint("outer.T_y", s.dt, math.inf)
+    assert constraint_for("predefined_time.sigma_x", s).low == 0.0
+    assert constraint_for("inner.k_d", s) == Constraint("inner.k_d", 0.0, math.inf)
+    assert constraint_for("compensator.gamma_r", s).low == 0.0
+    assert constraint_for("outer.T_y", s, (0.1, 0.5)) == Constraint("outer.T_y", 0.1, 0.5)
+    assert constraint_for("predefined_time.m_x", s, (-1.0, 0.3)).low == 0.0  # intersected
     with pytest.raises(ConfigError, match="settings.dt"):
-        tuning.constraint_for("settings.dt", s)
+        constraint_for("settings.dt", s)
     with pytest.raises(ConfigError, match="low >= high"):
-        tuning.constraint_for("outer.T_y", s, (0.5, 0.1))
+        constraint_for("outer.T_y", s, (0.5, 0.1))
 
 
 @pytest.mark.parametrize("low, high", [(0.0, 0.5), (1e-3, math.inf), (-math.inf, 2.0), (-math.inf, math.inf)])
 def test_reparameterisation_satisfies_its_constraint_and_inverts(low, high):
-    c = tuning.Constraint("controller.x", low, high)
+    c = Constraint("controller.x", low, high)
     u = jnp.linspace(-30.0, 30.0, 121)
     x = np.asarray(c.to_natural(u))
     assert np.all(x >= low) and np.all(x <= high)
@@ -46,10 +47,10 @@ def test_reparameterisation_satisfies_its_constraint_and_inverts(low, high):
 
 
 def test_a_start_on_a_bound_is_moved_inside():
-    c = tuning.Constraint("outer.T_y", 0.01, 0.5)
+    c = Constraint("outer.T_y", 0.01, 0.5)
     x = float(c.to_natural(jnp.asarray(c.to_unconstrained(0.5))))
     assert 0.01 < x < 0.5 and x == pytest.approx(0.5 - 0.02 * 0.49)
-    positive = tuning.Constraint("compensator.gamma_r", 0.0, math.inf)
+    positive = Constraint("compensator.gamma_r", 0.0, math.inf)
     assert float(positive.to_natural(jnp.asarray(positive.to_unconstrained(0.01)))) == pytest.approx(0.01, rel=1e-14)
     assert float(positive.to_natural(jnp.asarray(positive.to_unconstrained(0.0)))) == pytest.approx(0.02)
 
@@ -60,7 +61,7 @@ def _small_spec(**kw):
              "objective": {"iae": 1.0, "late": 1.0, "late_fraction": 0.2},
              "vary": {"initial.pose": {"disk": 0.5}}}
     table.update(kw)
-    return tuning.parse_spec(table)
+    return tune_spec.parse_spec(table)
 
 
 def test_a_few_steps_lower_the_loss_and_keep_the_constraints():
@@ -75,7 +76,7 @@ def test_a_few_steps_lower_the_loss_and_keep_the_constraints():
     assert min(losses[1:]) < losses[0]
     assert result.report["objective"]["best"] < result.report["objective"]["initial"]
     for path, value in result.tuned.items():
-        c = tuning.constraint_for(path, cfg.settings)
+        c = constraint_for(path, cfg.settings)
         assert c.low < value < c.high, (path, value)
     assert 0.0 < result.tuned["predefined_time.m_y"] < 0.5
     assert set(result.report["before"]) == {"train", "held_out"} == set(result.report["after"])
@@ -87,11 +88,11 @@ def test_the_start_is_kept_when_every_path_holds_fewer_verification_runs(monkeyp
     # verification says the start holds every run and any other gains none.
     cfg = fm.load_config("nominal", sets=["settings.t_final=0.05"])
     spec = _small_spec(steps=2, train_runs=2, held_out_runs=2, restarts=2)
-    reparam = tuning.Reparam([tuning.constraint_for(p, cfg.settings, spec.bounds.get(p), schema_for(cfg.data))
+    reparam = Reparam([constraint_for(p, cfg.settings, spec.bounds.get(p), schema_for(cfg.data))
                               for p in spec.fields])
     initial = {p: np.asarray(fm.get_field(cfg.params, p), np.float64) for p in spec.fields}
     start = {p: float(v) for p, v in reparam.to_natural(reparam.to_unconstrained(initial)).items()}
-    real = tuning.verification_metrics
+    real = tune_verify.verification_metrics
 
     def rigged(cfg_, values, batch, *args, **kw):
         out = dict(real(cfg_, values, batch, *args, **kw))
@@ -111,9 +112,9 @@ def test_the_start_is_kept_when_every_path_holds_fewer_verification_runs(monkeyp
 def test_per_run_combination_without_clipping_equals_the_exact_gradient():
     cfg = fm.load_config("nominal", sets=["settings.t_final=0.02"])
     spec = _small_spec(fields=["outer.T_y", "predefined_time.m_y"], train_runs=2)
-    reparam = tuning.Reparam([tuning.constraint_for(p, cfg.settings) for p in spec.fields])
+    reparam = Reparam([constraint_for(p, cfg.settings) for p in spec.fields])
     train, _ = tuning.draw_batches(cfg, spec)
-    params = tuning.batched_params(cfg.params, train)
+    params = tune_verify.batched_params(cfg.params, train)
     u = reparam.to_unconstrained({p: np.asarray(fm.params.get_field(cfg.params, p)) for p in spec.fields})
     settings = tuning.training_settings(cfg.settings, spec)
     exact = tuning.make_value_and_grad(reparam, params, settings, spec.objective)(u)[1]
@@ -241,10 +242,10 @@ def test_a_gain_of_a_part_the_config_does_not_hold_fails_with_one_line(tmp_path,
 
 @pytest.mark.parametrize("path", sorted((ROOT / "tuning").glob("*.toml")), ids=lambda p: p.name)
 def test_the_shipped_tuning_files_load_and_every_tuned_field_is_held(path):
-    cfg, spec, _ = tuning.load_tuning_file(path)
+    cfg, spec, _ = tune_spec.load_tuning_file(path)
     for field in spec.fields:
         fm.get_field(cfg.params, field)  # a field of a part the config holds
-        tuning.constraint_for(field, cfg.settings, spec.bounds.get(field), schema_for(cfg.data))
+        constraint_for(field, cfg.settings, spec.bounds.get(field), schema_for(cfg.data))
     assert spec.restarts >= 1 and spec.rounds >= 1 and spec.train_runs >= 1
 
 
@@ -328,7 +329,7 @@ def test_bad_restart_and_round_keys_fail_with_one_line(change, message):
 def _toy_path(spec, shares, steps_seen):
     """run_path on loss sum (u - 3)^2 from u = 0 (the loss falls at every step), with a check
     that answers the given shares in the order it is called and records the u it was given."""
-    reparam = tuning.Reparam([tuning.Constraint("inner.k_d", -math.inf, math.inf)])
+    reparam = Reparam([Constraint("inner.k_d", -math.inf, math.inf)])
 
     def value_and_grad(u):
         d = u["inner.k_d"] - 3.0
@@ -346,21 +347,21 @@ def test_a_path_hands_back_its_best_verified_point_not_its_lowest_loss():
     spec = _small_spec(steps=8, patience=100, select_every=2)
     seen: list = []
     path = _toy_path(spec, [0.2, 0.5, 0.9, 0.9, 0.7], seen)
-    k_d = [row["inner.k_d"] for row in path["history"]]
+    k_d = [row["inner.k_d"] for row in path.history]
     assert seen == pytest.approx([k_d[s] for s in (0, 2, 4, 6, 8)])  # steps 0, K, 2K, ...
-    assert path["lowest_step"] == 8 and path["selected_step"] == 6  # the tie at 0.9 goes to the lower loss
-    assert float(path["best_u"]["inner.k_d"]) == k_d[6] and path["best"] == path["history"][6]["loss"]
-    assert path["verified"] == {"within_bound_all_axes": 0.9} and path["lowest"] == path["history"][8]["loss"]
-    assert [row.get("verified_within_bound") for row in path["history"]] == [0.2, None, 0.5, None, 0.9, None, 0.9,
+    assert path.lowest_step == 8 and path.selected_step == 6  # the tie at 0.9 goes to the lower loss
+    assert float(path.best_u["inner.k_d"]) == k_d[6] and path.best == path.history[6]["loss"]
+    assert path.verified == {"within_bound_all_axes": 0.9} and path.lowest == path.history[8]["loss"]
+    assert [row.get("verified_within_bound") for row in path.history] == [0.2, None, 0.5, None, 0.9, None, 0.9,
                                                                              None, 0.7]
     # The lowest-loss step is verified too when it is not a multiple of K, and can win.
     seen = []
     path = _toy_path(_small_spec(steps=7, patience=100, select_every=3), [0.2, 0.5, 0.5, 0.6], seen)
-    assert len(seen) == 4 and path["selected_step"] == path["lowest_step"] == 7
+    assert len(seen) == 4 and path.selected_step == path.lowest_step == 7
     # select_every = 0 (the default): the lowest-loss point, nothing verified.
     seen = []
     plain = _toy_path(_small_spec(steps=8, patience=100), [], seen)
-    assert seen == [] and float(plain["best_u"]["inner.k_d"]) == k_d[8] and "verified" not in plain
+    assert seen == [] and float(plain.best_u["inner.k_d"]) == k_d[8] and plain.verified is None and plain.selection() == {}
 
 
 def test_tuning_with_select_every_hands_back_the_held_out_best_step(tmp_path, monkeypatch):
@@ -369,7 +370,7 @@ def test_tuning_with_select_every_hands_back_the_held_out_best_step(tmp_path, mo
     t_y = [row["outer.T_y"] for row in plain.history]
     assert t_y == sorted(t_y, reverse=True)  # this start's descent shortens T_y at every step
     window = (t_y[3], t_y[1])  # the verification holds every run for steps 2 and 3 only (open window)
-    real = tuning.verification_metrics
+    real = tune_verify.verification_metrics
 
     def rigged(cfg_, values, batch, *args, **kw):
         out = dict(real(cfg_, values, batch, *args, **kw))
@@ -386,6 +387,6 @@ def test_tuning_with_select_every_hands_back_the_held_out_best_step(tmp_path, mo
     assert chosen.tuned == {p: plain.history[3][p] for p in spec.fields}
     assert chosen.report["after"]["held_out"]["within_bound_all_axes"] == 1.0
     assert any(line.startswith("kept step 3") for line in lines)
-    tuning.write_outputs(chosen, {}, tmp_path)
+    tune_outputs.write_outputs(chosen, {}, tmp_path)
     rows = list(csv.DictReader((tmp_path / "history.csv").open()))
     assert [r["verified_within_bound"] for r in rows] == ["0.0", "0.0", "1.0", "1.0", "0.0"]

@@ -62,16 +62,16 @@ class SimulationResult(NamedTuple):
     def to_dataframe(self, params=None):
         """A pandas DataFrame, one row per run: the batched inputs of ``params`` (when given),
         the metrics (``settling_time.x`` ..., as the sweep tables name them) and the status by
-        name. See :func:`fmomr_jax.report.to_dataframe`."""
-        from ..report import to_dataframe
+        name. See :func:`fmomr_jax.engine.results.to_dataframe`."""
+        from .results import to_dataframe
 
         return to_dataframe(self, params)
 
     def plot(self, ax=None):
         """A batch: settling time against |e0| per axis, each axis's bound T marked. One run
         recorded with ``settings.record``: its errors over time. Returns the matplotlib axes.
-        See :func:`fmomr_jax.report.plot_result`."""
-        from ..report import plot_result
+        See :func:`fmomr_jax.engine.results.plot_result`."""
+        from .results import plot_result
 
         return plot_result(self, ax)
 

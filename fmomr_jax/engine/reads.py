@@ -33,15 +33,11 @@ import jax.numpy as jnp
 from jax._src.interpreters import partial_eval as _pe
 
 from ..errors import ConfigError
-from ..params import Params, Settings, resolve_path
+from ..params import Params, Settings, leaf_path, resolve_path
 from ..registry import KINDS
 
 _CACHE: OrderedDict = OrderedDict()
 _CACHE_SIZE = 64
-
-
-def _path(key_path) -> str:
-    return ".".join(str(getattr(k, "name", getattr(k, "key", k))) for k in key_path)
 
 
 def _trace_settings(settings: Settings) -> Settings:
@@ -64,7 +60,7 @@ def read_paths(params: Params, settings: Settings) -> frozenset[str]:
         return _CACHE[key]
     closed = jax.make_jaxpr(lambda p: simulate_unjitted(p, trace_settings))(params)
     _, used = _pe.dce_jaxpr(closed.jaxpr, [True] * len(closed.jaxpr.outvars), instantiate=False)
-    out = frozenset(_path(path) for (path, _), read in zip(leaves, used) if read)
+    out = frozenset(leaf_path(path) for (path, _), read in zip(leaves, used) if read)
     _CACHE[key] = out
     if len(_CACHE) > _CACHE_SIZE:
         _CACHE.popitem(last=False)
@@ -119,7 +115,7 @@ def check_read(params: Params, settings: Settings, path: str, where: str = "") -
 
 def _leaf_paths(params: Params) -> list[str]:
     """Every leaf's path in ``params``, in the tree's order."""
-    return [_path(p) for p, _ in jax.tree_util.tree_flatten_with_path(params)[0]]
+    return [leaf_path(p) for p, _ in jax.tree_util.tree_flatten_with_path(params)[0]]
 
 
 __all__ = ["check_read", "read_paths"]

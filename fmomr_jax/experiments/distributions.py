@@ -44,6 +44,7 @@ import numpy as np
 from ..config import SCHEMA as _SCHEMA
 from ..config import canonical_path, schema_for, validate_value
 from ..errors import ConfigError, did_you_mean
+from ..params import POSE_COLUMNS
 
 KINDS = ("uniform", "normal", "log_uniform", "choice", "grid", "disk")
 STATIC_KINDS = ("choice", "grid")
@@ -60,7 +61,6 @@ _FIXED = {
     "settings.record": "sweeps keep no time series",
     "settings.checkpoint_segments": "it only matters for gradients",
 }
-POSE_COLUMNS = ("initial.pose.x", "initial.pose.y", "initial.pose.theta")
 
 
 @dataclass(frozen=True)

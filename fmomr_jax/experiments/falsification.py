@@ -65,6 +65,7 @@ from ..engine.programs import ProgramStore
 from ..engine.reads import check_read
 from ..errors import ConfigError
 from ..fields import Field, check_table, check_value, defaults
+from .falsify_records import OUTPUTS, FalsifyResult, MethodLog
 from .progress import progress_bar
 from .search_space import SearchSpace, parse_space
 
@@ -188,10 +189,6 @@ def load_falsify(source, sets=(), budget=None, methods=None, seed=None) -> Falsi
 # ---------------------------------------------------------------------------------------------
 # Evaluation: one compiled forward block, one compiled gradient call
 # ---------------------------------------------------------------------------------------------
-
-OUTPUTS = ("margin", "margin_axes", "smooth_margin", "time_margin", "settling_time", "predicted", "within_bound",
-           "status")
-
 
 def _outputs(metrics, margins) -> dict:
     return {"margin": margins["margin"], "margin_axes": margins["margin_axes"],
@@ -385,38 +382,6 @@ def executor_map(executor, spec: FalsifySpec) -> Callable:
 # ---------------------------------------------------------------------------------------------
 
 
-@dataclass
-class MethodLog:
-    """Every point one method evaluated, in order, with the budget spent when it was."""
-
-    method: str
-    z: list = field(default_factory=list)
-    outputs: list = field(default_factory=list)
-    budget: list = field(default_factory=list)  # cumulative budget after each point
-    step: list = field(default_factory=list)  # generation, descent step, or chunk
-    spent: float = 0.0
-
-    def add(self, z, outputs: dict, cost_each: float, step: int):
-        z = np.asarray(z, np.float64)
-        n = z.shape[0]
-        self.z.append(z)
-        self.outputs.append(outputs)
-        self.budget.append(self.spent + cost_each * np.arange(1, n + 1))
-        self.step.append(np.full(n, step, np.int64))
-        self.spent += cost_each * n
-
-    def charge(self, cost: float):
-        """Spend budget on work that evaluates no new point (a gradient at points already logged)."""
-        self.spent += cost
-
-    def table(self) -> dict:
-        """``{"z", "budget", "step", output names...}``, concatenated."""
-        out = {"z": np.concatenate(self.z), "budget": np.concatenate(self.budget), "step": np.concatenate(self.step)}
-        for k in OUTPUTS:
-            out[k] = np.concatenate([o[k] for o in self.outputs])
-        return out
-
-
 def _key(spec: FalsifySpec, method: str) -> int:
     return int(np.random.SeedSequence([spec.seed, _STREAMS[method]]).generate_state(1)[0])
 
@@ -556,19 +521,6 @@ def run_method(spec: FalsifySpec, evaluator: Evaluator, method: str, gradient_co
 # ---------------------------------------------------------------------------------------------
 # The search
 # ---------------------------------------------------------------------------------------------
-
-
-@dataclass
-class FalsifyResult:
-    """What :func:`falsify` returns: the report (``report.json``'s content), the search's
-    record (``search.json``), every evaluation (a dict of columns) and the verdict line."""
-
-    report: dict
-    search: dict
-    evaluations: dict
-    verdict: str
-    out: Path | None = None
-    logs: dict = field(default_factory=dict)
 
 
 def exact_settings(spec: FalsifySpec):

@@ -28,6 +28,7 @@ import numpy as np
 from ..config import merge, validate
 from ..engine.metrics import AXES, STATUS_NAMES
 from ..errors import ConfigError
+from .falsify_records import FalsifyResult, MethodLog
 from .sweep_store import OutputError, atomic_write
 
 # ---------------------------------------------------------------------------------------------
@@ -93,13 +94,11 @@ class Store:
         self.write(f"methods/{log.method}.parquet", buf.getvalue())
 
     def load_method(self, method: str, space):
-        """The finished method's :class:`~fmomr_jax.falsify.MethodLog`, or None."""
+        """The finished method's :class:`~fmomr_jax.experiments.falsify_records.MethodLog`, or None."""
         path = self.root / "methods" / f"{method}.parquet"
         if not (self.resume and path.exists()):
             return None
         import pyarrow.parquet as pq
-
-        from .falsification import MethodLog
 
         table = pq.read_table(path).to_pydict()
         z = np.column_stack([np.asarray(table[f"z[{j}]"], np.float64) for j in range(space.dim)])
@@ -163,8 +162,6 @@ def _machine() -> dict:
 def assemble(spec, logs: dict, verifier, gradient_cost, measured, evaluator, timings: dict, wall: float):
     """The report, the search record, the evaluations and the verdict of a finished search."""
     import jax
-
-    from .falsification import FalsifyResult
 
     tables = {m: log.table() for m, log in logs.items()}
     best_index = {m: int(np.argmin(t["margin"])) for m, t in tables.items()}

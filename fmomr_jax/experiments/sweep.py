@@ -455,7 +455,6 @@ def sweep(sweep_file, *, runs=None, chunk=None, seed=None, sets=(), out=None, re
       ExecutorError: the cluster could not finish (finished chunks are kept; rerun with resume).
     """
     import jax
-    import pyarrow as pa
 
     from .sweep_store import SweepStore
 
@@ -471,69 +470,19 @@ def sweep(sweep_file, *, runs=None, chunk=None, seed=None, sets=(), out=None, re
     pindex = jax.process_index() if process_index is None else process_index
     pcount = jax.process_count() if process_count is None else process_count
     runner = BlockRunner(spec.block, devices)
-
-    # With a store, finished chunks live on disk only (memory stays flat in the number of runs).
-    done, tables, todo = set(), {}, []
-    for c in chunks:
-        if store is not None and resume:
-            table, why = store.load_chunk(c.index, c.run_ids)
-            if table is not None:
-                done.add(c.index)
-                continue
-            if why != "missing":
-                log(f"chunk {c.index}: {why}; recomputing")
-        if c.index % pcount == pindex:
-            todo.append(c)
-    if done:
-        log(f"resuming: {len(done)} of {len(chunks)} chunks already done")
+    done, todo = pending_chunks(chunks, store, resume, pindex, pcount, log)
 
     t0 = time.perf_counter()
-    computed_runs = computed_steps = 0
+    tables: dict[int, Any] = {}  # without a store, the chunks' tables; with one, they live on disk only
     bar = _progress(sum(c.run_ids.size for c in todo), progress)
-    compile_by_worker: dict[str, float] = {}  # remote: seconds compiling per worker process
-    remote_compilations = 0
     try:
         if remote:
-            # One task per chunk; the bar and the counts follow the tasks as they finish.
-            import functools
-
-            task = functools.partial(chunk_task, spec, str(out), groups)
-            for c, info in executor.map_unordered(task, todo, label="sweep_chunk"):
-                done.add(c.index)
-                computed_runs += info["runs"]
-                computed_steps += info["run_steps"]
-                remote_compilations += info["compilations"]
-                compile_by_worker[info["worker"]] = compile_by_worker.get(info["worker"], 0.0) + info["compile_s"]
-                bar.update(info["runs"])
-                elapsed = time.perf_counter() - t0
-                bar.set_postfix_str(f"{computed_steps / max(elapsed, 1e-9):.3g} run-steps/s", refresh=False)
+            counts = run_remote(spec, todo, groups, str(out), executor, done, bar, t0)
         else:
-            for c in todo:
-                s = settings[c.group]
-                table = run_chunk(spec, c, s, runner, on_block=bar.update, group=groups[c.group])
-                if store is not None:
-                    store.write_chunk(c.index, table)
-                else:
-                    tables[c.index] = table
-                done.add(c.index)
-                computed_runs += c.run_ids.size
-                computed_steps += c.run_ids.size * s.n_steps
-                elapsed = time.perf_counter() - t0
-                bar.set_postfix_str(f"{computed_steps / max(elapsed, 1e-9):.3g} run-steps/s", refresh=False)
+            counts = run_local(spec, todo, groups, settings, runner, store, tables, done, bar, t0)
     finally:
         bar.close()
-    wall = time.perf_counter() - t0
-    # Workers compile side by side: the longest any of them spent is what compiling cost the wall time.
-    compile_s = max(compile_by_worker.values(), default=0.0) if remote else runner.compile_s
-    timing = {"wall_s": wall, "compile_s": compile_s,
-              "compilations": remote_compilations if remote else runner.compilations,
-              "groups": len(groups), "runs_computed": computed_runs,
-              "run_steps_computed": computed_steps,
-              "run_steps_per_s": computed_steps / (wall - compile_s) if wall > compile_s else None,
-              "run_steps_per_s_with_compile": computed_steps / wall if wall > 0 else None,
-              "executor": executor.describe() if remote else "local"}
-    if remote:
-        timing["workers"] = len(compile_by_worker)  # the worker processes that computed a chunk
+    timing = counts.timing(time.perf_counter() - t0, runner, len(groups), executor if remote else None)
 
     if pcount > 1 and process_count is None:
         from jax.experimental import multihost_utils
@@ -546,30 +495,126 @@ def sweep(sweep_file, *, runs=None, chunk=None, seed=None, sets=(), out=None, re
         if store is not None:
             log(f"process {pindex} of {pcount}: wrote {len(todo)} chunks; {len(chunks) - len(done)} of "
                 f"{len(chunks)} not there yet: when every process is done, rerun with --resume on one process to merge")
-        merged = pa.concat_tables([tables[i] for i in sorted(tables)]) if tables else None
-        return SweepResult(merged, None, Path(out) if out is not None else None)
+        return SweepResult(_concat(tables), None, Path(out) if out is not None else None)
+    return finish(spec, store, chunks, tables, timing, reproducibility(spec, runner.devices), plots)
 
-    from .sweep_summary import summarize, verdict
+
+def pending_chunks(chunks, store, resume: bool, pindex: int, pcount: int, log) -> tuple[set, list]:
+    """(the chunks already done in ``store``, the chunks this process computes): on resume a
+    valid chunk on disk is done, one that is not is recomputed (with a line saying why); this
+    process takes every ``pcount``-th chunk of the rest, from ``pindex``."""
+    done, todo = set(), []
+    for c in chunks:
+        if store is not None and resume:
+            table, why = store.load_chunk(c.index, c.run_ids)
+            if table is not None:
+                done.add(c.index)
+                continue
+            if why != "missing":
+                log(f"chunk {c.index}: {why}; recomputing")
+        if c.index % pcount == pindex:
+            todo.append(c)
+    if done:
+        log(f"resuming: {len(done)} of {len(chunks)} chunks already done")
+    return done, todo
+
+
+@dataclass
+class Counts:
+    """What this process's loop over chunks computed (local or on an executor's workers)."""
+
+    runs: int = 0
+    run_steps: int = 0
+    compilations: int = 0
+    compile_by_worker: dict = field(default_factory=dict)  # remote: seconds compiling per worker process
+
+    def timing(self, wall: float, runner: "BlockRunner", groups: int, executor=None) -> dict:
+        """summary.json's ``timing``: wall and compile time, the throughput with and without compiling."""
+        remote = executor is not None
+        # Workers compile side by side: the longest any of them spent is what compiling cost the wall time.
+        compile_s = max(self.compile_by_worker.values(), default=0.0) if remote else runner.compile_s
+        timing = {"wall_s": wall, "compile_s": compile_s,
+                  "compilations": self.compilations if remote else runner.compilations,
+                  "groups": groups, "runs_computed": self.runs,
+                  "run_steps_computed": self.run_steps,
+                  "run_steps_per_s": self.run_steps / (wall - compile_s) if wall > compile_s else None,
+                  "run_steps_per_s_with_compile": self.run_steps / wall if wall > 0 else None,
+                  "executor": executor.describe() if remote else "local"}
+        if remote:
+            timing["workers"] = len(self.compile_by_worker)  # the worker processes that computed a chunk
+        return timing
+
+
+def _show_rate(bar, counts: Counts, t0: float) -> None:
+    elapsed = time.perf_counter() - t0
+    bar.set_postfix_str(f"{counts.run_steps / max(elapsed, 1e-9):.3g} run-steps/s", refresh=False)
+
+
+def run_local(spec: SweepSpec, todo: list, groups: list, settings: list, runner: "BlockRunner", store, tables: dict,
+              done: set, bar, t0: float) -> Counts:
+    """The chunks ``todo`` in this process, one after another (``settings``: each group's): each
+    written to ``store`` (or kept in ``tables``) as it finishes and added to ``done``."""
+    counts = Counts()
+    for c in todo:
+        s = settings[c.group]
+        table = run_chunk(spec, c, s, runner, on_block=bar.update, group=groups[c.group])
+        if store is not None:
+            store.write_chunk(c.index, table)
+        else:
+            tables[c.index] = table
+        done.add(c.index)
+        counts.runs += c.run_ids.size
+        counts.run_steps += c.run_ids.size * s.n_steps
+        _show_rate(bar, counts, t0)
+    return counts
+
+
+def run_remote(spec: SweepSpec, todo: list, groups: list, out: str, executor, done: set, bar, t0: float) -> Counts:
+    """The chunks ``todo`` as one executor task each (:func:`chunk_task`: the workers write them
+    to ``out``); the bar and the counts follow the tasks as they finish."""
+    counts = Counts()
+    task = functools.partial(chunk_task, spec, out, groups)
+    for c, info in executor.map_unordered(task, todo, label="sweep_chunk"):
+        done.add(c.index)
+        counts.runs += info["runs"]
+        counts.run_steps += info["run_steps"]
+        counts.compilations += info["compilations"]
+        counts.compile_by_worker[info["worker"]] = counts.compile_by_worker.get(info["worker"], 0.0) + info["compile_s"]
+        bar.update(info["runs"])
+        _show_rate(bar, counts, t0)
+    return counts
+
+
+def _concat(tables: dict):
+    import pyarrow as pa
+
+    return pa.concat_tables([tables[i] for i in sorted(tables)]) if tables else None
+
+
+def finish(spec: SweepSpec, store, chunks: list, tables: dict, timing: dict, reproducibility: dict,
+           plots: bool = True) -> "SweepResult":
+    """Every chunk is done: the summary and the verdict; with a store, also ``results.parquet``
+    (the chunks merged), ``worst_run.toml``, the plots and, last, ``summary.json`` (a directory
+    with summary.json is complete)."""
+    from .sweep_summary import needed_columns, summarize, verdict
 
     if store is None:
-        results = pa.concat_tables([tables[i] for i in sorted(tables)])
-        summary = summarize(results, spec, timing, reproducibility(spec, runner.devices))
+        results = _concat(tables)
+        summary = summarize(results, spec, timing, reproducibility)
         return SweepResult(results, summary, None, verdict(summary))
 
     # Rows in chunk order (= run id order unless static fields vary: then by group, run id within).
     digest = store.merge([c.index for c in chunks], "results.parquet")
     # Read back only what the summary and plots use: memory stays flat in the number of runs.
-    from .sweep_summary import needed_columns
-
     results = store.read("results.parquet", columns=needed_columns(store.schema("results.parquet").names))
-    summary = summarize(results, spec, timing, reproducibility(spec, runner.devices))
+    summary = summarize(results, spec, timing, reproducibility)
     summary["results_sha256"] = digest
     if summary["worst"] is not None:
         import tomli_w
 
         worst_id = summary["worst"]["inputs"]["run_id"]
         store.write("worst_run.toml", tomli_w.dumps(run_config(spec, results, worst_id)).encode())
-        summary["worst"]["reproduce"] = f"fmomr simulate --config {Path(out) / 'worst_run.toml'}"
+        summary["worst"]["reproduce"] = f"fmomr simulate --config {store.out / 'worst_run.toml'}"
     if plots:
         from . import sweep_plots
 
@@ -577,9 +622,8 @@ def sweep(sweep_file, *, runs=None, chunk=None, seed=None, sets=(), out=None, re
             store.write(name, png)
     import json
 
-    # Written last: a directory with summary.json is complete.
     store.write("summary.json", (json.dumps(_jsonable(summary), indent=2) + "\n").encode())
-    return SweepResult(None, summary, Path(out), verdict(summary))
+    return SweepResult(None, summary, store.out, verdict(summary))
 
 
 def run_config(spec: SweepSpec, table, run_id: int) -> dict:
@@ -622,5 +666,5 @@ def _jsonable(x):
     return x
 
 
-__all__ = ["BlockRunner", "Chunk", "SweepResult", "SweepSpec", "chunk_task", "load_sweep", "plan", "process_runner",
-           "run_chunk", "sweep"]
+__all__ = ["BlockRunner", "Chunk", "Counts", "SweepResult", "SweepSpec", "chunk_task", "finish", "load_sweep",
+           "pending_chunks", "plan", "process_runner", "run_chunk", "run_local", "run_remote", "sweep"]

@@ -24,7 +24,7 @@ def run(args) -> int:
     import numpy as np
 
     from ...engine.closed_loop import simulate
-    from ...report import format_table, metrics_to_dict
+    from ...engine.results import format_table, metrics_to_dict
 
     settings = cfg.settings
     if args.out:

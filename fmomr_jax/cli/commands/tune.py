@@ -27,7 +27,7 @@ def register(sub):
     p.add_argument("--set", dest="sets", action="append", default=[], metavar="SECTION.KEY=VALUE",
                    help="override one config value, VALUE in TOML syntax (repeatable)")
     from ...experiments.executor import add_arguments
-    from ...experiments.tuning import VERIFY_CHUNK
+    from ...experiments.tune_verify import VERIFY_CHUNK
 
     add_arguments(p)  # the hard-limit verifications run there; the optimiser runs here
     p.add_argument("--verify-chunk", type=int, default=VERIFY_CHUNK, metavar="N",
@@ -39,7 +39,9 @@ def run(args) -> int:
     import dataclasses
 
     from ...config import ConfigError
-    from ...experiments.tuning import load_tuning_file, tune, with_sets, write_outputs
+    from ...experiments.tune_outputs import write_outputs
+    from ...experiments.tune_spec import load_tuning_file
+    from ...experiments.tuning import tune, with_sets
 
     cfg, spec, overrides = load_tuning_file(args.file, args.sets)
     if args.steps is not None:

@@ -1,4 +1,7 @@
-"""Turning a run's metrics into tables, JSON, plain Python values, DataFrames and plots."""
+"""A run's results as tables, JSON, plain Python values, DataFrames and plots: the helpers
+behind :meth:`SimulationResult.to_dataframe` and :meth:`SimulationResult.plot`, and the
+``fmomr simulate`` output. It imports the engine's leaves (axes, devices, metrics) only, so the
+closed loop can call it without an import cycle."""
 
 from __future__ import annotations
 
@@ -6,8 +9,8 @@ import math
 
 import numpy as np
 
-from .engine.metrics import AXES, STATUS_NAMES, metric_columns
-from .params import Params, config_path
+from ..params import POSE_COLUMNS, Params, config_path, leaf_path
+from .metrics import AXES, STATUS_NAMES, metric_columns
 
 
 def _float(x):
@@ -68,16 +71,15 @@ def input_columns(params: Params) -> dict:
     ``initial.pose.y``, ``initial.pose.theta``, as in the sweep tables)."""
     import jax
 
-    from .engine.batch import batch_axes
-    from .engine.devices import axes_of_leaves
-    from .experiments.distributions import POSE_COLUMNS
+    from .axes import batch_axes
+    from .devices import axes_of_leaves
 
     cols = {}
     axes = batch_axes(params)
     for (path, leaf), axis in zip(jax.tree_util.tree_leaves_with_path(params), axes_of_leaves(params, axes)):
         if axis is None:
             continue
-        name = config_path(params, ".".join(str(getattr(p, "name", p)) for p in path))
+        name = config_path(params, leaf_path(path))
         values = np.asarray(leaf)
         if values.ndim == 1:
             cols[name] = values
