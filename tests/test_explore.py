@@ -120,3 +120,16 @@ def test_an_update_redraws_only_what_changed_and_shows_what_a_full_draw_shows():
     assert ex.redraws > redraws
     ax = ex.view.artists["axes"][1, 1]
     assert ax.get_ylim()[1] >= 0.45 and ex.view.artists["bound"][1].get_ydata()[0] == pytest.approx(0.45)
+
+
+def test_a_limit_slider_at_its_top_is_no_limit_and_the_text_field_moves_it(explorer):
+    slider = explorer.controls["limits.torque"]
+    top = 10.0 ** slider.max  # a log slider: its max is the exponent
+    assert slider.value == top  # the nominal preset has no torque limit: the slider's top
+    assert explorer.values()["limits"]["torque"] == [float("inf")] * 4
+    slider.value = 10.0 ** 2
+    assert explorer.values()["limits"]["torque"] == pytest.approx([100.0] * 4)
+    assert explorer.apply_text("limits.torque=50") and slider.value == pytest.approx(50.0)
+    assert explorer.values()["limits"]["torque"] == pytest.approx([50.0] * 4)
+    assert explorer.apply_text("limits.torque=none") and slider.value == top
+    assert explorer.values()["limits"]["torque"] == [float("inf")] * 4

@@ -328,8 +328,8 @@ class Explorer:
         if widget is not None:  # keep the slider in step, without a second update
             widget.unobserve(self._changed, names="value")
             try:
-                widget.value = _first(self.data[section][key]) if not math.isinf(_first(self.data[section][key])) \
-                    else widget.max
+                value = _first(self.data[section][key])
+                widget.value = _NO_LIMIT if math.isinf(value) else value  # a limit slider's top is "no limit"
             finally:
                 widget.observe(self._changed, names="value")
         self._schedule()

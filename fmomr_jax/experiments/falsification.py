@@ -418,6 +418,13 @@ def _sample_method(spec, evaluator, method, log, progress, map_fn):
         progress(chunk.shape[0])
 
 
+def cmaes_fitness(margin, z, projected) -> np.ndarray:
+    """CMA-ES's fitness of a population ``z`` (``Float[ndarray, "n dim"]``): the margin at its
+    projection onto the set plus the squared distance to it, the usual repair of a box-bounded
+    search. It is never below the margin and equals it inside the set."""
+    return np.asarray(margin) + np.sum((np.asarray(z) - np.asarray(projected)) ** 2, axis=1)
+
+
 def _cmaes(spec, evaluator, log, progress):
     from evosax.algorithms import CMA_ES
 
@@ -438,7 +445,7 @@ def _cmaes(spec, evaluator, log, progress):
             out = evaluator.forward(projected)
             log.add(projected, out, 1.0, g)
             progress(lam)
-            fitness = out["margin"] + np.sum((z - projected) ** 2, axis=1)
+            fitness = cmaes_fitness(out["margin"], z, projected)
             state, _ = es.tell(k_tell, population, jnp.asarray(fitness), state, params)
             state = state.replace(mean=jnp.asarray(space.project(np.asarray(state.mean))))
         if rest:  # the budget's remainder: samples of the last distribution
@@ -621,6 +628,6 @@ def falsify(source, *, budget=None, methods=None, seed=None, sets=(), out=None, 
     return result
 
 
-__all__ = ["DEFAULT_METHODS", "Evaluator", "FalsifyResult", "FalsifySpec", "METHODS", "MethodLog", "evaluate_chunks",
+__all__ = ["DEFAULT_METHODS", "cmaes_fitness", "Evaluator", "FalsifyResult", "FalsifySpec", "METHODS", "MethodLog", "evaluate_chunks",
            "falsify", "load_falsify", "parse_methods", "run_method", "verify"]
 
