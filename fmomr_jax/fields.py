@@ -9,6 +9,7 @@ defaults the same way and are checked by :func:`check_table`. A bad value raises
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import math
 from dataclasses import dataclass
@@ -138,9 +139,9 @@ def check_value(path: str, value: Any, field: Field) -> Any:
         try:
             out = [check_value(path, v, field.item) for v in value]
         except ConfigError as err:
-            if field.item.kind == "choice":
-                raise ConfigError(f"{path}: {err}".replace(f"{path}: {path} = ", f"{path}: ")) from None
-            _fail(path, list(value), field)
+            if field.item.kind != "choice":
+                _fail(path, list(value), field)
+            raise ConfigError(str(err).replace(f"{path} = ", f"{path}: ", 1)) from None  # the entry it names
         if field.distinct and len(set(map(repr, out))) != len(out):
             _fail(path, list(value), field, "names an entry twice")
         return out
@@ -201,7 +202,7 @@ def check_table(section: str, table: Any, fields: dict[str, Field]) -> dict:
         if key in table:
             out[key] = check_value(f"{section}.{key}", table[key], field)
         elif field.default is not NO_DEFAULT:
-            out[key] = field.default
+            out[key] = copy.deepcopy(field.default)  # a {} default is the table's own: never shared
         else:
             raise ConfigError(f"{section}.{key} is missing: allowed {field.range_text(key)}")
     return out

@@ -73,7 +73,6 @@ METHODS = ("gradient", "cmaes", "sobol", "lhs", "random")
 DEFAULT_METHODS = ("gradient", "cmaes", "sobol", "random")
 _STREAMS = {"random": 1, "sobol": 2, "lhs": 3, "cmaes": 4, "gradient": 5}
 
-_POSITIVE = Field("float", low=0.0)
 FALSIFY_TABLE = {
     "budget": Field("int", low=1, low_open=False, default=1000, doc="closed-loop simulations per method"),
     "methods": Field("list", item=Field("choice", choices=METHODS), min_size=1, distinct=True,
@@ -86,7 +85,7 @@ FALSIFY_TABLE = {
     "starts": Field("int", low=1, low_open=False, default=16, doc="gradient starts, vmapped together"),
     "screen": Field("float", low=0.0, high=1.0, default=0.02, doc="share of the gradient budget spent on the random screen"),
     "learning_rate": Field("float", low=0.0, default=1.5, doc="Adam's step in normalised coordinates"),
-    "line_search": Field("list", item=_POSITIVE, min_size=1, default=(1.0,), doc="fractions of each Adam step tried"),
+    "line_search": Field("list", item=Field("float", low=0.0), min_size=1, default=(1.0,), doc="fractions of each Adam step tried"),
     "cmaes_population": Field("int", low=2, low_open=False, default=32),
     "cmaes_sigma": Field("float", low=0.0, default=0.3, doc="CMA-ES initial step in normalised coordinates"),
     "gradient_cost": Field("float", low=0.0, words=("measure",), default="measure",

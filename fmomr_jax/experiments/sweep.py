@@ -591,23 +591,23 @@ def _concat(tables: dict):
     return pa.concat_tables([tables[i] for i in sorted(tables)]) if tables else None
 
 
-def finish(spec: SweepSpec, store, chunks: list, tables: dict, timing: dict, reproducibility: dict,
+def finish(spec: SweepSpec, store, chunks: list, tables: dict, timing: dict, provenance: dict,
            plots: bool = True) -> "SweepResult":
     """Every chunk is done: the summary and the verdict; with a store, also ``results.parquet``
     (the chunks merged), ``worst_run.toml``, the plots and, last, ``summary.json`` (a directory
-    with summary.json is complete)."""
+    with summary.json is complete). ``provenance``: :func:`reproducibility`'s record."""
     from .sweep_summary import needed_columns, summarize, verdict
 
     if store is None:
         results = _concat(tables)
-        summary = summarize(results, spec, timing, reproducibility)
+        summary = summarize(results, spec, timing, provenance)
         return SweepResult(results, summary, None, verdict(summary))
 
     # Rows in chunk order (= run id order unless static fields vary: then by group, run id within).
     digest = store.merge([c.index for c in chunks], "results.parquet")
     # Read back only what the summary and plots use: memory stays flat in the number of runs.
     results = store.read("results.parquet", columns=needed_columns(store.schema("results.parquet").names))
-    summary = summarize(results, spec, timing, reproducibility)
+    summary = summarize(results, spec, timing, provenance)
     summary["results_sha256"] = digest
     if summary["worst"] is not None:
         import tomli_w
