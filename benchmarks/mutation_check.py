@@ -1,4 +1,4 @@
-"""Mutation check: would the default test suite notice a plausible one-line bug?
+"""Mutation check: would the tests CI runs notice a plausible one-line bug?
 
 Each mutant below is one small, plausible mistake in the model, the loop, the metrics, the sweep
 or the tuning code (a sign, a weight, a forgotten wrap or guard), with the tests that ought to
@@ -256,7 +256,8 @@ def _copy_tree(dest: Path):
 def _pytest(tree: Path, tests, timeout):
     env = {**os.environ, "PYTHONPATH": str(tree), "PYTHONDONTWRITEBYTECODE": "1"}
     env.setdefault("JAX_COMPILATION_CACHE_DIR", str(Path.home() / ".cache" / "fmomr_jax" / "jax-cache"))
-    cmd = [sys.executable, "-m", "pytest", "-x", "-q", "-p", "no:cacheprovider", *tests]
+    # The tests CI runs: the default suite and the extended checks (not the slow ones).
+    cmd = [sys.executable, "-m", "pytest", "-x", "-q", "-p", "no:cacheprovider", "-m", "not slow", *tests]
     t0 = time.perf_counter()
     try:
         proc = subprocess.run(cmd, cwd=tree, env=env, capture_output=True, text=True, timeout=timeout)

@@ -46,6 +46,7 @@ TUNING = {"preset": "nominal", "settings": {"t_final": 0.05},
                    "vary": {"initial.pose": {"disk": 0.5}}}}
 
 
+@pytest.mark.extended
 def test_tune_takes_an_optax_transformation_and_a_file(tmp_path):
     by_name = fm.tune(TUNING, log=None, out=tmp_path / "named")
     # The file's optimiser written out as a transformation descends the same way, bit for bit.

@@ -72,6 +72,7 @@ def test_numpy_loop_rejects_what_it_does_not_implement():
         nl.constants(cfg.params, cfg.settings.replace(dtype="float32"))
 
 
+@pytest.mark.extended
 def test_bench_command_runs_on_a_tiny_size(tmp_path, capsys):
     out = tmp_path / "bench.json"
     code = main(["bench", "--batch", "2", "--steps", "4", "--repeats", "1", "--dtype", "float64", "float32",
@@ -91,6 +92,7 @@ def test_bench_command_runs_on_a_tiny_size(tmp_path, capsys):
     assert "JAX / NumPy" in capsys.readouterr().out
 
 
+@pytest.mark.extended
 def test_bench_of_a_noisy_preset_skips_the_numpy_rows_and_says_why(capsys):
     code = main(["bench", "--preset", "paper", "--batch", "2", "--steps", "4", "--repeats", "1", "--dtype",
                  "float64", "--grad-batch", "0"])

@@ -6,6 +6,8 @@ import os
 import subprocess
 import sys
 
+import pytest
+
 # One closed loop, compiled ahead of time: tracing (never cached: it is Python) timed apart from
 # XLA's compilation, which is what the persistent cache saves.
 SNIPPET = """
@@ -45,6 +47,7 @@ def _entries(directory):
     return [p for p in directory.rglob("*") if p.is_file()] if directory.exists() else []
 
 
+@pytest.mark.extended
 def test_a_second_process_reuses_the_first_compilation_from_the_default_directory(tmp_path):
     default = tmp_path / "xdg" / "fmomr_jax" / "jax"
     first, _ = _run(tmp_path)
@@ -55,6 +58,7 @@ def test_a_second_process_reuses_the_first_compilation_from_the_default_director
     assert second["compile"] <= first["compile"] / 5, (first, second)
 
 
+@pytest.mark.extended
 def test_off_unwritable_and_the_users_own_cache(tmp_path):
     off, _ = _run(tmp_path, WHERE, FMOMR_JAX_CACHE_DIR="off")
     assert off["dir"] == "None"

@@ -28,6 +28,7 @@ def test_nominal_matches_the_reference_loop_of_model_md(nominal):
     assert float(m["peak_torque"]) <= 1e4
 
 
+@pytest.mark.extended
 def test_explicit_law_diverges_without_spoiling_a_healthy_neighbour():
     cfg = fm.load_config("nominal", sets=["settings.discretization=explicit", "settings.t_final=0.5"])
     p = cfg.params
@@ -70,6 +71,7 @@ def test_kinematic_loop_enters_the_band_at_the_analytic_time():
     assert np.all(diff >= -1e-9) and np.all(diff <= dt + 1e-9), diff
 
 
+@pytest.mark.extended
 def test_vmap_equals_a_loop_of_single_runs():
     cfg = fm.load_config("nominal", sets=["settings.t_final=0.05"])
     rng = np.random.default_rng(2)
@@ -81,6 +83,7 @@ def test_vmap_equals_a_loop_of_single_runs():
 
 
 @pytest.mark.parametrize("own_seeds", [False, True])
+@pytest.mark.extended
 def test_a_noisy_batch_equals_its_single_runs_and_a_shared_seed_is_drawn_once(own_seeds, monkeypatch):
     told = spy_for_batch(monkeypatch)
     cfg = fm.load_config("paper", sets=["settings.t_final=0.3"])
@@ -99,6 +102,7 @@ def test_a_noisy_batch_equals_its_single_runs_and_a_shared_seed_is_drawn_once(ow
         assert tree_allclose(jax.tree_util.tree_map(lambda x: x[i], batched), single, rtol=1e-11, atol=1e-13), i
 
 
+@pytest.mark.extended
 def test_vmap_over_parameters_and_initial_conditions_together():
     cfg = fm.load_config("nominal", sets=["settings.t_final=0.05"])
     T_y = jnp.array([0.3, 0.5, 0.8])
@@ -113,6 +117,7 @@ def test_vmap_over_parameters_and_initial_conditions_together():
         assert tree_allclose(jax.tree_util.tree_map(lambda x: x[i], batched), single, rtol=1e-11)
 
 
+@pytest.mark.extended
 def test_jit_equals_no_jit():
     cfg = fm.load_config("paper", sets=["settings.t_final=0.004", "settings.record=true"])
     jitted = fm.simulate(cfg.params, cfg.settings)
@@ -122,6 +127,7 @@ def test_jit_equals_no_jit():
     assert tree_allclose(jitted.series, plain.series, rtol=1e-10, atol=1e-12)
 
 
+@pytest.mark.extended
 def test_no_recompilation_when_only_values_change():
     cfg = fm.load_config("nominal", sets=["settings.t_final=0.01"])
     fm.simulate(cfg.params, cfg.settings)
@@ -146,6 +152,7 @@ def test_float32_is_finite(preset):
     assert float(m["settling_time"][1]) < 0.5
 
 
+@pytest.mark.extended
 def test_checkpointed_scan_equals_plain_scan():
     cfg = fm.load_config("paper", sets=["settings.t_final=0.1"])
     plain = fm.simulate(cfg.params, cfg.settings).metrics
@@ -199,6 +206,7 @@ def test_reference_derivatives_match_finite_differences():
         np.testing.assert_allclose(d, ref(t, jnp.asarray(1.3), jnp.asarray(0.8))[1], rtol=1e-12, atol=1e-14, err_msg=name)
 
 
+@pytest.mark.extended
 def test_batch_results_convert_to_a_dataframe_and_plot_themselves():
     import matplotlib
 

@@ -147,6 +147,7 @@ def test_a_parameter_without_a_default_must_be_given(tmp_path):
     assert float(cfg.params.disturbance.gain) == 0.5
 
 
+@pytest.mark.extended
 def test_a_user_law_is_vmapped_over_its_own_gains_and_never_recompiles():
     cfg = load_config("nominal", sets=SHORT)
     law = Proportional(*(jnp.asarray(v) for v in (4.0, 1.0, 0.5, 1.0)))
@@ -171,6 +172,7 @@ def test_a_user_law_is_vmapped_over_its_own_gains_and_never_recompiles():
     np.testing.assert_allclose(grad, fd, rtol=1e-5)
 
 
+@pytest.mark.extended
 def test_a_disturbance_adds_to_the_plant_and_zero_changes_nothing():
     cfg = load_config("nominal", sets=SHORT)
     plain = fm.simulate(cfg.params, cfg.settings).metrics
@@ -249,6 +251,7 @@ def test_register_names_a_component_for_configs():
         fm.register("actuator", "x", Push)
 
 
+@pytest.mark.extended
 def test_sweep_and_tuning_take_a_component_field_by_its_path(tmp_path):
     from fmomr_jax.config import schema_for
     from fmomr_jax.experiments.reparam import constraint_for
@@ -279,6 +282,7 @@ def test_sweep_and_tuning_take_a_component_field_by_its_path(tmp_path):
         constraint_for("settings.dt", cfg.settings)
 
 
+@pytest.mark.extended
 def test_public_step_scanned_by_hand_is_simulate():
     """fm.step(system, state, k), jitted and called sample by sample, ends where fm.simulate ends."""
     cfg = load_config("nominal", sets=["settings.t_final=0.02", "settings.record=true"])

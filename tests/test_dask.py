@@ -57,6 +57,7 @@ def writes(out) -> dict:
     return SweepStore(out, {}, resume=True).writes()
 
 
+@pytest.mark.extended
 def test_same_table_bitwise_as_the_local_executor_and_each_worker_compiles_once(tmp_path, executor):
     local = sweep(spec_dict(), progress=False)
     first = sweep(spec_dict(), out=tmp_path / "a", progress=False, plots=False, executor=executor)
@@ -76,6 +77,7 @@ def test_same_table_bitwise_as_the_local_executor_and_each_worker_compiles_once(
     assert_tables_identical(again.table, local.table)
 
 
+@pytest.mark.extended
 def test_client_killed_mid_sweep_then_resume_locally_gives_the_same_table(tmp_path, executor):
     path = tmp_path / "sweep.toml"
     path.write_text(tomli_w.dumps(long_spec()))
@@ -113,6 +115,7 @@ class Recording:
             yield item, result
 
 
+@pytest.mark.extended
 def test_worker_sigkilled_mid_sweep_recomputes_only_its_lost_chunks(tmp_path, executor):
     data = long_spec()
     out = tmp_path / "out"
@@ -203,6 +206,7 @@ def test_bad_executor_flags_are_one_line_and_exit_2(tmp_path, capsys, args, mess
     assert not (tmp_path / "out").exists()
 
 
+@pytest.mark.extended
 def test_a_task_that_fails_raises_its_error_here_and_nothing_looks_complete(tmp_path, executor):
     # Chunk 0 cannot be written (a directory stands where its file goes, root or not): its
     # task's OutputError is retried, then raised here (the command prints it, exit 1).
@@ -213,6 +217,7 @@ def test_a_task_that_fails_raises_its_error_here_and_nothing_looks_complete(tmp_
     assert not (out / "summary.json").exists() and not (out / "results.parquet").exists()
 
 
+@pytest.mark.extended
 def test_tuning_verification_on_the_cluster_gives_the_local_rows(executor):
     import fmomr_jax as fm
     from fmomr_jax.experiments import tune_spec, tune_verify, tuning
@@ -286,6 +291,7 @@ def test_tune_flags_unreachable_scheduler_exit_1_and_missing_dask_exit_2(tmp_pat
     assert not out.exists()  # nothing tuned, nothing written
 
 
+@pytest.mark.extended
 def test_falsify_sampling_chunks_as_dask_tasks_give_the_local_report(executor, tmp_path, capsys):
     """The random and Sobol draws run as forward_chunk tasks on the workers: the same report."""
     from fmomr_jax.experiments.falsification import falsify, load_falsify

@@ -37,6 +37,7 @@ def test_import_made_one_cpu_device_per_core():
 
 @needs_two
 @pytest.mark.parametrize("n", [4, 5])  # 5: padded to a multiple of the device count
+@pytest.mark.extended
 def test_a_split_batch_equals_one_device(n):
     cfg, params = _batch(n)
     key = axes_key(params)
@@ -53,6 +54,7 @@ def test_a_split_batch_equals_one_device(n):
 
 
 @needs_two
+@pytest.mark.extended
 def test_gradient_through_the_split_equals_one_device():
     cfg, params = _batch(3, t_final=0.02, torque_limit=float("inf"))  # a saturated torque has no gradient
     params = fm.replace(params, **{"initial.pose": params.initial.pose.at[-1].set(0.2)})

@@ -10,6 +10,7 @@ from pathlib import Path
 
 import numpy as np
 import pyarrow.parquet as pq
+import pytest
 
 import fmomr_jax as fm
 from fmomr_jax import cli
@@ -18,6 +19,7 @@ EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
 SHORT = ["--set", "settings.t_final=0.3"]
 
 
+@pytest.mark.extended
 def test_a_user_outer_law_is_swept_and_tuned_from_its_own_file(tmp_path, monkeypatch, capsys):
     monkeypatch.chdir(tmp_path)  # outside the source tree: the law is found next to the file
     out = tmp_path / "sweep"
@@ -41,6 +43,7 @@ def test_a_user_outer_law_is_swept_and_tuned_from_its_own_file(tmp_path, monkeyp
     assert cli.main(["sweep", str(tuned / "sweep_tuned.toml"), "--runs", "4", *SHORT, "--no-progress"]) == 0
 
 
+@pytest.mark.extended
 def test_the_arctangent_function_in_both_loops_against_the_paper_on_the_same_starts(capsys):
     spec = importlib.util.spec_from_file_location("compare", EXAMPLES / "arctan/compare.py")
     compare = importlib.util.module_from_spec(spec)
@@ -73,6 +76,7 @@ def test_a_user_disturbance_with_traced_parameters_is_varied_by_a_sweep(tmp_path
     assert np.all(np.isfinite(iae)) and len(set(iae)) == 6
 
 
+@pytest.mark.extended
 def test_a_user_plant_is_the_paper_plant_at_full_efficiency_and_a_sweep_varies_it(tmp_path, monkeypatch):
     table = _swept("plant/sweep.toml", tmp_path, monkeypatch)
     efficiency = table.column("plant.efficiency").to_numpy()
@@ -91,6 +95,7 @@ def test_a_user_plant_is_the_paper_plant_at_full_efficiency_and_a_sweep_varies_i
     assert float(weak["iae"][1]) > float(full["iae"][1])
 
 
+@pytest.mark.extended
 def test_a_user_predefined_time_function_is_swept_and_tuned_by_its_own_parameter(tmp_path, monkeypatch):
     table = _swept("predefined_time/sweep.toml", tmp_path, monkeypatch)
     p = table.column("predefined_time.p").to_numpy()
@@ -104,6 +109,7 @@ def test_a_user_predefined_time_function_is_swept_and_tuned_by_its_own_parameter
     assert all(0.1 <= v <= 0.9 for v in np.ravel(report["fields"]["predefined_time.p"]["tuned"]))
 
 
+@pytest.mark.extended
 def test_the_sanchez_torres_class_is_the_papers_h_at_sigma_one_over_root_two():
     """h(r; m, sigma) = 1 - exp(-r^(2m) / (2 sigma^2)) is g(r) = 1 - exp(-r^p) at p = 2m and
     2 sigma^2 = 1: the two loops agree to rounding, and the exact sampled error of g reaches 0

@@ -20,6 +20,7 @@ def explorer():
     return Explorer("nominal", **SMALL)
 
 
+@pytest.mark.extended
 def test_a_slider_shows_what_simulate_gives_for_its_value_without_compiling(explorer):
     before = explorer.compilations()
     explorer.controls["outer.T_y"].value = 0.4
@@ -41,6 +42,7 @@ def test_a_slider_shows_what_simulate_gives_for_its_value_without_compiling(expl
     assert explorer.image.value[:4] == b"\x89PNG"
 
 
+@pytest.mark.extended
 def test_a_static_choice_compiles_once_and_switching_back_hits_the_session_cache(explorer):
     explorer.static["discretization"].value = "exact"
     base = explorer.compilations()

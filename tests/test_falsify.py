@@ -69,6 +69,7 @@ def numpy_margin(error, bound, band, dt):
     return np.array(out)
 
 
+@pytest.mark.extended
 def test_exact_margin_matches_numpy_and_the_hard_verdict(spec, evaluator):
     rng = np.random.default_rng(7)
     z = spec.space.from_unit(rng.random((16, spec.space.dim)))
@@ -94,6 +95,7 @@ def test_exact_margin_matches_numpy_and_the_hard_verdict(spec, evaluator):
     assert np.all(out["smooth_margin"] >= out["margin"] - tau * math.log(3 * n) - 1e-12)
 
 
+@pytest.mark.extended
 def test_smooth_margin_gradient_matches_finite_differences(spec, evaluator):
     rng = np.random.default_rng(3)
     z = spec.space.from_unit(rng.random((spec.starts, spec.space.dim))) * 0.8 + 0.1 * spec.space.centre()
@@ -112,6 +114,7 @@ def test_smooth_margin_gradient_matches_finite_differences(spec, evaluator):
     assert np.all(out["smooth_margin"] <= out["margin"] + 1e-12)
 
 
+@pytest.mark.extended
 def test_projection_keeps_every_candidate_in_the_set(spec, first):
     rng = np.random.default_rng(1)
     z = rng.normal(0.0, 3.0, (500, spec.space.dim))
@@ -209,6 +212,7 @@ def first_step_iterates(result, spec):
     return z[4:8]
 
 
+@pytest.mark.extended
 def test_a_diverging_candidate_is_flagged_ranked_worst_and_leaves_its_batch_alone():
     data = search(methods=["random"], budget=16)
     # Under a 1e3 N m limit the first step barely moves the robot: starts beyond 0.6 m (a
@@ -283,6 +287,7 @@ def test_a_box_on_a_number_searches_that_number():
     assert spec.space.inputs(np.array([0.5])) == {"inner.k_d": 1.25}
 
 
+@pytest.mark.extended
 def test_a_noisy_search_tells_the_sensor_its_seed_is_shared_and_each_point_is_its_own_run(monkeypatch):
     told = spy_for_batch(monkeypatch)
     data = search(block=4)
@@ -305,6 +310,7 @@ def write_search(path, data):
     return path
 
 
+@pytest.mark.extended
 def test_command_line_writes_the_outputs_and_worst_toml_reproduces(tmp_path, capsys, first):
     source = write_search(tmp_path / "search.toml", search())
     out = tmp_path / "out"

@@ -24,6 +24,7 @@ def out(tmp_path_factory):
     return path
 
 
+@pytest.mark.extended
 def test_every_figure_and_table_is_written(out):
     for name in FILES:
         assert (out / name).stat().st_size > 0, name
@@ -130,6 +131,7 @@ def test_judge_uses_the_measured_numbers():
         assert before["table4"].checks[name] != after["table4"].checks[name]
 
 
+@pytest.mark.extended
 def test_sensitivity_rows_match_single_runs():
     rows = figures.sensitivity(T_FINAL, kinds=("clean",))
     used = [r for r in rows if r["variant"].endswith("(used)") and r["scenario"] == "clean"]

@@ -51,6 +51,7 @@ def test_grid_rule_base_has_625_rules():
     np.testing.assert_allclose(float(jnp.sum(zeta)), 1.0)
 
 
+@pytest.mark.extended
 def test_adaptation_drives_estimate_to_a_constant_disturbance():
     """Law (19) on the wheel-error dynamics it was derived for (Lyapunov function (32)):
     M e_w' = -k_d e_w - (F - F_hat), F constant; F_hat = theta^T zeta must converge to F."""

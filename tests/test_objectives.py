@@ -37,6 +37,7 @@ def _sigmoid(x):
     return 1.0 / (1.0 + np.exp(-x))
 
 
+@pytest.mark.extended
 def test_terms_equal_a_numpy_recomputation_from_the_recorded_series(case):
     s = case.settings
     series = fm.simulate(case.params, s.replace(record=True)).series
@@ -83,6 +84,7 @@ def test_gradients_match_central_differences(case):
         np.testing.assert_allclose(jac[row], fd[row], rtol=1e-4, atol=1e-6 * scale, err_msg=name)
 
 
+@pytest.mark.extended
 def test_checkpointed_and_plain_gradients_agree(case):
     def grad(segments):
         settings = case.settings.replace(checkpoint_segments=segments)
@@ -98,6 +100,7 @@ def test_checkpointed_and_plain_gradients_agree(case):
     np.testing.assert_allclose(checkpointed, plain, rtol=1e-10)
 
 
+@pytest.mark.extended
 def test_float32_gradients_are_finite(case):
     settings = case.settings.replace(dtype="float32")
 

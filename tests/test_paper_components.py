@@ -83,6 +83,7 @@ def test_controller_paths_are_an_alias_of_the_owning_component_field():
     assert float(fm.replace(smc, **{"outer.kp_x": 2.0}).outer.kp_x) == 2.0
 
 
+@pytest.mark.extended
 def test_the_controller_is_a_choice_of_components_not_a_setting_of_the_loop(tmp_path):
     # Settings have no controller: the laws are what the params hold, so no setting can disagree.
     with pytest.raises(TypeError, match="controller"):
@@ -108,6 +109,7 @@ def test_the_controller_is_a_choice_of_components_not_a_setting_of_the_loop(tmp_
         sweep(str(path), progress=False, plots=False, log=lambda *_: None)
 
 
+@pytest.mark.extended
 def test_components_replace_parts_of_a_bundle_and_keep_the_rest():
     paper = load_config("paper").data
     outer = {k: paper["outer"][k] for k in fm.PaperOuter.schema()}
@@ -129,6 +131,7 @@ def test_components_replace_parts_of_a_bundle_and_keep_the_rest():
     assert int(c["status"]) == 0 and not np.array_equal(np.asarray(c["iae"]), np.asarray(d["iae"]))
 
 
+@pytest.mark.extended
 def test_a_user_compensator_at_zero_gain_is_no_compensator_bitwise_and_never_recompiles():
     cfg = load_config("nominal", sets=["settings.controller=ptc_no_fnn", *SHORT])
     base = fm.simulate(cfg.params, cfg.settings)
@@ -196,6 +199,7 @@ class NoGain(Measured):
         return measured, state, jnp.ones(2, measured.dtype)
 
 
+@pytest.mark.extended
 def test_the_filter_is_an_estimator_component_named_by_the_filter_section():
     cfg = load_config("paper", sets=["noise.enabled=true", *SHORT])
     p = cfg.params
@@ -280,6 +284,7 @@ class PoseOnly(Exact):
         return pose
 
 
+@pytest.mark.extended
 def test_the_noise_is_a_sensor_component_named_by_the_noise_section():
     from fmomr_jax.model.sensor import GaussianNoise
 
@@ -327,6 +332,7 @@ def test_components_of_different_classes_are_different_tree_structures():
     assert jax.tree_util.tree_structure(Frozen()) == a  # the same class: the same structure
 
 
+@pytest.mark.extended
 def test_the_plant_is_a_component_chosen_by_settings_plant_with_its_uncertainty():
     from fmomr_jax.model.plant import DynamicPlant, KinematicPlant
 

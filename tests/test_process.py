@@ -40,6 +40,7 @@ def test_with_nothing_chosen_the_import_sets_the_three_defaults(tmp_path):
         assert state["cores"] == devices.available_cores()
 
 
+@pytest.mark.extended
 def test_the_users_jax_options_set_before_the_import_stay_as_they_set_them(tmp_path):
     chosen = str(tmp_path / "mine")
     before = ("import jax; jax.config.update('jax_num_cpu_devices', 1); "

@@ -81,6 +81,7 @@ def _same(a, b) -> bool:
 
 
 @pytest.mark.parametrize("name, params, settings", CONFIGS, ids=[c[0] for c in CONFIGS])
+@pytest.mark.extended
 def test_a_field_is_read_exactly_when_changing_it_changes_the_run(name, params, settings):
     read = read_paths(params, settings)
     base = fm.simulate(params, settings)
@@ -161,6 +162,7 @@ ALIAS = (r"controller.m_y is predefined_time.m_y: the predefined_time component 
          r"m_y; its fields are q$")
 
 
+@pytest.mark.extended
 def test_a_sweep_of_a_gain_the_loop_does_not_read_is_an_error_before_compiling(tmp_path):
     from fmomr_jax.experiments.sweep import sweep
 

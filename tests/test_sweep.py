@@ -189,6 +189,7 @@ def test_chunk_size_does_not_change_results(reference_table):
     assert reference_table.column("run_id").to_pylist() == list(range(24))
 
 
+@pytest.mark.extended
 def test_device_count_does_not_change_results(reference_table, tmp_path):
     out = tmp_path / "four.parquet"
     code = (
@@ -210,6 +211,7 @@ def test_device_count_does_not_change_results(reference_table, tmp_path):
         np.testing.assert_allclose(one.column(name).to_numpy(), reference_table.column(name).to_numpy(), rtol=1e-9)
 
 
+@pytest.mark.extended
 def test_a_row_is_the_run_of_its_config(reference_table):
     spec = load_sweep(tiny())
     run_id = 13
@@ -229,6 +231,7 @@ def test_a_row_is_the_run_of_its_config(reference_table):
     np.testing.assert_allclose(np.asarray(single["iae"]), [row[f"iae.{a}"] for a in fm.AXES], rtol=1e-9)
 
 
+@pytest.mark.extended
 def test_static_fields_group_runs_one_compilation_each():
     data = tiny(runs=12, chunk=4)
     # A static grid and a traced grid: the cartesian product spans both (dt slowest).

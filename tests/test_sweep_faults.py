@@ -51,6 +51,7 @@ def reference():
 # ---------------------------------------------------------------------------------------------
 
 
+@pytest.mark.extended
 def test_failed_runs_are_counted_and_excluded_and_healthy_runs_exact():
     data = spec_dict(chunk=24)
     # Wheels at rest or at 2e6 rad/s against the 1e6 divergence threshold: a mixed batch, over a
@@ -114,6 +115,7 @@ def _kill_after(proc, chunks_dir: Path, target: int, timeout=240.0):
     return proc.returncode
 
 
+@pytest.mark.extended
 def test_sigkill_at_random_points_then_resume_gives_the_uninterrupted_table(tmp_path):
     # 0.5 s horizon, 8 chunks of 8: each chunk takes long enough for a kill to land between or
     # inside chunk writes.
@@ -251,6 +253,7 @@ def test_processes_share_chunks_and_one_merges(tmp_path, reference):
 # ---------------------------------------------------------------------------------------------
 
 
+@pytest.mark.extended
 def test_same_seed_is_bitwise_identical_and_another_seed_gives_other_noise():
     data = spec_dict(runs=8, chunk=8)
     data["preset"] = "paper"  # measurement noise on

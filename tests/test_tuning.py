@@ -64,6 +64,7 @@ def _small_spec(**kw):
     return tune_spec.parse_spec(table)
 
 
+@pytest.mark.extended
 def test_a_few_steps_lower_the_loss_and_keep_the_constraints():
     # A deliberately slow start (T_y = 0.9 s, sigma_y = 1.5) on a 0.1 s horizon with a 0.18 s
     # target for y: descending shortens the y transient.
@@ -83,6 +84,7 @@ def test_a_few_steps_lower_the_loss_and_keep_the_constraints():
     assert result.report["kept_start"] is False  # no run holds either way: the descent's gains stand
 
 
+@pytest.mark.extended
 def test_the_start_is_kept_when_every_path_holds_fewer_verification_runs(monkeypatch):
     # The loss is not the bound's share: a descent can lower one and the other with it. Here the
     # verification says the start holds every run and any other gains none.
@@ -109,6 +111,7 @@ def test_the_start_is_kept_when_every_path_holds_fewer_verification_runs(monkeyp
     assert all(not np.allclose(p["tuned"]["outer.T_y"], start["outer.T_y"]) for p in result.report["paths"])
 
 
+@pytest.mark.extended
 def test_per_run_combination_without_clipping_equals_the_exact_gradient():
     cfg = fm.load_config("nominal", sets=["settings.t_final=0.02"])
     spec = _small_spec(fields=["outer.T_y", "predefined_time.m_y"], train_runs=2)
@@ -166,6 +169,7 @@ late_fraction = 0.05
 """
 
 
+@pytest.mark.extended
 def test_cli_writes_the_outputs_and_tuned_toml_loads_back(tmp_path, capsys):
     path = tmp_path / "tiny.toml"
     path.write_text(TUNING_FILE)
@@ -254,6 +258,7 @@ def _restart_case(**kw):
     return cfg, _small_spec(**{"held_out_runs": 3, "steps": 3, **kw})
 
 
+@pytest.mark.extended
 def test_restarts_keep_path_0_as_the_single_path_and_choose_on_the_held_out_runs():
     cfg, one = _restart_case()
     single = tuning.tune(cfg, one, log=None)
@@ -273,6 +278,7 @@ def test_restarts_keep_path_0_as_the_single_path_and_choose_on_the_held_out_runs
     assert multi.report["after"]["held_out"] == multi.report["paths"][best]["held_out"]
 
 
+@pytest.mark.extended
 def test_a_path_that_breaks_cannot_corrupt_another(monkeypatch):
     cfg, spec = _restart_case(restarts=3, restart_spread=0.5)
     clean = tuning.tune(cfg, spec, log=None)
@@ -289,6 +295,7 @@ def test_a_path_that_breaks_cannot_corrupt_another(monkeypatch):
     assert broken.report["chosen_path"] != 1
 
 
+@pytest.mark.extended
 def test_counterexample_rounds_add_the_violators_and_stop_at_the_target():
     cfg = fm.load_config("nominal", sets=["settings.t_final=0.1", "limits.torque=1e3"])
     spec = _small_spec(steps=1, train_runs=4, held_out_runs=4, rounds=2, round_runs=8, target=1.0)
@@ -364,6 +371,7 @@ def test_a_path_hands_back_its_best_verified_point_not_its_lowest_loss():
     assert seen == [] and float(plain.best_u["inner.k_d"]) == k_d[8] and plain.verified is None and plain.selection() == {}
 
 
+@pytest.mark.extended
 def test_tuning_with_select_every_hands_back_the_held_out_best_step(tmp_path, monkeypatch):
     cfg, spec = _restart_case(steps=4)
     plain = tuning.tune(cfg, spec, log=None)
