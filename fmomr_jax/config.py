@@ -1,11 +1,15 @@
 """Configuration: presets, TOML files and ``--set`` overrides, validated before anything compiles.
 
-A config is a nested dictionary with the sections ``settings`` (static: a change recompiles)
-and ``robot``, ``outer``, ``inner``, ``compensator``, ``predefined_time``, ``filter``,
-``noise``, ``limits``, ``initial``, ``reference`` (traced values). A component's parameters
-are its section's keys, one name each (``outer.T_y``, ``predefined_time.m_y``); the paper's
-single ``[controller]`` table of all the laws' gains is read as an alias on input
-(:func:`canonical_path`). Layering: preset -> file (which may name ``preset = "..."``) -> ``--set``.
+A config is a nested dictionary with the sections ``components`` (which parts the loop is
+made of: the paper's ``controller``, ``estimator``, ``sensor``, ``reference``, ``plant``, or a
+user's class of any kind), ``settings`` (the fields of :class:`~fmomr_jax.params.Settings`;
+static, like ``components``: a change recompiles) and ``robot``, ``outer``, ``inner``,
+``compensator``, ``predefined_time``, ``filter``, ``noise``, ``limits``, ``initial``,
+``reference``, ``plant`` (the components' values). A component's parameters are its section's
+keys, one name each (``outer.T_y``, ``predefined_time.m_y``). Read as aliases on input: the
+paper's single ``[controller]`` table of all the laws' gains (:func:`canonical_path`), and the
+component choices ``[settings]`` once held (:data:`SETTINGS_ALIASES`). Layering: preset -> file
+(which may name ``preset = "..."``) -> ``--set``.
 
 Every value is checked against :data:`SCHEMA`; a bad one raises :class:`ConfigError` with one
 line naming the field, the value and the allowed range.
@@ -29,7 +33,7 @@ from .model.controllers import BUNDLES, CONTROLLER_KEYS, CONTROLLERS, PAPER_CLAS
 from .model.dynamics import UNCERTAINTY_MODELS
 from .model.fuzzy import rule_base
 from .model.kalman import KalmanFilter
-from .model.plant import PLANT_CLASSES
+from .model.plant import PLANT_CLASSES, DynamicPlant
 from .model.predefined_time import PaperPredefinedTime
 from .model.reference import REFERENCE_CLASSES
 from .model.sensor import GaussianNoise
@@ -58,14 +62,9 @@ SCHEMA: dict[str, dict[str, Field]] = {
         "t_final": _pos(doc="horizon, s"),
         "substeps": Field("int", low=1, high=1000, low_open=False, high_open=False, doc="RK4 substeps per sample"),
         "discretization": Field("choice", choices=("exact", "explicit")),
-        "controller": Field("choice", choices=CONTROLLERS),
         "band": _pos(doc="settling band, in the signal's unit"),
-        "uncertainty": Field("choice", choices=tuple(UNCERTAINTY_MODELS)),
-        "reference": Field("choice", choices=tuple(REFERENCE_CLASSES)),
         "coupling": Field("bool"),
-        "filter": Field("bool"),
         "dtype": Field("choice", choices=("float64", "float32")),
-        "plant": Field("choice", choices=tuple(PLANT_CLASSES)),
         "saturation": Field("choice", choices=("hard", "smooth")),
         "record": Field("bool"),
         "divergence_position": _pos(),
@@ -83,7 +82,7 @@ SCHEMA: dict[str, dict[str, Field]] = {
     },
     # The parameters of the paper's laws, network and predefined-time function, each in the
     # section of its kind: the fields of every paper component of that kind (one file serves
-    # every settings.controller; the components a controller is made of read their own).
+    # every components.controller; the components a controller is made of read their own).
     **{kind: paper_section(kind) for kind in PAPER_CLASSES},
     "filter": KalmanFilter.schema(),  # the Kalman filter's fields: filter.Q is its Q
     "noise": {  # the sensor's fields (noise.seed is its seed), its switch and two aliases
@@ -102,9 +101,16 @@ SCHEMA: dict[str, dict[str, Field]] = {
         "wheel_speed": Field("vector", size=4, doc="rad/s"),
     },
     "reference": REFERENCE_CLASSES["circle"].schema(),  # radius, rate: every shipped reference's
-    # The parts a user may bring (fmomr_jax.model.components): a registered name or "module:Class".
-    # Each one named adds its own section ([outer], ...) made from its fields (schema_for).
+    # The paper's plants: the dynamic one reads F of (38) in this reading (the kinematic one none).
+    "plant": {"uncertainty": Field("choice", choices=tuple(UNCERTAINTY_MODELS),
+                                   doc="F(omega, t) of (38), read by a dynamic plant")},
+    # Which components the loop is made of: the paper's controller (its outer and inner laws and
+    # compensator), and for each kind a registered name or "module:Class". A paper's choice
+    # (PAPER_CHOICES) keeps the paper's section ([filter], [noise], [reference], [plant]); any other
+    # component adds a section of its own ([outer], ...) made from its fields (schema_for).
     "components": {
+        "controller": Field("choice", choices=CONTROLLERS,
+                            doc="the paper's controller: its outer and inner laws and compensator"),
         **{kind: Field("component", doc="a registered name or an import path \"module:Class\"") for kind in KINDS},
         "search_path": Field("paths", doc="directories to import components from (the config file's own is added)"),
     },
@@ -112,6 +118,32 @@ SCHEMA: dict[str, dict[str, Field]] = {
 
 # Keys accepted in a file but not kept in the resolved config (aliases folded in).
 _ALIASES = {("noise", "position_covariance"): "position_std", ("noise", "velocity_covariance"): "velocity_std"}
+
+PAPER_CHOICES: dict[str, dict[str, Any]] = {
+    "estimator": {"kalman": KalmanFilter, "none": None},
+    "sensor": {"gaussian": GaussianNoise},
+    "reference": dict(REFERENCE_CLASSES),
+    "plant": dict(PLANT_CLASSES),
+}
+"""The paper's components a ``[components]`` key chooses by name, each read from the paper's
+section of its kind (``[filter]``, ``[noise]``, ``[reference]``, ``[plant]``); ``"none"``: no
+estimator (the loop feeds back the measurement)."""
+
+SETTINGS_ALIASES = {"controller": ("components", "controller"), "filter": ("components", "estimator"),
+                    "reference": ("components", "reference"), "plant": ("components", "plant"),
+                    "uncertainty": ("plant", "uncertainty")}
+"""The component choices ``[settings]`` held before they moved: input aliases of the one name
+each has now (``settings.filter = false`` is ``components.estimator = "none"``)."""
+
+STATIC_PATHS = frozenset({("noise", "enabled"), ("plant", "uncertainty")})
+"""Keys of component sections that are static options, not traced values (a change recompiles)."""
+
+
+def is_static_path(path: str) -> bool:
+    """Whether a config path is static (a change recompiles): ``settings.*``, a component
+    choice (``components.*``), or a component's static option (:data:`STATIC_PATHS`)."""
+    section, _, key = path.partition(".")
+    return section in ("settings", "components") or (section, key) in STATIC_PATHS
 
 
 def validate_value(path: str, value: Any, schema=None) -> Any:
@@ -144,10 +176,16 @@ def component_classes(components: dict | None) -> dict[str, Any]:
     out = {}
     for kind in KINDS:
         spec = components.get(kind)
-        if spec is None:
+        if spec is None or is_paper_choice(kind, spec):
             continue
         out[kind] = lookup(kind, spec, search_path)
     return out
+
+
+def is_paper_choice(kind: str, spec) -> bool:
+    """Whether ``components.<kind> = spec`` chooses one of the paper's components by name
+    (:data:`PAPER_CHOICES`), read from the paper's section of its kind."""
+    return isinstance(spec, str) and spec in PAPER_CHOICES.get(kind, ())
 
 
 def schema_for(data: dict | None) -> dict[str, dict[str, Field]]:
@@ -155,7 +193,15 @@ def schema_for(data: dict | None) -> dict[str, dict[str, Field]]:
     classes = component_classes((data or {}).get("components"))
     if not classes:
         return SCHEMA
-    return {**SCHEMA, **{kind: section_schema(kind, cls) for kind, cls in classes.items()}}
+    return {**SCHEMA, **{kind: _section_of(kind, cls) for kind, cls in classes.items()}}
+
+
+def _section_of(kind: str, cls) -> dict[str, Field]:
+    """A user's component's section: its fields, and a dynamic plant's reading of F (38)."""
+    fields = section_schema(kind, cls)
+    if kind == "plant" and issubclass(cls, DynamicPlant):
+        fields = {**fields, **SCHEMA["plant"]}
+    return fields
 
 
 ALIAS_SECTION = "controller"
@@ -175,6 +221,8 @@ def canonical_path(path: str, schema=None, named: dict | None = None) -> str:
         component of that kind in ``schema`` (a user's, say) does not have: one line.
     """
     section, dot, key = str(path).partition(".")
+    if section == "settings" and key in SETTINGS_ALIASES:
+        return ".".join(SETTINGS_ALIASES[key])
     if section != ALIAS_SECTION or not dot:
         return path
     kind = CONTROLLER_KEYS.get(key)
@@ -189,6 +237,43 @@ def canonical_path(path: str, schema=None, named: dict | None = None) -> str:
     return target
 
 
+def setting_alias_value(path: str, value):
+    """The value an old ``settings.KEY`` (:data:`SETTINGS_ALIASES`) stands for under its one
+    name: ``settings.filter = true/false`` is ``components.estimator = "kalman"/"none"``; the
+    others keep their value."""
+    if path != "settings.filter":
+        return value
+    if not isinstance(value, bool):
+        raise ConfigError(f"settings.filter = {_show(value)} has the wrong type: allowed true or false "
+                          f"(its one name: components.estimator = \"kalman\" or \"none\")")
+    return "kalman" if value else "none"
+
+
+def fold_settings_aliases(data: dict) -> dict:
+    """``data`` with the component choices of its ``[settings]`` (:data:`SETTINGS_ALIASES`)
+    moved to their one names; a choice given both ways is an error."""
+    table = data.get("settings")
+    if not isinstance(table, dict) or not SETTINGS_ALIASES.keys() & table.keys():
+        return data
+    out = {k: (dict(v) if isinstance(v, dict) else v) for k, v in data.items()}
+    for key in [k for k in out["settings"] if k in SETTINGS_ALIASES]:
+        section, target = SETTINGS_ALIASES[key]
+        value = setting_alias_value(f"settings.{key}", out["settings"].pop(key))
+        _put_alias(out, f"settings.{key}", section, target, value, f"settings.{key}")
+    return out
+
+
+def _put_alias(out: dict, alias: str, section: str, key: str, value, alias_name: str) -> None:
+    """``out[section][key] = value``, given as ``alias``; the key given both ways is an error."""
+    into = out.setdefault(section, {})
+    if not isinstance(into, dict):
+        raise ConfigError(f"[{section}] = {_show(into)} has the wrong type: allowed a table of keys")
+    if key in into:
+        raise ConfigError(f"{alias} and {section}.{key} are both given: allowed one of them "
+                          f"({section}.{key}; {alias_name} is its alias)")
+    into[key] = value
+
+
 def fold_alias(data: dict, schema=None, named: dict | None = None) -> dict:
     """``data`` (a config's sections) with its ``[controller]`` table moved, key by key, to the
     sections of their kinds (:func:`canonical_path`); a key given both ways is an error."""
@@ -200,18 +285,18 @@ def fold_alias(data: dict, schema=None, named: dict | None = None) -> dict:
     out = {k: (dict(v) if isinstance(v, dict) else v) for k, v in data.items() if k != ALIAS_SECTION}
     for key, value in table.items():
         kind, _, _ = canonical_path(f"{ALIAS_SECTION}.{key}", schema, named).partition(".")
-        section = out.setdefault(kind, {})
-        if not isinstance(section, dict):
-            raise ConfigError(f"[{kind}] = {_show(section)} has the wrong type: allowed a table of keys")
-        if key in section:
-            raise ConfigError(f"{ALIAS_SECTION}.{key} and {kind}.{key} are both given: allowed one of them "
-                              f"({kind}.{key}; [{ALIAS_SECTION}] is its alias)")
-        section[key] = value
+        _put_alias(out, f"{ALIAS_SECTION}.{key}", kind, key, value, f"[{ALIAS_SECTION}]")
     return out
 
 
 def _unknown(path, choices, what: str = ""):
-    raise ConfigError(f"{what}{_name(path)} is not a known key: allowed {sorted(choices)}{did_you_mean(path.split('.')[-1], choices)}")
+    section, _, key = str(path).partition(".")
+    # A typo of a moved settings key (settings.controler) is told the key's one name.
+    moved = {k: ".".join(v) for k, v in SETTINGS_ALIASES.items()} if section == "settings" else {}
+    close = did_you_mean(key, [*choices, *moved])
+    for old, new in moved.items():
+        close = close.replace(f"'{old}'", f"{new!r} (settings.{old}, its alias)")
+    raise ConfigError(f"{what}{_name(path)} is not a known key: allowed {sorted(choices)}{close}")
 
 
 def _section_hint(section, schema) -> str:
@@ -335,6 +420,7 @@ def parse_set(item: str, schema=SCHEMA, alias: bool = True) -> tuple[str, str, A
     section, dot, key = path.partition(".")
     if not dot or not key or "." in key:
         raise ConfigError(f"--set {_name(path)} is malformed: allowed SECTION.KEY=VALUE, e.g. outer.T_y=0.4")
+    written = path
     if alias:
         path = canonical_path(path, schema)
         section, _, key = path.partition(".")
@@ -349,6 +435,8 @@ def parse_set(item: str, schema=SCHEMA, alias: bool = True) -> tuple[str, str, A
             value = raw  # a bare word: controller=smc, components.outer=mylab.laws:MyLaw
         else:
             raise ConfigError(f"--set {_name(path)}: {raw!r} is not a TOML value: allowed e.g. 0.4, [0.5, 0.3, 0.4], \"smc\"") from None
+    if path != written:
+        value = setting_alias_value(written, value) if written.startswith("settings.") else value
     return section, key, value
 
 
@@ -389,8 +477,9 @@ def _components_table(file_data: dict, sets, base_dir) -> dict:
     table = validate({"components": table}, SCHEMA)["components"]
     root = Path(base_dir) if base_dir is not None else Path.cwd()
     paths = [str((root / p).resolve()) for p in table.get("search_path", [])]
-    if base_dir is not None and str(Path(base_dir).resolve()) not in paths:
-        paths.append(str(Path(base_dir).resolve()))
+    imports = any(isinstance(spec, str) and ":" in spec for kind, spec in table.items() if kind in KINDS)
+    if imports and base_dir is not None and str(Path(base_dir).resolve()) not in paths:
+        paths.append(str(Path(base_dir).resolve()))  # a component next to the file is found
     if paths:
         table["search_path"] = paths
     return table
@@ -435,12 +524,16 @@ def resolve(preset: str | None = None, file_data: dict | None = None, sets=(), e
         raise ConfigError(f"preset = {_show(file_preset)} has the wrong type: allowed a preset name")
     base = load_preset(preset or file_preset or "paper")
     sets = [parse_set(item, None, alias=False) if isinstance(item, str) else tuple(item) for item in sets]
+    # The component choices [settings] held before they moved to [components] and [plant].
+    file_data = fold_settings_aliases(file_data)
+    sets = [(*SETTINGS_ALIASES[key], setting_alias_value(f"settings.{key}", value))
+            if section == "settings" and key in SETTINGS_ALIASES else (section, key, value)
+            for section, key, value in sets]
     components = _components_table(file_data, sets, base_dir)
     if components:
         file_data["components"] = components
-    for kind in components:
-        if kind in base and kind != "search_path":  # the preset's [reference] is the circle's, not the user's
-            base.pop(kind)
+    for kind in component_classes(components):
+        base.pop(kind, None)  # the preset's section is the paper's component's, not the user's
     schema = schema_for(file_data)
     # [controller] and controller.KEY: the paper's one table of gains, each key its kind's.
     file_data = fold_alias(file_data, schema, components)
@@ -472,12 +565,13 @@ def resolve(preset: str | None = None, file_data: dict | None = None, sets=(), e
 def components_of(cfg: dict, named: dict | None = None) -> dict[str, Any]:
     """The class of each component a config's params hold, by kind (None: absent): the ones
     ``[components]`` names (``named``: :func:`component_classes` of it, when the caller has
-    it), else the paper's of ``settings.controller`` (``BUNDLES``) and the other settings."""
+    it), else the paper's that ``components`` chooses: the bundle of ``controller`` (``BUNDLES``)
+    and the paper's estimator, sensor, reference and plant (:data:`PAPER_CHOICES`)."""
     named = component_classes(cfg.get("components")) if named is None else named
-    bundle = {**BUNDLES[cfg["settings"]["controller"]], "predefined_time": PaperPredefinedTime,
-              "estimator": KalmanFilter if cfg["settings"]["filter"] else None,
-              "reference": REFERENCE_CLASSES[cfg["settings"]["reference"]], "sensor": GaussianNoise,
-              "plant": PLANT_CLASSES[cfg["settings"]["plant"]]}
+    chosen = cfg["components"]
+    bundle = {**BUNDLES[chosen["controller"]], "predefined_time": PaperPredefinedTime,
+              **{kind: choices[chosen[kind]] for kind, choices in PAPER_CHOICES.items()
+                 if is_paper_choice(kind, chosen.get(kind))}}
     return {kind: named.get(kind, bundle.get(kind)) for kind in KINDS}
 
 
@@ -495,10 +589,9 @@ def build_params(cfg: dict):
     sections = {"estimator": "filter", "sensor": "noise"}
 
     def section(kind):
-        values = cfg.get(kind, {}) if kind in named else cfg.get(sections.get(kind, kind), {})
-        # settings.uncertainty is the reading of F of (4) for a dynamic plant, the paper's or a
-        # user's that derives from it (DynamicPlant.from_section).
-        return {"uncertainty": cfg["settings"]["uncertainty"], **values} if kind == "plant" else values
+        # [plant] holds the reading of F of (4) for a dynamic plant, the paper's or a user's that
+        # derives from it (DynamicPlant.from_section).
+        return cfg.get(kind, {}) if kind in named else cfg.get(sections.get(kind, kind), {})
 
     parts = {kind: None if cls is None else cls.from_section(section(kind))
              for kind, cls in components_of(cfg, named).items()}
@@ -515,13 +608,7 @@ def build_settings(cfg: dict):
     from .process import require_dtype
 
     require_dtype(cfg["settings"]["dtype"])  # float64 without x64: one line, not a silent float32
-    s = dict(cfg["settings"])
-    s.pop("controller")  # a choice of components: build_params makes them (BUNDLES)
-    s.pop("filter")  # the Kalman filter or none: a component too (components_of)
-    s.pop("reference")  # the trajectory: a component as well
-    s.pop("plant")  # the plant, with its uncertainty reading: a component too
-    s.pop("uncertainty")
-    return Settings(**s)
+    return Settings(**cfg["settings"])
 
 
 class _FrozenDict(dict):
@@ -704,8 +791,7 @@ INPUT_SECTIONS = frozenset(SCHEMA) | frozenset(KINDS)
 def field_is_traced(path: str, schema=None) -> bool:
     schema = schema or SCHEMA
     section, _, key = path.partition(".")
-    return (section in schema and section not in ("settings", "components") and key in schema[section]
-            and (section, key) != ("noise", "enabled"))
+    return section in schema and key in schema[section] and not is_static_path(path)
 
 
 __all__ = ["ConfigError", "Config", "load_config", "SCHEMA", "schema_for", "validate", "resolve", "parse_set"]

@@ -58,7 +58,7 @@ class Params:
     """Every traced value of one closed loop. The parts of the loop are components
     (:mod:`fmomr_jax.model.components`), one field per kind (:data:`~fmomr_jax.registry.KINDS`),
     each owning its parameters: the paper's (the laws of :data:`~fmomr_jax.model.controllers.BUNDLES`,
-    made by the config from ``settings.controller`` and their sections, and so on) or a user's."""
+    made by the config from ``components.controller`` and their sections, and so on) or a user's."""
 
     robot: RobotParams
     limits: LimitParams
@@ -100,16 +100,16 @@ class Settings:
     substeps: int = 1
     discretization: str = "exact"  # 'exact' | 'explicit' (docs/model.md)
     # No controller here: the laws are the components Params holds. The config's
-    # settings.controller chooses which of the paper's it makes (controllers.BUNDLES).
+    # components.controller chooses which of the paper's it makes (controllers.BUNDLES).
     band: float = 0.02
     # No uncertainty or plant here: the plant is a component of Params (the config's
-    # settings.plant chooses DynamicPlant (4), with settings.uncertainty its F, or KinematicPlant).
-    # The reference is a component of Params (the config's settings.reference chooses it); the
+    # components.plant chooses DynamicPlant (4), with plant.uncertainty its F, or KinematicPlant).
+    # The reference is a component of Params (the config's components.reference chooses it); the
     # Python API may still pass a function f(t, radius, rate) here, with the component's radius, rate.
     reference: Callable | None = None
     coupling: bool = False  # the w e_y, -w e_x terms of (8)
-    # No filter switch: the estimator is a component of Params (the config's settings.filter
-    # chooses the Kalman filter or none).
+    # No filter switch: the estimator is a component of Params (the config's
+    # components.estimator chooses the Kalman filter or none).
     dtype: str = "float64"
     saturation: str = "hard"  # 'hard' clip | 'smooth' L tanh(x/L) (for gradients)
     record: bool = False  # keep the time series (else metrics only)
@@ -121,7 +121,7 @@ class Settings:
         if self.reference is not None and not callable(self.reference):
             raise TypeError(f"settings.reference = {self.reference!r}: allowed None or a function f(t, radius, rate); "
                             f"a named reference is a component of the params (load_config(sets=["
-                            f"'settings.reference={self.reference}']))")
+                            f"'components.reference={self.reference}']))")
 
     @property
     def n_steps(self) -> int:

@@ -24,8 +24,10 @@ def test_presets_differ_only_where_documented():
 
 def test_set_values_parse_as_toml():
     assert parse_set("initial.pose=[0.5,0.3,0.4]") == ("initial", "pose", [0.5, 0.3, 0.4])
-    assert parse_set("settings.controller=smc") == ("settings", "controller", "smc")
-    assert parse_set('settings.controller="smc"') == ("settings", "controller", "smc")
+    assert parse_set("settings.controller=smc") == ("components", "controller", "smc")  # its one name
+    assert parse_set("settings.filter=false") == ("components", "estimator", "none")
+    assert parse_set("settings.uncertainty=none") == ("plant", "uncertainty", "none")
+    assert parse_set('components.controller="smc"') == ("components", "controller", "smc")
     assert parse_set("limits.torque=none") == ("limits", "torque", "none")
     cfg = fm.load_config("nominal", sets=["limits.torque=none", "limits.twist=[1, 2, 3]", "compensator.fnn_width=7"])
     assert cfg.data["limits"]["torque"] == [float("inf")] * 4
@@ -44,9 +46,11 @@ def test_set_values_parse_as_toml():
         ("initial.pose=[1, 2]", ["initial.pose", "2 entries", "3"]),
         ("initial.pose=[1, 2, nan]", ["initial.pose", "finite"]),
         ("filter.R=[0.01, 0, 0.01]", ["filter.R"]),
-        ("settings.controler=ptc", ["settings.controler", "did you mean 'controller'"]),
-        ("settings.controller=pct", ["settings.controller", "'pct'", "did you mean 'ptc'"]),
-        ("settings.reference=circel", ["settings.reference", "did you mean 'circle'"]),
+        ("settings.controler=ptc", ["settings.controler", "did you mean 'components.controller'"]),
+        ("settings.controller=pct", ["components.controller", "'pct'", "did you mean 'ptc'"]),
+        ("settings.reference=circel", ["components.reference", "did you mean 'circle'"]),
+        ("components.controller=pct", ["components.controller", "'pct'", "did you mean 'ptc'"]),
+        ("settings.filter=1", ["settings.filter = 1", "true or false", "components.estimator"]),
         ("settings.substeps=1.5", ["settings.substeps", "wrong type"]),
         ("settings.coupling=1", ["settings.coupling", "true or false"]),
         ("robt.mass=3", ["[robt]", "did you mean 'robot'"]),

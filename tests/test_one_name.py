@@ -37,7 +37,7 @@ def test_every_controller_key_is_the_field_of_exactly_one_kind():
     assert CONTROLLER_KEYS["m_y"] == CONTROLLER_KEYS["sigma_w"] == "predefined_time"
     assert CONTROLLER_KEYS["T_y"] == "outer" and CONTROLLER_KEYS["T_w"] == "inner"
     assert not {"m_x", "sigma_x"} & set(fm.PaperOuter.schema()) and "m_w" not in fm.PaperInner.schema()
-    assert canonical_path("outer.T_y") == "outer.T_y" and canonical_path("settings.controller") == "settings.controller"
+    assert canonical_path("outer.T_y") == "outer.T_y" and canonical_path("settings.dt") == "settings.dt"
 
 
 def test_the_controller_table_and_controller_paths_are_the_same_fields_as_their_sections():
@@ -108,3 +108,69 @@ def test_a_restarts_perturbation_follows_the_fields_not_the_order_or_names_of_th
     assert all(float(a[p]) == float(b[p]) for p in spec.fields)
     draws = np.random.default_rng([3, 2, 1]).standard_normal(3) * spec.restart_spread
     np.testing.assert_allclose([float(a[p]) - float(u[p]) for p in spec.fields], draws, rtol=1e-12)
+
+
+# --- [settings] is Settings; the component choices are in [components] ----------------------
+
+OLD_AND_NEW = [  # an old settings key, its value, and what it is now
+    ("settings.controller=smc", ("components", "controller", "smc")),
+    ("settings.filter=false", ("components", "estimator", "none")),
+    ("settings.filter=true", ("components", "estimator", "kalman")),
+    ("settings.reference=figure8", ("components", "reference", "figure8")),
+    ("settings.plant=kinematic", ("components", "plant", "kinematic")),
+    ("settings.uncertainty=paper_alt", ("plant", "uncertainty", "paper_alt")),
+]
+
+
+def test_settings_is_settings_and_the_component_choices_are_components():
+    import dataclasses
+
+    from fmomr_jax.config import SCHEMA, SETTINGS_ALIASES
+
+    fields = {f.name for f in dataclasses.fields(fm.Settings)} - {"reference"}  # reference: a Python function
+    assert set(SCHEMA["settings"]) == fields
+    data = load_config("nominal").data
+    assert set(data["settings"]) == fields and not SETTINGS_ALIASES.keys() & data["settings"].keys()
+    assert {k: data["components"][k] for k in ("controller", "estimator", "sensor", "reference", "plant")} == {
+        "controller": "ptc", "estimator": "kalman", "sensor": "gaussian", "reference": "circle", "plant": "dynamic"}
+    assert data["plant"] == {"uncertainty": "paper"}
+
+
+@pytest.mark.parametrize("old, new", OLD_AND_NEW, ids=[o for o, _ in OLD_AND_NEW])
+def test_an_old_settings_key_is_its_one_name_in_a_set_a_file_and_a_sweep(old, new):
+    section, key, value = new
+    by_new = load_config("nominal", sets=[f"{section}.{key}={value}"])
+    by_set = load_config("nominal", sets=[old])
+    path, raw = old.split("=")
+    by_file = load_config("nominal", {"settings": {path.split(".")[1]: {"true": True, "false": False}.get(raw, raw)}})
+    assert by_set.data == by_new.data == by_file.data and by_new.data[section][key] == value
+    assert type(by_set.params.plant) is type(by_new.params.plant)
+    assert type(by_set.params.estimator) is type(by_new.params.estimator)
+    assert type(by_set.params.outer) is type(by_new.params.outer)
+    # In [sweep.vary] too: the column is the one name, the draws the old key's stream.
+    spec = {"choice": [{"true": True, "false": False}.get(raw, raw)]}
+    (d,) = D.parse_vary({path: spec}, load_config("nominal").data)
+    assert (d.path, d.values, d.static) == (f"{section}.{key}", (value,), True)
+
+
+def test_an_old_settings_key_and_its_one_name_both_given_is_one_line():
+    with pytest.raises(fm.ConfigError, match=r"^settings.controller and components.controller are both given"):
+        load_config("nominal", {"settings": {"controller": "smc"}, "components": {"controller": "ptc"}})
+    with pytest.raises(fm.ConfigError, match=r"^settings.uncertainty and plant.uncertainty are both given"):
+        load_config("nominal", {"settings": {"uncertainty": "none"}, "plant": {"uncertainty": "paper"}})
+    with pytest.raises(fm.ConfigError, match=r"^settings.filter = 'yes' has the wrong type: allowed true or false"):
+        load_config("nominal", {"settings": {"filter": "yes"}})
+
+
+def test_a_varied_component_choice_is_among_the_papers_and_others_are_one_sweep_each():
+    data = load_config("nominal").data
+    with pytest.raises(fm.ConfigError, match=r"'mylab:Mine' is not one of the paper's estimator components"):
+        D.parse_vary({"components.estimator": {"grid": ["kalman", "mylab:Mine"]}}, data)
+    with pytest.raises(fm.ConfigError, match=r"components.outer cannot vary"):
+        D.parse_vary({"components.outer": {"grid": ["paper", "proportional"]}}, data)
+    (d,) = D.parse_vary({"components.controller": {"grid": ["ptc", "smc"]}}, data)
+    assert d.static and d.values == ("ptc", "smc")
+    # The stream of a moved key is the old key's: a sweep draws what it drew under the old name.
+    (old,) = D.parse_vary({"settings.controller": {"choice": ["ptc", "smc"]}}, data)
+    (new,) = D.parse_vary({"components.controller": {"choice": ["ptc", "smc"]}}, data)
+    assert old == new and new.stream == D.Distribution("settings.controller", "choice").stream

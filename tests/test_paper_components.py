@@ -97,7 +97,7 @@ def test_the_controller_is_a_choice_of_components_not_a_setting_of_the_loop(tmp_
     table = sweep(str(path), progress=False, plots=False, log=lambda *_: None).table.to_pandas()
     for controller in ("ptc", "smc"):
         cfg = load_config("nominal", sets=[f"settings.controller={controller}", "settings.t_final=0.6"])
-        rows = table[table["settings.controller"] == controller]
+        rows = table[table["components.controller"] == controller]  # the column has the one name
         assert len(rows) == 2
         one = fm.simulate(cfg.params, cfg.settings)  # every run starts from the preset's pose
         np.testing.assert_allclose(rows["iae.y"].to_numpy(), float(one.metrics["iae"][1]), rtol=1e-12)
@@ -107,6 +107,29 @@ def test_the_controller_is_a_choice_of_components_not_a_setting_of_the_loop(tmp_
     with pytest.raises(fm.ConfigError, match=r"^sweep.vary.outer.kp_x: the outer component is "
                                              r"fmomr_jax.model.controllers:PaperOuter"):
         sweep(str(path), progress=False, plots=False, log=lambda *_: None)
+
+
+@pytest.mark.extended
+def test_a_sweep_over_the_plant_and_its_uncertainty_runs_each_group_on_its_own_plant(tmp_path):
+    # Each group's params are made of its own components: a group of the kinematic plant or of
+    # another reading of F is not run on the file's plant (which would change nothing, silently).
+    from fmomr_jax.experiments.sweep import sweep
+
+    path = tmp_path / "plants.toml"
+    path.write_text('preset = "nominal"\n[settings]\nt_final = 0.2\n[sweep]\nruns = 4\nseed = 1\n[sweep.vary]\n'
+                    '"settings.plant" = { grid = ["dynamic", "kinematic"] }\n'
+                    '"plant.uncertainty" = { grid = ["paper", "none"] }\n')
+    table = sweep(str(path), progress=False, plots=False, log=lambda *_: None).table.to_pandas()
+    seen = set()
+    for _, row in table.iterrows():
+        plant, reading = row["components.plant"], row["plant.uncertainty"]
+        cfg = load_config("nominal", sets=[f"components.plant={plant}", f"plant.uncertainty={reading}",
+                                           "settings.t_final=0.2"])
+        one = fm.simulate(cfg.params, cfg.settings)
+        np.testing.assert_allclose(row["iae.y"], float(one.metrics["iae"][1]), rtol=1e-12)
+        seen.add((plant, reading, round(float(row["iae.y"]), 12)))
+    assert len({(p, r) for p, r, _ in seen}) == 4
+    assert len({iae for p, r, iae in seen if r == "paper"}) == 2  # the two plants differ
 
 
 @pytest.mark.extended

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 import fmomr_jax as fm
-from fmomr_jax.config import SCHEMA, schema_for, validate
+from fmomr_jax.config import SCHEMA, is_paper_choice, schema_for, validate
 from fmomr_jax.registry import KINDS, registered
 
 EXAMPLE = Path(__file__).resolve().parents[1] / "examples" / "user_outer_law"
@@ -24,6 +24,8 @@ def _sections():
             yield section, {}, section, key, field
     for kind in KINDS:
         for name in sorted(registered(kind)):
+            if is_paper_choice(kind, name):
+                continue  # read from the paper's section of its kind ([filter], [noise], ...): above
             components = {"components": {kind: name}}
             for key, field in schema_for(components)[kind].items():
                 yield f"{kind}={name}", components, kind, key, field
@@ -78,7 +80,7 @@ def test_the_cases_cover_every_ranged_field():
     ranged = {(c[0], c[2], c[3]) for c in CASES}
     assert ("settings", "settings", "dt") in ranged and ("predefined_time=arctan", "predefined_time", "rho2") in ranged
     assert ("outer=BoundedArctanLaw", "outer", "alpha_y") in ranged
-    assert len(ranged) >= 80, len(ranged)
+    assert len(ranged) >= 76, len(ranged)
 
 
 # The config's sections (what the presets hold) and a user's law; a registered class of a paper

@@ -16,7 +16,7 @@ Metrics (``metrics.py``) are folded into the carry from the true error at t_k.
 
 The parts are the components ``params`` holds (``reference``, ``sensor``, ``estimator``,
 ``outer``, ``inner``, ``compensator``, ``plant``, ``disturbance``): the paper's, which the config
-makes from its settings (``settings.controller``, ``settings.plant``, ...), or a user's.
+makes from its ``[components]`` (``components.controller``, ``components.plant``, ...), or a user's.
 """
 
 from __future__ import annotations

@@ -11,7 +11,7 @@ traced once (a few samples, every series recorded) and JAX's dead-code eliminati
 program says which of its inputs any output depends on (:func:`read_paths`). So a user's
 component is checked the way the paper's are: a field its methods never use, the wheel loop's
 m and sigma of the paper's h under the sliding-mode wheel law (``predefined_time.m_w`` with
-``settings.controller = "smc"``), the noise's standard deviations with the noise off, all come
+``components.controller = "smc"``), the noise's standard deviations with the noise off, all come
 out unread. The analysis is structural: a parameter that enters the program
 counts as read even where its value happens not to matter (a limit that never binds).
 

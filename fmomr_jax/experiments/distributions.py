@@ -41,13 +41,26 @@ from typing import Any
 
 import numpy as np
 
+from ..config import (
+    PAPER_CHOICES,
+    SETTINGS_ALIASES,
+    canonical_path,
+    is_paper_choice,
+    is_static_path,
+    schema_for,
+    setting_alias_value,
+    validate_value,
+)
 from ..config import SCHEMA as _SCHEMA
-from ..config import canonical_path, schema_for, validate_value
 from ..errors import ConfigError, did_you_mean
 from ..params import POSE_COLUMNS
 
 KINDS = ("uniform", "normal", "log_uniform", "choice", "grid", "disk")
 STATIC_KINDS = ("choice", "grid")
+
+# A component choice's draws come from the stream of the settings.* key it was (Distribution.stream).
+_STREAM_NAMES = {".".join(target): f"settings.{key}" for key, target in SETTINGS_ALIASES.items()}
+
 # Extra keys a kind accepts next to its own.
 _EXTRA = {"normal": ("within",), "disk": ("heading", "centre")}
 # Fields a sweep cannot vary: rule bases change shapes, the seed is set per run, enabled is static.
@@ -78,12 +91,15 @@ class Distribution:
 
     @property
     def static(self) -> bool:
-        return self.path.startswith("settings.")
+        return is_static_path(self.path)
 
     @property
     def stream(self) -> int:
-        """A 31-bit stream id from the path (stable across Python runs, unlike ``hash``)."""
-        return int.from_bytes(hashlib.sha256(self.path.encode()).digest()[:4], "little") & 0x7FFFFFFF
+        """A 31-bit stream id from the path (stable across Python runs, unlike ``hash``). A
+        component choice that was a ``settings.*`` key draws from that key's stream, so a sweep
+        that varies it draws what it drew under the old name."""
+        name = _STREAM_NAMES.get(self.path, self.path)
+        return int.from_bytes(hashlib.sha256(name.encode()).digest()[:4], "little") & 0x7FFFFFFF
 
 
 # ---------------------------------------------------------------------------------------------
@@ -148,7 +164,9 @@ def parse_one(path: str, spec, reference_start=(0.0, 0.0, 0.0), schema=None) -> 
                           f"{sorted(schema[section])}{did_you_mean(key, schema[section])}")
     if path in _FIXED:
         raise ConfigError(f"{_where(path)} cannot vary: {_FIXED[path]}")
-    if section == "components":
+    if section == "components" and (key == "controller" or key in PAPER_CHOICES):
+        _check_choices(path, spec)
+    elif section == "components":
         raise ConfigError(f"{_where(path)} cannot vary: a component changes the loop's structure; allowed "
                           f"one sweep per component (set components.{key} in the file or with --set)")
     if not isinstance(spec, dict):
@@ -167,7 +185,7 @@ def parse_one(path: str, spec, reference_start=(0.0, 0.0, 0.0), schema=None) -> 
             raise ConfigError(f"{_where(path)}: {extra!r} is not a key of a {kind} distribution: allowed "
                               f"{allowed}{did_you_mean(extra, allowed)}")
     field_ = schema[section][key]
-    if section == "settings" and kind not in STATIC_KINDS:
+    if is_static_path(path) and kind not in STATIC_KINDS:
         raise ConfigError(f"{_where(path)}: {kind} cannot vary a static setting: allowed {list(STATIC_KINDS)} "
                           f"(runs are grouped by static value, one compilation each)")
     if kind == "disk" and path != "initial.pose":
@@ -269,6 +287,20 @@ def canonical_vary(table: dict, where: str = "sweep.vary.") -> dict:
     return canonical_table(_flatten(table), None, where=where)
 
 
+def _check_choices(path: str, spec) -> None:
+    """A varied component choice picks among the paper's components (one compilation each); a
+    component of the user's own is one sweep each."""
+    section, _, key = path.partition(".")
+    values = next((spec[k] for k in STATIC_KINDS if isinstance(spec, dict) and k in spec), None)
+    if key == "controller" or not isinstance(values, (list, tuple)):
+        return  # the schema's choice check and the kind check below say what is wrong
+    for value in values:
+        if not is_paper_choice(key, value):
+            raise ConfigError(f"{_where(path)}: {_show(value)} is not one of the paper's {key} components: allowed "
+                              f"{sorted(PAPER_CHOICES[key])}; a component of your own is one sweep each "
+                              f"(set {path} in the file or with --set)")
+
+
 def canonical_table(flat: dict, schema, named=None, where: str = "") -> dict:
     """``{path: value}`` with each path under its one name (``controller.T_y`` is ``outer.T_y``:
     :func:`~fmomr_jax.config.canonical_path`); a field named twice is an error."""
@@ -279,6 +311,10 @@ def canonical_table(flat: dict, schema, named=None, where: str = "") -> dict:
             name = canonical_path(path, schema, named)
         except ConfigError as err:
             raise ConfigError(f"{where}{err}") from None
+        if name != path and path.startswith("settings.") and isinstance(value, dict):
+            # settings.filter = { choice = [true, false] } is components.estimator's "kalman", "none".
+            value = {k: ([setting_alias_value(path, v) for v in vs] if k in STATIC_KINDS and isinstance(vs, list)
+                         else vs) for k, vs in value.items()}
         if name in out:
             raise ConfigError(f"{where}{name} is given twice (as {written[name]} and {path}): allowed each "
                               f"field once")
@@ -408,7 +444,7 @@ def apply(params, samples: dict[str, np.ndarray]):
 
     changes = {}
     for path, values in samples.items():
-        if path.startswith("settings."):
+        if is_static_path(path):
             continue
         old = jnp.asarray(get_field(params, path))
         values = np.asarray(values, np.float64)

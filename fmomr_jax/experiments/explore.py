@@ -189,15 +189,16 @@ class Explorer:
 
     def _build(self):
         w = self._w
-        s = self.data["settings"]
-        function = (self.data.get("components") or {}).get("predefined_time", "paper")
+        s, chosen = self.data["settings"], self.data["components"]
+        function = chosen.get("predefined_time", "paper")
         self.static = {
-            "controller": w.Dropdown(options=list(CONTROLLERS), value=s["controller"], description="controller"),
+            "controller": w.Dropdown(options=list(CONTROLLERS), value=chosen["controller"], description="controller"),
             "predefined_time": w.Dropdown(options=["paper", "arctan"], value=function, description="g (both laws)"),
             "discretization": w.Dropdown(options=["exact", "explicit"], value=s["discretization"],
                                          description="discretization"),
-            "plant": w.Dropdown(options=["dynamic", "kinematic"], value=s["plant"], description="plant"),
-            "filter": w.Dropdown(options=[True, False], value=s["filter"], description="Kalman filter"),
+            "plant": w.Dropdown(options=["dynamic", "kinematic"], value=chosen["plant"], description="plant"),
+            "filter": w.Dropdown(options=[True, False], value=chosen["estimator"] == "kalman",
+                                 description="Kalman filter"),
             "t_final": w.Dropdown(options=sorted({*_HORIZONS, float(s["t_final"])}), value=float(s["t_final"]),
                                   description="horizon [s]"),
         }
@@ -278,6 +279,10 @@ class Explorer:
                 data["components"] = components
             else:
                 data.pop("components", None)
+        elif name in ("controller", "plant"):
+            data["components"][name] = value
+        elif name == "filter":  # the paper's Kalman filter, or none
+            data["components"]["estimator"] = "kalman" if value else "none"
         else:
             data["settings"][name] = value
         if not self._accept(data):
@@ -359,7 +364,7 @@ class Explorer:
         +-0.5 rad of the reference's (``initial.pose = { disk = R, heading = [-0.5, 0.5] }``)."""
         # Kept per reference: the disk's centre is the reference's pose at t = 0, which takes a
         # JAX call that would wait behind a running loop.
-        key = repr((data["settings"].get("reference"), data.get("components"), data.get("reference")))
+        key = repr((data.get("components"), data.get("reference")))
         if key not in self._starts:
             disk = distributions.parse_vary({"initial.pose": {"disk": self.disk, "heading": [-0.5, 0.5]}}, data)
             self._starts[key] = distributions.sample(disk, self.batch, self.seed)["initial.pose"]

@@ -229,11 +229,12 @@ def group_settings(spec: SweepSpec, combo: dict):
 
 
 def group_params(spec: SweepSpec, combo: dict):
-    """The base params of a group: the file's, or, when the group names another
-    ``settings.controller`` or ``settings.filter``, the ones made of its components."""
+    """The base params of a group: the file's, or, when the group chooses other components
+    (``components.controller``, ``components.estimator``, ...) or a static option of one
+    (``plant.uncertainty``), the ones made of them."""
     from ..config import build_params
 
-    if not {"settings.controller", "settings.filter"} & set(combo):
+    if all(path.startswith("settings.") for path in combo):
         return spec.config.params
     return build_params(validate(_group_data(spec, combo)))
 

@@ -8,7 +8,7 @@ import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from ..config import Config, fold_alias, load_config, read_toml
+from ..config import Config, fold_alias, fold_settings_aliases, load_config, read_toml
 from ..errors import ConfigError
 from ..fields import Field, check_table, defaults
 from . import distributions as D
@@ -160,8 +160,8 @@ def load_tuning_file(path, sets=()) -> tuple[Config, TuneSpec, dict]:
         raise ConfigError(f"{name}: [tune] is missing: allowed a tuning file with a [tune] table (fields = [...])")
     cfg = load_config(None, data, sets, extra_sections=("tune",), base_dir=Path(path).parent if is_path else None)
     spec = parse_spec(table)
-    overrides = fold_alias({k: v for k, v in data.items() if k != "tune"})  # one name per field
-    if "components" in cfg.data:
+    overrides = fold_settings_aliases(fold_alias({k: v for k, v in data.items() if k != "tune"}))  # one name each
+    if "components" in overrides:
         # The resolved table: its search path is absolute, so the files written elsewhere
         # (tuned.toml, the verification sweeps) still find a component next to this file.
         overrides["components"] = cfg.data["components"]

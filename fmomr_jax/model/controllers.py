@@ -171,7 +171,7 @@ class SlidingModeInner(InnerLaw):
         return wheel_torque(inputs, G, self.k_d)
 
 
-#: The components each ``settings.controller`` is made of (None: no compensator). Every one
+#: The components each ``components.controller`` is made of (None: no compensator). Every one
 #: of them holds the loops' predefined-time function too (``predefined_time``, the paper's h
 #: unless ``[components]`` names another).
 BUNDLES: dict[str, dict[str, Any]] = {
@@ -183,7 +183,7 @@ BUNDLES: dict[str, dict[str, Any]] = {
 
 #: The paper's components by kind. A config's ``[outer]``, ``[inner]``, ``[compensator]`` and
 #: ``[predefined_time]`` sections hold the fields of all of a kind's (one file serves every
-#: ``settings.controller``); the components a controller is made of read their own.
+#: ``components.controller``); the components a controller is made of read their own.
 PAPER_CLASSES: dict[str, tuple[type[Component], ...]] = {
     "outer": (PaperOuter, ProportionalOuter),
     "inner": (PaperInner, SlidingModeInner),

@@ -67,11 +67,11 @@ UNCERTAINTY_MODELS: dict[str, Callable] = {
 
 
 def resolve_uncertainty(uncertainty) -> Callable:
-    """Map ``settings.uncertainty`` (a name or any jittable ``F(omega, t)``) to a function."""
+    """Map ``plant.uncertainty`` (a name or any jittable ``F(omega, t)``) to a function."""
     if callable(uncertainty):
         return uncertainty
     if uncertainty not in UNCERTAINTY_MODELS:
-        raise ValueError(f"settings.uncertainty = {uncertainty!r}: allowed one of {list(UNCERTAINTY_MODELS)}")
+        raise ValueError(f"plant.uncertainty = {uncertainty!r}: allowed one of {list(UNCERTAINTY_MODELS)}")
     return UNCERTAINTY_MODELS[uncertainty]
 
 

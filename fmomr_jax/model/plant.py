@@ -1,9 +1,9 @@
 """The plant: how the robot moves over one sample under the held inputs (a component).
 
-- :class:`DynamicPlant` (``"dynamic"``, ``settings.plant = "dynamic"``): the wheel dynamics (4),
+- :class:`DynamicPlant` (``components.plant = "dynamic"``): the wheel dynamics (4),
   M omega' + D omega + F(omega, t) = tau, with the pose from the forward kinematics (2),
   integrated over the sample by classical RK4 (``settings.substeps`` equal steps, the torque
-  held). F is the uncertainty (38) in the reading ``settings.uncertainty`` chooses
+  held). F is the uncertainty (38) in the reading ``plant.uncertainty`` chooses
   (:mod:`fmomr_jax.model.dynamics`), plus the disturbance component when there is one.
 - :class:`KinematicPlant` (``"kinematic"``): perfect velocity tracking, the body moves with the
   commanded twist held over the sample, and the wheels follow omega_d at once. F plays no part.
@@ -54,7 +54,7 @@ class DynamicPlant(Plant):
     """The wheel dynamics (4) under the held torque, RK4 over the sample (the paper's plant)."""
 
     uncertainty: Any = static("paper", doc="F(omega, t) of (38): 'paper', 'paper_alt', 'none' (the "
-                                           "settings.uncertainty key), or a jittable function")
+                                           "plant.uncertainty key), or a jittable function")
 
     def forces(self, wheel_speed, t):
         return resolve_uncertainty(self.uncertainty)(wheel_speed, t)
@@ -75,7 +75,7 @@ class DynamicPlant(Plant):
     @classmethod
     def from_section(cls, values: dict):
         """Its traced fields (a subclass's) from its section, and ``uncertainty`` from the
-        config's ``settings.uncertainty`` (the config passes it in ``values``)."""
+        config's ``plant.uncertainty`` (in ``values``; default ``"paper"``)."""
         uncertainty = values.get("uncertainty", "paper")
         resolve_uncertainty(uncertainty)  # a name it knows, or a function
         return dataclasses.replace(super().from_section(values), uncertainty=uncertainty)
@@ -102,6 +102,6 @@ class KinematicPlant(Plant):
 
 
 PLANT_CLASSES = {"dynamic": DynamicPlant, "kinematic": KinematicPlant}
-"""The plant ``settings.plant`` chooses."""
+"""The paper's plants, by the name ``components.plant`` gives."""
 
 __all__ = ["PLANT_CLASSES", "DynamicPlant", "KinematicPlant", "rk4"]

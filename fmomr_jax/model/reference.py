@@ -92,7 +92,7 @@ class Figure8(Reference):
 
 
 REFERENCE_CLASSES = {"circle": Circle, "line": Line, "figure8": Figure8}
-"""``settings.reference`` -> the component the config makes, with ``[reference]`` radius, rate."""
+"""``components.reference`` -> the component the config makes, with ``[reference]`` radius, rate."""
 
 
 def reference_function(params, settings):

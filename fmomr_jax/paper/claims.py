@@ -64,10 +64,10 @@ def scenario(kind: str, controller: str, t_final: float, *, filter: bool = True,
     if kind not in presets:
         raise ConfigError(f"scenario = {kind!r} is unknown: allowed one of {list(presets)}")
     base = [
-        ("settings", "controller", controller),
+        ("components", "controller", controller),
+        ("components", "estimator", "kalman" if filter else "none"),
         ("settings", "t_final", float(t_final)),
         ("settings", "record", True),
-        ("settings", "filter", bool(filter)),
         ("limits", "twist", REPRODUCTION_LIMITS["twist"]),
         ("limits", "torque", REPRODUCTION_LIMITS["torque"]),
     ]

@@ -16,19 +16,18 @@ from typing import Any
 from ..errors import ConfigError, did_you_mean
 
 _PAPER: dict[str, dict[str, Any]] = {
+    # The loop's parts: the proposed controller (outer and inner laws, the T1FNN), the Kalman
+    # filter, the noise, the circle, the wheel dynamics (4).
+    "components": {"controller": "ptc", "estimator": "kalman", "sensor": "gaussian", "reference": "circle",
+                   "plant": "dynamic"},
     "settings": {
         "dt": 1e-3,
         "t_final": 10.0,
         "substeps": 1,
         "discretization": "exact",
-        "controller": "ptc",
         "band": 0.05,
-        "uncertainty": "paper",
-        "reference": "circle",
         "coupling": False,
-        "filter": True,
         "dtype": "float64",
-        "plant": "dynamic",
         "saturation": "hard",
         "record": False,
         "divergence_position": 1e3,
@@ -45,7 +44,7 @@ _PAPER: dict[str, dict[str, Any]] = {
         "damping": [1.0, 1.0, 1.0, 1.0],
     },
     # The laws' gains (Table 3), each in the section of its component's kind. [outer] and
-    # [inner] hold the gains of the proposed laws and of the baselines (settings.controller
+    # [inner] hold the gains of the proposed laws and of the baselines (components.controller
     # chooses which laws the loop is made of, and they read their own).
     "outer": {
         "T_x": 1.0,
@@ -81,6 +80,7 @@ _PAPER: dict[str, dict[str, Any]] = {
     "limits": {"twist": math.inf, "wheel_speed": math.inf, "torque": math.inf},
     "initial": {"pose": [0.0, 0.0, 0.0], "wheel_speed": [0.0, 0.0, 0.0, 0.0]},
     "reference": {"radius": 1.0, "rate": 1.0},
+    "plant": {"uncertainty": "paper"},
 }
 
 _NOMINAL = copy.deepcopy(_PAPER)
