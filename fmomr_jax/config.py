@@ -249,6 +249,14 @@ def setting_alias_value(path: str, value):
     return "kalman" if value else "none"
 
 
+def setting_alias(section: str, key: str, value) -> tuple[str, str, Any]:
+    """``(section, key, value)`` under its one name: an old ``settings.KEY``
+    (:data:`SETTINGS_ALIASES`) with its value (:func:`setting_alias_value`); any other itself."""
+    if section != "settings" or key not in SETTINGS_ALIASES:
+        return section, key, value
+    return (*SETTINGS_ALIASES[key], setting_alias_value(f"settings.{key}", value))
+
+
 def fold_settings_aliases(data: dict) -> dict:
     """``data`` with the component choices of its ``[settings]`` (:data:`SETTINGS_ALIASES`)
     moved to their one names; a choice given both ways is an error."""
@@ -257,8 +265,7 @@ def fold_settings_aliases(data: dict) -> dict:
         return data
     out = {k: (dict(v) if isinstance(v, dict) else v) for k, v in data.items()}
     for key in [k for k in out["settings"] if k in SETTINGS_ALIASES]:
-        section, target = SETTINGS_ALIASES[key]
-        value = setting_alias_value(f"settings.{key}", out["settings"].pop(key))
+        section, target, value = setting_alias("settings", key, out["settings"].pop(key))
         _put_alias(out, f"settings.{key}", section, target, value, f"settings.{key}")
     return out
 
@@ -420,7 +427,7 @@ def parse_set(item: str, schema=SCHEMA, alias: bool = True) -> tuple[str, str, A
     section, dot, key = path.partition(".")
     if not dot or not key or "." in key:
         raise ConfigError(f"--set {_name(path)} is malformed: allowed SECTION.KEY=VALUE, e.g. outer.T_y=0.4")
-    written = path
+    written = (section, key)
     if alias:
         path = canonical_path(path, schema)
         section, _, key = path.partition(".")
@@ -435,8 +442,8 @@ def parse_set(item: str, schema=SCHEMA, alias: bool = True) -> tuple[str, str, A
             value = raw  # a bare word: controller=smc, components.outer=mylab.laws:MyLaw
         else:
             raise ConfigError(f"--set {_name(path)}: {raw!r} is not a TOML value: allowed e.g. 0.4, [0.5, 0.3, 0.4], \"smc\"") from None
-    if path != written:
-        value = setting_alias_value(written, value) if written.startswith("settings.") else value
+    if alias:
+        value = setting_alias(*written, value)[2]  # settings.filter = false is estimator "none"
     return section, key, value
 
 
@@ -526,9 +533,7 @@ def resolve(preset: str | None = None, file_data: dict | None = None, sets=(), e
     sets = [parse_set(item, None, alias=False) if isinstance(item, str) else tuple(item) for item in sets]
     # The component choices [settings] held before they moved to [components] and [plant].
     file_data = fold_settings_aliases(file_data)
-    sets = [(*SETTINGS_ALIASES[key], setting_alias_value(f"settings.{key}", value))
-            if section == "settings" and key in SETTINGS_ALIASES else (section, key, value)
-            for section, key, value in sets]
+    sets = [setting_alias(*item) for item in sets]
     components = _components_table(file_data, sets, base_dir)
     if components:
         file_data["components"] = components
