@@ -719,6 +719,7 @@ class Config:
         return self._settings
 
     def to_toml(self) -> str:
+        """The config as TOML text: a file ``load_config`` reads back to the same config."""
         import tomli_w
 
         return tomli_w.dumps(copy.deepcopy(self._data))
@@ -743,6 +744,23 @@ def load_config(preset: str | Path | dict | None = None, config: str | Path | di
 
     A component named by import path is looked for on ``sys.path`` and in the config file's
     directory (``base_dir`` for a dict). Importing it runs its code with your rights.
+
+    Args:
+      preset: ``"paper"`` (Tables 2-3, the paper's noise, band 0.05) or ``"nominal"`` (the same,
+        noise-free, band 0.02); or a config file, as ``config``. None: the file's ``preset``,
+        else ``"paper"``.
+      config: a TOML file (``str`` or ``Path``) or its content as a dict, overriding the preset;
+        it may name its base ``preset``.
+      sets: ``"SECTION.KEY=VALUE"`` overrides, VALUE in TOML syntax (``fmomr --set``), applied
+        last; or ``(section, key, value)`` tuples.
+      extra_sections: top-level tables of the file that are not config (``"sweep"``,
+        ``"tune"``), left out of it.
+      base_dir: where a component named by import path may also be found, for a dict config
+        (a file's own directory otherwise).
+
+    Returns:
+      The validated :class:`Config`: ``cfg.params`` and ``cfg.settings`` for
+      :func:`~fmomr_jax.simulate`.
 
     Raises:
       ConfigError: one line naming the field, the value and the allowed range.

@@ -61,17 +61,38 @@ class Params:
     made by the config from ``components.controller`` and their sections, and so on) or a user's."""
 
     robot: RobotParams
+    """The robot's constants (``[robot]``: lx, ly, radius in m, mass in kg, I_z and I_w in
+    kg m^2, damping ``Float[Array, "4"]``)."""
     limits: LimitParams
+    """The saturation limits (``[limits]``): twist ``Float[Array, "3"]`` (m/s, m/s, rad/s),
+    wheel_speed ``Float[Array, "4"]`` (rad/s), torque ``Float[Array, "4"]`` (N m); inf: none."""
     initial: InitialParams
-    reference: Any  # a Reference: Circle (37), Line, Figure8, or a user's
-    sensor: Any  # a Sensor: GaussianNoise (noise, its seed; off unless [noise] enabled), or a user's
-    outer: Any  # an OuterLaw: PaperOuter (11), ProportionalOuter (FP), or a user's
-    inner: Any  # an InnerLaw: PaperInner (20), SlidingModeInner (SMC), or a user's
-    plant: Any  # a Plant: DynamicPlant (4) with its uncertainty (38), KinematicPlant, or a user's
-    compensator: Any = None  # a Compensator (the T1FNN (16)-(19)); None: no compensation
-    estimator: Any = None  # an Estimator (the Kalman filter (21)-(25)); None: the measured pose fed back
-    disturbance: Any = None  # a Disturbance added to the uncertainty F of (4)
-    predefined_time: Any = None  # the PredefinedTimeFunction of the four loops: PaperPredefinedTime (h (10)) or a user's
+    """The start (``[initial]``): pose ``Float[Array, "3"]`` (m, m, rad), wheel_speed
+    ``Float[Array, "4"]`` (rad/s)."""
+    reference: Any
+    """A :class:`~fmomr_jax.Reference`: the circle (37), a line, a figure 8, or a user's."""
+    sensor: Any
+    """A :class:`~fmomr_jax.Sensor`: the Gaussian noise (``[noise]``; off unless enabled), or a user's."""
+    outer: Any
+    """An :class:`~fmomr_jax.OuterLaw`: :class:`~fmomr_jax.PaperOuter` (11),
+    :class:`~fmomr_jax.ProportionalOuter` (FP), or a user's."""
+    inner: Any
+    """An :class:`~fmomr_jax.InnerLaw`: :class:`~fmomr_jax.PaperInner` (20),
+    :class:`~fmomr_jax.SlidingModeInner` (SMC), or a user's."""
+    plant: Any
+    """A :class:`~fmomr_jax.Plant`: :class:`~fmomr_jax.DynamicPlant` (4) with its uncertainty
+    (38), :class:`~fmomr_jax.KinematicPlant`, or a user's."""
+    compensator: Any = None
+    """A :class:`~fmomr_jax.Compensator` (the :class:`~fmomr_jax.T1FNN` (16)-(19)); None: no
+    compensation."""
+    estimator: Any = None
+    """An :class:`~fmomr_jax.Estimator` (the :class:`~fmomr_jax.KalmanFilter` (21)-(25)); None: the
+    measured pose is fed back."""
+    disturbance: Any = None
+    """A :class:`~fmomr_jax.Disturbance` added to the uncertainty F of (4); None: none."""
+    predefined_time: Any = None
+    """The :class:`~fmomr_jax.PredefinedTimeFunction` of the four loops:
+    :class:`~fmomr_jax.PaperPredefinedTime` (h (10)) or a user's."""
 
 
 def _aliases():
@@ -96,26 +117,41 @@ class Settings:
     """
 
     dt: float = 1e-3
+    """The sample time Ts, s."""
     t_final: float = 10.0
+    """The horizon, s: ``n_steps = round(t_final / dt)`` samples."""
     substeps: int = 1
-    discretization: str = "exact"  # 'exact' | 'explicit' (docs/model.md)
+    """RK4 steps per sample of the plant."""
+    discretization: str = "exact"
+    """``"exact"`` (the exact-flow rate, docs/model.md §4) or ``"explicit"`` (the literal law)."""
     # No controller here: the laws are the components Params holds. The config's
     # components.controller chooses which of the paper's it makes (controllers.BUNDLES).
     band: float = 0.02
+    """The absolute settling band b, in the error's unit (m or rad) (docs/model.md §11)."""
     # No uncertainty or plant here: the plant is a component of Params (the config's
     # components.plant chooses DynamicPlant (4), with plant.uncertainty its F, or KinematicPlant).
     # The reference is a component of Params (the config's components.reference chooses it); the
     # Python API may still pass a function f(t, radius, rate) here, with the component's radius, rate.
     reference: Callable | None = None
-    coupling: bool = False  # the w e_y, -w e_x terms of (8)
+    """None (the reference component of the params), or a function ``f(t, radius, rate)``
+    returning ``(pose_d, pose_d_dot)`` (Python API only)."""
+    coupling: bool = False
+    """Add the coupling terms w e_y, -w e_x of (8) (docs/model.md §5)."""
     # No filter switch: the estimator is a component of Params (the config's
     # components.estimator chooses the Kalman filter or none).
     dtype: str = "float64"
-    saturation: str = "hard"  # 'hard' clip | 'smooth' L tanh(x/L) (for gradients)
-    record: bool = False  # keep the time series (else metrics only)
-    divergence_position: float = 1e3  # m of tracking error beyond which a run is diverged
-    divergence_wheel_speed: float = 1e6  # rad/s beyond which a run is diverged
-    checkpoint_segments: int = 0  # > 0: scan in segments under jax.checkpoint (gradients)
+    """``"float64"`` or ``"float32"``: the dtype of the loop's arrays."""
+    saturation: str = "hard"
+    """``"hard"`` (clip to the limits) or ``"smooth"`` (L tanh(x/L), for gradients)."""
+    record: bool = False
+    """Keep the time series (``SimulationResult.series``); else the metrics only."""
+    divergence_position: float = 1e3
+    """The tracking error, m, beyond which a run is diverged (docs/model.md §12)."""
+    divergence_wheel_speed: float = 1e6
+    """The wheel speed, rad/s, beyond which a run is diverged."""
+    checkpoint_segments: int = 0
+    """> 0: the scan in that many segments under ``jax.checkpoint`` (gradients with bounded
+    memory); it must divide the number of samples."""
 
     def __post_init__(self):
         if self.reference is not None and not callable(self.reference):
@@ -125,9 +161,18 @@ class Settings:
 
     @property
     def n_steps(self) -> int:
+        """The number of samples, ``round(t_final / dt)``."""
         return int(round(self.t_final / self.dt))
 
     def replace(self, **changes) -> "Settings":
+        """These settings with some fields changed: ``settings.replace(record=True)``.
+
+        Args:
+          **changes: field name -> new value.
+
+        Returns:
+          New :class:`Settings` (a new compiled function where they are used).
+        """
         return dataclasses.replace(self, **changes)
 
 
@@ -185,7 +230,20 @@ def config_path(params: Params, path: str) -> str:
 
 def replace(params: Params, **sections) -> Params:
     """Return ``params`` with some fields replaced, by dotted path: ``replace(p, **{"outer.T_x": 2.0})``
-    (``controller.T_x``, the paper's name, is the same field: :func:`resolve_path`)."""
+    (``controller.T_x``, the paper's name, is the same field: :func:`resolve_path`).
+
+    Args:
+      params: the :class:`Params`.
+      **sections: dotted path (``SECTION.KEY`` as in a config, or a whole ``SECTION``) -> new
+        value: a number or an array, with a leading batch axis for :func:`~fmomr_jax.simulate_batch`.
+        A field keeps its dtype.
+
+    Returns:
+      New :class:`Params` (the old ones are unchanged).
+
+    Raises:
+      ValueError: a path of a component the params do not hold, or that it does not have.
+    """
     out = params
     for path, value in sections.items():
         section, _, key = resolve_path(out, path).partition(".")
@@ -201,6 +259,18 @@ def replace(params: Params, **sections) -> Params:
 
 
 def get_field(params: Params, path: str):
+    """The value of one field by dotted path, the inverse of :func:`replace`.
+
+    Args:
+      params: the :class:`Params`.
+      path: ``SECTION.KEY`` as in a config (``outer.T_y``, ``controller.m_y``, ``filter.Q``).
+
+    Returns:
+      The field's array (with its batch axis, if any).
+
+    Raises:
+      ValueError: a path of a component the params do not hold, or that it does not have.
+    """
     section, key = resolve_path(params, path).split(".")
     return getattr(getattr(params, section), key)
 

@@ -3,7 +3,7 @@
 Three defaults, each applied only where the user has not chosen a value already:
 
 1. **float64** (``jax_enable_x64`` on): the controller's exponentials lose the settling
-   behaviour in single precision (docs/model.md). Kept as it is when x64 is already on, or when
+   behaviour in single precision (docs/model.md §4). Kept as it is when x64 is already on, or when
    ``JAX_ENABLE_X64`` is set in the environment (``JAX_ENABLE_X64=0`` keeps single precision;
    then ``settings.dtype = "float32"`` runs the loop, and a float64 request is an error that
    says so, not a silent float32).
@@ -43,7 +43,9 @@ import jax
 from .errors import ConfigError
 
 ENV = "FMOMR_JAX_DEFAULTS"
+"""The environment variable of the one opt-out: ``FMOMR_JAX_DEFAULTS=off`` before the import."""
 OFF = ("off", "0", "none", "false", "no")
+"""The values of :data:`ENV` that mean off (any case)."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -51,8 +53,11 @@ class Applied:
     """What :func:`apply_defaults` did, one line per default (``"set ..."`` or ``"kept ..."``)."""
 
     x64: str
+    """Float64: set, or kept as the user chose."""
     cpu_devices: str
+    """One JAX CPU device per core: set, or kept."""
     compilation_cache: str
+    """JAX's persistent compilation cache: its directory, or off."""
 
     def __str__(self) -> str:
         return "\n".join(f"{f.name}: {getattr(self, f.name)}" for f in dataclasses.fields(self))
@@ -64,7 +69,11 @@ applied: Applied | None = None
 
 
 def opted_out() -> bool:
-    """``FMOMR_JAX_DEFAULTS`` says off."""
+    """Whether ``FMOMR_JAX_DEFAULTS`` says off (one of :data:`OFF`).
+
+    Returns:
+      True when the import applies none of the defaults.
+    """
     return ENV in os.environ and os.environ[ENV].strip().lower() in OFF
 
 
@@ -79,8 +88,12 @@ def use_float64() -> str:
 
 
 def apply_defaults() -> Applied:
-    """Apply the module docstring's three defaults where the user has not chosen; returns (and
-    keeps in :data:`applied`) what was done. Safe to call again."""
+    """Apply the module docstring's three defaults where the user has not chosen. Safe to call
+    again; with ``FMOMR_JAX_DEFAULTS=off`` it is how to have them after all.
+
+    Returns:
+      What was done, an :class:`Applied` (also kept in :data:`applied`).
+    """
     global applied
     from .engine.cache import use_default_cache
     from .engine.devices import use_cpu_cores

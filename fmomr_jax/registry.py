@@ -44,8 +44,24 @@ def is_component_of(kind: str, cls: Any) -> bool:
 
 def register(kind: str, name: str, factory: type | None = None):
     """Register the component class ``factory`` (called with its parameters, it makes one)
-    under ``name``, for configs to name it: ``fmomr_jax.register("outer", "mine", MyLaw)``.
-    Called without ``factory`` it returns a decorator. Returns the class."""
+    under ``name``, for configs to name it: ``fmomr_jax.register("outer", "mine", MyLaw)``,
+    then ``[components] outer = "mine"``. Called without ``factory`` it returns a decorator.
+
+    Args:
+      kind: the kind of component (:data:`KINDS`: ``"outer"``, ``"inner"``, ``"compensator"``,
+        ``"estimator"``, ``"reference"``, ``"sensor"``, ``"plant"``, ``"disturbance"``,
+        ``"predefined_time"``).
+      name: the name a config gives (no ``:``, which marks an import path).
+      factory: a subclass of the kind's base class; None returns a decorator.
+
+    Returns:
+      The class (or, without ``factory``, the decorator).
+
+    Raises:
+      ConfigError: an unknown kind.
+      TypeError: ``factory`` is not a component of ``kind``.
+      ValueError: a name with ``:``.
+    """
     if factory is None:
         return lambda cls: register(kind, name, cls)
     _check_kind(kind)

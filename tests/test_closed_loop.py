@@ -19,7 +19,7 @@ def test_paper_preset_default_start_settles_y_before_T():
 
 
 def test_nominal_matches_the_reference_loop_of_model_md(nominal):
-    """MODEL.md section 8: e_y enters 0.02 at about 0.04 s; limits 5 m/s, 1e4 N m: about 0.36 s."""
+    """docs/model.md §4: e_y enters 0.02 at about 0.04 s; limits 5 m/s, 1e4 N m: about 0.36 s."""
     m = fm.simulate(nominal.params, nominal.settings).metrics
     assert 0.03 <= float(m["settling_time"][1]) <= 0.06
     p = fm.replace(nominal.params, **{"limits.twist": jnp.full(3, 5.0), "limits.torque": jnp.full(4, 1e4)})

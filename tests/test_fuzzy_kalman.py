@@ -82,7 +82,7 @@ def test_gain_converges_to_the_riccati_solution():
         est, cov, gain = kalman.update(p_est, p_cov, jnp.zeros(3), jnp.asarray(R))
     np.testing.assert_allclose(np.asarray(gain), K_dare, rtol=1e-8)
     np.testing.assert_allclose(kalman.steady_state_gain(Q, R, dt), K_dare, rtol=1e-8)
-    # the paper's Table 3 values give the gain MODEL.md measured (0.0437 per axis)
+    # the paper's Table 3 values give the steady gain of docs/model.md §8 (0.0437 per axis)
     np.testing.assert_allclose(kalman.steady_state_gain([20.0] * 3, [0.01] * 3, 1e-3), 0.0437, atol=1e-4)
 
 

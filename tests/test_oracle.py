@@ -1,5 +1,5 @@
 """Every branch of the JAX loop against the NumPy loop (``fmomr_jax.engine.numpy_loop``), an
-independent implementation written from MODEL.md that shares no code with it.
+independent implementation written from docs/model.md that shares no code with it.
 
 Each case is one static configuration; together they take every value of every setting the
 loop has (controller, discretization, plant, saturation, coupling, substeps, reference,

@@ -38,7 +38,17 @@ def _ranks(params: Params) -> dict[str, int]:
 
 
 def batch_axes(params: Params):
-    """``in_axes`` for ``vmap``: 0 on leaves with one more axis than unbatched, else None."""
+    """``in_axes`` for ``vmap``: 0 on leaves with one more axis than unbatched, else None.
+
+    Args:
+      params: a :class:`~fmomr_jax.Params`, batched on some fields.
+
+    Returns:
+      A pytree of the structure of ``params`` with 0 or None at each leaf.
+
+    Raises:
+      ValueError: a leaf whose rank is neither its unbatched rank nor one more.
+    """
     ranks = _ranks(params)
 
     def axis(path, leaf):

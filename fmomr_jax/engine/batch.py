@@ -85,13 +85,37 @@ def simulate_batch(params: Params, settings: Settings) -> SimulationResult:
     One compiled function per (settings, set of batched fields, batch size); values never
     recompile. The batch is split over ``jax.local_devices()`` (one CPU device per core, see
     :mod:`fmomr_jax.engine.devices`).
+
+    Args:
+      params: :class:`~fmomr_jax.Params` whose batched fields carry a leading axis of the same
+        size N (:func:`~fmomr_jax.batch_axes` finds them by rank): ``replace(params,
+        **{"outer.T_y": jnp.linspace(0.2, 0.5, N)})``. Batched and shared fields mix freely.
+      settings: :class:`~fmomr_jax.Settings`, shared by every run (static).
+
+    Returns:
+      :class:`~fmomr_jax.SimulationResult` whose every metric has a leading axis of N (per-axis
+      metrics ``Float[Array, "N 3"]``), the series (with ``settings.record``) ``(N, steps, ...)``.
+
+    Raises:
+      ValueError: batched fields of different sizes, or a field of the wrong rank.
     """
     batch_size(params)  # shape check before compiling
     return simulate_batch_keyed(params, settings, axes_key(params), local_devices())
 
 
 def simulate_initial_conditions(params: Params, settings: Settings, poses, wheel_speeds=None) -> SimulationResult:
-    """The common case: N initial poses ``Float[Array, "N 3"]``, one parameter set."""
+    """The common case: N initial poses, one parameter set (:func:`simulate_batch`).
+
+    Args:
+      params: :class:`~fmomr_jax.Params`, unbatched.
+      settings: :class:`~fmomr_jax.Settings`.
+      poses: start poses (X, Y, theta), ``Float[Array, "N 3"]``, m and rad.
+      wheel_speeds: start wheel speeds, ``Float[Array, "N 4"]``, rad/s; None: those of
+        ``params`` (at rest by default) for every run.
+
+    Returns:
+      :class:`~fmomr_jax.SimulationResult` with a leading axis of N.
+    """
     poses = jnp.asarray(poses)
     changes = {"initial.pose": poses}
     if wheel_speeds is not None:

@@ -57,8 +57,16 @@ def _writable(directory: Path) -> str | None:
 def configure(directory: str | os.PathLike | None = None, *, enabled: bool = True) -> Path | None:
     """Turn the persistent cache on at ``directory`` (default: :func:`default_directory`), or off.
 
-    Returns the directory in use, or None when off. An unwritable directory warns and leaves the
-    cache off. Call before the first compilation (``import fmomr_jax`` does, the CLI's flags do).
+    An unwritable directory warns and leaves the cache off. Call before the first compilation
+    (``import fmomr_jax`` does, the CLI's flags do).
+
+    Args:
+      directory: the cache directory; None: :func:`default_directory` (the user cache
+        directory, or ``$FMOMR_JAX_CACHE_DIR``).
+      enabled: False turns the cache off (``fmomr --no-cache``).
+
+    Returns:
+      The directory in use, or None when off.
     """
     from jax.experimental.compilation_cache import compilation_cache
 

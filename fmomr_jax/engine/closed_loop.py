@@ -40,37 +40,88 @@ from .fastmath import materialise, matvec, max_abs, sincos, sincos_at
 
 
 class LoopState(NamedTuple):
-    """What changes from sample to sample (parameters live in :class:`Params`)."""
+    """What changes from sample to sample (parameters live in :class:`Params`); a pytree, the
+    scan's carry (with a leading batch axis in a batch)."""
 
-    pose: Any  # Float[Array, "3"], true world pose (X, Y, theta)
-    wheel_speed: Any  # Float[Array, "4"], true wheel speeds omega
-    compensator: Any  # the compensator's state (the T1FNN's weights theta of (19), Float[Array, "K 4"]); None without one
-    estimate: Any  # Float[Array, "3"], the pose fed back: the estimator's estimate, else the measured pose
-    estimator: Any  # the estimator's state (the Kalman filter's diagonal of H, Float[Array, "3"]); None without one
-    measured_velocity: Any  # Float[Array, "3"], world velocity measured at the last sample (t_{k-1})
-    wheel_speed_d_prev: Any  # Float[Array, "4"], omega_d of the last sample
-    status: Any  # Int[Array, ""], metrics.STATUS_*
+    pose: Any
+    """The true world pose (X, Y, theta), ``Float[Array, "3"]``, m and rad."""
+    wheel_speed: Any
+    """The true wheel speeds omega, ``Float[Array, "4"]``, rad/s."""
+    compensator: Any
+    """The compensator's state (the T1FNN's weights theta of (19), ``Float[Array, "K 4"]``);
+    None without one."""
+    estimate: Any
+    """The pose fed back, ``Float[Array, "3"]``: the estimator's estimate, else the measured pose."""
+    estimator: Any
+    """The estimator's state (the Kalman filter's diagonal of H, ``Float[Array, "3"]``); None
+    without one."""
+    measured_velocity: Any
+    """The world velocity measured at the last sample (t_{k-1}), ``Float[Array, "3"]``."""
+    wheel_speed_d_prev: Any
+    """omega_d of the last sample, ``Float[Array, "4"]``, rad/s."""
+    status: Any
+    """The run's :class:`~fmomr_jax.Status` code, ``Int[Array, ""]``."""
 
 
 class SimulationResult(NamedTuple):
-    """What :func:`simulate` and :func:`~fmomr_jax.simulate_batch` return (a pytree)."""
+    """What :func:`simulate` and :func:`~fmomr_jax.simulate_batch` return (a pytree).
 
-    metrics: dict  # per-run metrics (metrics.finalize); leading batch axis when batched
-    series: dict | None  # time series over samples, when settings.record
+    ``metrics`` (docs/model.md §11), per axis (x, y, theta) ``Float[Array, "3"]`` unless noted,
+    each with a leading batch axis in a batch:
+
+    - ``e0``: the initial body-frame error, m, m, rad;
+    - ``settling_time``: the first sample time after which |e| stays within ``settings.band``,
+      s; NaN if never (or for a failed run);
+    - ``bound``: the outer law's settling bound T, s; ``predicted``: its band-entry time t_b(e0),
+      s; ``within_bound``: settled by T (bool);
+    - ``overshoot``: the largest excursion opposite in sign to e0;
+    - ``iae``, ``ise``, ``itae``: the error integrals (rectangle rule);
+    - ``floor_rms``, ``floor_peak``: rms and peak of |e| over the last second;
+    - ``soft_outside``: the smooth time spent outside the band, s (the tuner's);
+    - ``peak_torque`` (N m), ``peak_wheel_speed`` (rad/s): scalars over the four wheels;
+    - ``status``: the :class:`~fmomr_jax.Status` code, an int32 scalar.
+
+    ``series`` (with ``settings.record``): arrays over the samples, leading axis ``steps``:
+    ``t``, ``pose``, ``pose_d``, ``error``, ``error_feedback``, ``measured``, ``estimate``,
+    ``kalman_gain``, ``twist``, ``wheel_speed``, ``wheel_speed_d``, ``wheel_error``, ``torque``,
+    ``network_term``, ``uncertainty``, ``alive``, ``healthy``.
+    """
+
+    metrics: dict
+    """Per-run metrics (above); a leading batch axis when batched."""
+    series: dict | None
+    """The time series over the samples when ``settings.record``, else None."""
     final_state: LoopState
+    """The :class:`LoopState` after the last sample."""
 
     def to_dataframe(self, params=None):
         """A pandas DataFrame, one row per run: the batched inputs of ``params`` (when given),
         the metrics (``settling_time.x`` ..., as the sweep tables name them) and the status by
-        name. See :func:`fmomr_jax.engine.results.to_dataframe`."""
+        name. See :func:`fmomr_jax.engine.results.to_dataframe`; needs pandas (the ``pandas``
+        extra).
+
+        Args:
+          params: the batched :class:`~fmomr_jax.Params` the result came from, to add its
+            batched fields as columns (``outer.T_y``, ``initial.pose.x`` ...); None: metrics only.
+
+        Returns:
+          A ``pandas.DataFrame``.
+        """
         from .results import to_dataframe
 
         return to_dataframe(self, params)
 
     def plot(self, ax=None):
         """A batch: settling time against |e0| per axis, each axis's bound T marked. One run
-        recorded with ``settings.record``: its errors over time. Returns the matplotlib axes.
-        See :func:`fmomr_jax.engine.results.plot_result`."""
+        recorded with ``settings.record``: its errors over time.
+        See :func:`fmomr_jax.engine.results.plot_result`.
+
+        Args:
+          ax: the matplotlib axes to draw on; None: a new figure.
+
+        Returns:
+          The matplotlib axes.
+        """
         from .results import plot_result
 
         return plot_result(self, ax)
@@ -87,7 +138,15 @@ class _Derived(NamedTuple):
 
 
 def tracking_error(pose, pose_d):
-    """True body-frame error (e_x, e_y, e_th): Rot(th)^T (P_d - P), wrap(th_d - th)."""
+    """True body-frame error (e_x, e_y, e_th): Rot(th)^T (P_d - P), wrap(th_d - th) (docs/model.md §5).
+
+    Args:
+      pose: the world pose (X, Y, theta), ``Float[Array, "3"]``, m and rad.
+      pose_d: the reference pose (X_d, Y_d, theta_d), ``Float[Array, "3"]``.
+
+    Returns:
+      (e_x, e_y, e_theta), ``Float[Array, "3"]``, m, m, rad (e_theta in (-pi, pi]).
+    """
     sin, cos = sincos(pose[2])
     return _tracking_error(sin, cos, pose, pose_d)
 
@@ -390,8 +449,11 @@ class System:
     """
 
     params: Params
+    """The loop's :class:`~fmomr_jax.Params`, cast to ``settings.dtype``."""
     settings: Settings
+    """Its :class:`~fmomr_jax.Settings` (static)."""
     derived: Any
+    """Per-run constants: the Jacobians J and Jf, the inertia M and its inverse, the bound T."""
 
     def initial_state(self) -> LoopState:
         """The loop state at t = 0, to start :func:`step` from."""
@@ -400,7 +462,19 @@ class System:
 
 def make_system(params: Params, settings: Settings) -> System:
     """The :class:`System` of ``params`` under ``settings``: cast, checked (user models and
-    components, at trace time), and its constants derived."""
+    components, at trace time), and its constants derived.
+
+    Args:
+      params: :class:`~fmomr_jax.Params` (unbatched).
+      settings: :class:`~fmomr_jax.Settings`.
+
+    Returns:
+      The :class:`System`, to :func:`step` from ``system.initial_state()``.
+
+    Raises:
+      TypeError: a component (or a user's reference or uncertainty function) returns the wrong
+        shape or dtype; one line names it, what it returned and what was expected.
+    """
     require_dtype(settings.dtype)  # float64 with x64 off: one line, not a float32 loop
     dtype = jnp.dtype(settings.dtype)
     params = cast(params, dtype)
@@ -512,11 +586,12 @@ def simulate(params: Params, settings: Settings) -> SimulationResult:
     """Simulate one closed loop (jitted; ``settings`` static, ``params`` traced).
 
     Args:
-      params: :class:`~fmomr_jax.params.Params` (unbatched).
-      settings: :class:`~fmomr_jax.params.Settings`.
+      params: :class:`~fmomr_jax.params.Params` (unbatched; :func:`~fmomr_jax.simulate_batch`
+        maps over batched ones). Traced: a new value never recompiles.
+      settings: :class:`~fmomr_jax.params.Settings`. Static: a new value compiles once more.
 
     Returns:
-      :class:`SimulationResult` with per-run metrics, the time series (if ``settings.record``)
+      :class:`SimulationResult` with the run's metrics, the time series (if ``settings.record``)
       and the final state.
     """
     return simulate_unjitted(params, settings)

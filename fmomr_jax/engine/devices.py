@@ -96,7 +96,7 @@ def map_over_devices(fn, tree, axes, devices):
     ``jax.shard_map`` (the shared leaves replicated), and the copies are dropped from the outputs.
     Under ``jax.grad`` each device differentiates its own share and the shared leaves' cotangents
     are summed across devices once, at the end (a sharding constraint instead would sum them at
-    every step of the scan's backward pass: measured 143x the forward time against 6x).
+    every step of the scan's backward pass, many times dearer: docs/performance.md).
 
     For one device (or no batched leaf) this is ``fn(tree)``.
     """

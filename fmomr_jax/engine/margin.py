@@ -1,4 +1,4 @@
-"""The robustness margin of the predefined settling bound, folded in the scan carry (issue 13).
+"""The robustness margin of the predefined settling bound, folded in the scan carry.
 
 The bound is the signal-temporal-logic property "from T_i on, |e_i| stays within the band b",
 for each axis i in (x, y, theta), on the true body-frame error e_i(t_k) at the sample times
@@ -113,8 +113,20 @@ def extra(settings, temperature: float = DEFAULT_TEMPERATURE):
 
 
 def run_margin(params, settings, temperature: float = DEFAULT_TEMPERATURE):
-    """One closed loop with its margins: ``(metrics, margins)`` (not jitted: trace it inside
-    your own ``jit``, ``vmap`` or ``grad``). ``settings.record`` is kept, the series dropped."""
+    """One closed loop with its robustness margins (the module's docstring; not jitted: trace it
+    inside your own ``jit``, ``vmap`` or ``grad``).
+
+    Args:
+      params: :class:`~fmomr_jax.Params`, unbatched.
+      settings: :class:`~fmomr_jax.Settings` (no time series are kept).
+      temperature: tau of the smooth margin, in normalised units.
+
+    Returns:
+      ``(metrics, margins)``: the run's metrics (as :func:`fmomr_jax.simulate`'s) and
+      ``margins``: ``margin`` (rho, normalised: >= 0 exactly when the bound held),
+      ``margin_axes`` (rho_i / b, ``Float[Array, "3"]``), ``smooth_margin`` (the soft min) and
+      ``time_margin`` (T_i - settling time_i, s, ``Float[Array, "3"]``).
+    """
     from .closed_loop import run_loop
 
     metrics, acc, _, _ = run_loop(params, settings.replace(record=False), extra=extra(settings, temperature))

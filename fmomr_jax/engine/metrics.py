@@ -1,4 +1,4 @@
-"""Per-run metrics accumulated in the scan carry (Sec. 5, Table 4, Fig. 12; MODEL.md section 10).
+"""Per-run metrics accumulated in the scan carry (Sec. 5, Table 4, Fig. 12; docs/model.md §11).
 
 All per-axis quantities are over (x, y, theta) of the *true* body-frame tracking error at the
 sample times t_k = k Ts, k = 0..N-1, in the signal's unit (m, m, rad):
@@ -43,7 +43,9 @@ class Status(enum.IntEnum):
 # Plain ints for traced code (JAX types an IntEnum member as a strong int64, not a weak int).
 STATUS_OK, STATUS_DIVERGED, STATUS_NONFINITE = int(Status.OK), int(Status.DIVERGED), int(Status.NONFINITE)
 STATUS_NAMES: dict[int, str] = {STATUS_OK: "ok", STATUS_DIVERGED: "diverged", STATUS_NONFINITE: "non-finite"}
+"""A status code -> its name in tables and reports (``status_name``)."""
 AXES = ("x", "y", "theta")
+"""The names of the three tracked axes, in the order of every per-axis metric."""
 
 
 def init(e0, dtype):

@@ -1,7 +1,7 @@
 """The closed loop written again in plain NumPy: the oracle the JAX loop is checked against,
 and the baseline it is measured against.
 
-Written from MODEL.md, sharing no code with the JAX loop (it imports NumPy only), for every
+Written from docs/model.md, sharing no code with the JAX loop (it imports NumPy only), for every
 setting the JAX loop has (``tests/test_oracle.py`` compares them branch by branch):
 
 - controller ``ptc`` | ``ptc_no_fnn`` | ``smc`` | ``fpfnnsmc`` (sections 4, 5, 9);
@@ -209,7 +209,7 @@ def constants(params, settings) -> LoopConstants:
 
 
 def exact_rate(e, T, m, sigma, dt):
-    """Exact-flow rate (e - u)/Ts of MODEL.md section 8, elementwise (NumPy).
+    """Exact-flow rate (e - u)/Ts of docs/model.md §4, elementwise (NumPy).
 
     u = sign(e) h^-1(max(h(|e|) - Ts/T, 0)), with ln(1 - h + Ts/T) = logaddexp(-|e|^(2m)/(2 sigma^2), ln(Ts/T)).
     """
@@ -464,7 +464,7 @@ def _simulate_batched(k: LoopConstants, poses, n_steps, wheel_speeds, noise):
                                                        np.where(beyond, STATUS_DIVERGED, STATUS_OK)))
         healthy = new_status == STATUS_OK
 
-        # Metrics (MODEL.md section 10) from the true error at t_k.
+        # Metrics (docs/model.md §11) from the true error at t_k.
         error = _body_error(pose, pose_d)
         a = np.abs(error)
         in_floor = float(t >= floor_start - 0.5 * dt)

@@ -19,7 +19,16 @@ def _float(x):
 
 
 def metrics_to_dict(metrics: dict) -> dict:
-    """The ``metrics.json`` layout of one (unbatched) run."""
+    """The ``metrics.json`` layout of one (unbatched) run: plain Python values, NaN as None.
+
+    Args:
+      metrics: an unbatched run's metrics (``SimulationResult.metrics``).
+
+    Returns:
+      ``{"status": name, "axes": {axis: {"e0", "settling_time", "bound", "predicted",
+      "within_bound", "overshoot", "iae", "ise", "itae", "floor_rms", "floor_peak"}},
+      "peak_torque", "peak_wheel_speed"}``.
+    """
     m = {k: np.asarray(v) for k, v in metrics.items()}
     axes = {}
     for i, axis in enumerate(AXES):
@@ -45,7 +54,14 @@ def metrics_to_dict(metrics: dict) -> dict:
 
 
 def format_table(summary: dict) -> str:
-    """A fixed-width table of :func:`metrics_to_dict`'s output."""
+    """A fixed-width table of :func:`metrics_to_dict`'s output, as ``fmomr simulate`` prints it.
+
+    Args:
+      summary: :func:`metrics_to_dict`'s output.
+
+    Returns:
+      The table's lines, one per axis and one for the status and peaks, as one string.
+    """
 
     def num(x, fmt="{:.4g}"):
         return "never" if x is None else fmt.format(x)
@@ -68,7 +84,14 @@ def format_table(summary: dict) -> str:
 def input_columns(params: Params) -> dict:
     """The batched fields of ``params`` as flat columns: a ``(B,)`` field keeps its path, a
     ``(B, n)`` one becomes ``path[0]`` ... ``path[n-1]`` (the start pose: ``initial.pose.x``,
-    ``initial.pose.y``, ``initial.pose.theta``, as in the sweep tables)."""
+    ``initial.pose.y``, ``initial.pose.theta``, as in the sweep tables).
+
+    Args:
+      params: a batched :class:`~fmomr_jax.Params`.
+
+    Returns:
+      ``{column: array of B}`` for its batched fields only.
+    """
     import jax
 
     from .axes import batch_axes
@@ -94,7 +117,20 @@ def input_columns(params: Params) -> dict:
 def to_dataframe(result, params: Params | None = None):
     """One row per run of a :class:`~fmomr_jax.SimulationResult` (an unbatched result is one
     row): the batched inputs of ``params`` (when given), then the metrics and the status.
-    Needs pandas, the package's ``pandas`` extra (``pip install 'fmomr_jax[pandas]'``)."""
+    Needs pandas, the package's ``pandas`` extra (``pip install 'fmomr_jax[pandas]'``).
+
+    Args:
+      result: a :class:`~fmomr_jax.SimulationResult`, batched or not.
+      params: the batched :class:`~fmomr_jax.Params` it came from (its batched fields become
+        columns); None: the metrics only.
+
+    Returns:
+      A ``pandas.DataFrame``: ``run``, the inputs, each metric per axis (``settling_time.x``
+      ...), ``status``, ``status_name``, ``within_bound.all``.
+
+    Raises:
+      ImportError: pandas is not installed.
+    """
     try:
         import pandas as pd
     except ImportError:
@@ -114,8 +150,19 @@ def to_dataframe(result, params: Params | None = None):
 
 def plot_result(result, ax=None):
     """Settling time against |e0| per axis for a batch (bound T dashed, the first run's when T
-    varies; failed runs left out), or the three errors over time of one recorded run. Returns
-    the matplotlib axes."""
+    varies; failed runs left out), or the three errors over time of one recorded run.
+
+    Args:
+      result: a :class:`~fmomr_jax.SimulationResult`: a batch, or one run recorded with
+        ``settings.record``.
+      ax: the matplotlib axes to draw on; None: a new figure.
+
+    Returns:
+      The matplotlib axes.
+
+    Raises:
+      ValueError: one run without its time series.
+    """
     import matplotlib.pyplot as plt
 
     metrics = {k: np.asarray(v) for k, v in result.metrics.items()}

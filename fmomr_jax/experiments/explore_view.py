@@ -37,8 +37,16 @@ class ExplorerFigure:
         self.redraws = 0  # full draws of the background (_render)
 
     def draw(self, one, batch, cfg) -> tuple[dict, bytes]:
-        """The frame of one update: (the arrays it shows, the PNG). ``one``: the recorded run;
-        ``batch``: the batch result; ``cfg``: their config (its band and its t_b(e0) curve)."""
+        """The frame of one update.
+
+        Args:
+          one: the recorded run, a :class:`~fmomr_jax.SimulationResult` with its series.
+          batch: the batch's :class:`~fmomr_jax.SimulationResult`.
+          cfg: their :class:`~fmomr_jax.Config` (its band and its t_b(e0) curve).
+
+        Returns:
+          ``(the arrays it shows, the PNG bytes)``.
+        """
         s = one.series
         m = {k: np.asarray(v) for k, v in batch.metrics.items()}
         ok = m["status"] == 0
@@ -94,8 +102,8 @@ class ExplorerFigure:
         only when an axis's limits change; otherwise the saved background is restored and only
         the artists that change (lines, points, the titles with numbers) are drawn over it
         (matplotlib's blitting). An axis keeps its limits while the data fit and fill at least
-        :data:`_FILL` of them, so a dragged slider rarely moves the ticks: the background took
-        140 ms to draw here, the changing artists 20 ms (docs/performance.md)."""
+        :data:`_FILL` of them, so a dragged slider rarely moves the ticks: the background costs
+        several times what the changing artists do (docs/performance.md)."""
         fig, a = self._figure, self.artists
         assert fig is not None and a is not None  # draw made them
         canvas = fig.canvas
@@ -239,7 +247,7 @@ def _keep(current, wanted, *, log=False):
 
 def _encode(canvas) -> bytes:
     """The canvas's pixels as PNG bytes, encoded by PIL at zlib level 1 (``savefig`` lays the
-    text out again and encodes at level 6: 300 ms here against 185 for a full draw and this)."""
+    text out again and encodes at level 6, slower than a full draw and this together)."""
     from PIL import Image
 
     buffer = io.BytesIO()

@@ -1,4 +1,4 @@
-"""Falsification of the predefined settling bound (issue 13): search a set for its worst case.
+"""Falsification of the predefined settling bound: search a set for its worst case.
 
 A search file is a config file plus a ``[falsify]`` table::
 
@@ -39,7 +39,7 @@ Every evaluation records the exact margin of the file's model (hard limits); eve
 method reports (its lowest margin) is re-simulated in float64 with the hard limits, and the
 report carries those values. The random screen, the draws of ``random`` and ``sobol`` and the
 CMA-ES generations run as chunks of one width through :func:`evaluate_chunks`, whose ``map_fn``
-is where a parallel executor (issue 14's Dask) plugs in: the chunks are independent.
+is where a parallel executor (Dask's) plugs in: the chunks are independent.
 
 One compiled forward function (width ``block``) and one compiled gradient function (width
 ``starts``) serve a whole search: values never recompile (:attr:`Evaluator.compilations`).
@@ -98,7 +98,27 @@ _DEFAULT = defaults(FALSIFY_TABLE)
 
 @dataclass(frozen=True)
 class FalsifySpec:
-    """A validated search: the config, the set and the ``[falsify]`` options."""
+    """A validated search (:func:`load_falsify`): the config, the set and the ``[falsify]`` options.
+
+    Attributes:
+      config: the search's :class:`~fmomr_jax.Config`.
+      space: the searched set, a :class:`~fmomr_jax.experiments.search_space.SearchSpace`.
+      budget: closed-loop simulations per method.
+      methods: the methods run, of ``gradient``, ``cmaes``, ``sobol``, ``lhs``, ``random``.
+      seed: the seed of every method's draws.
+      temperature: tau of the smooth margin (normalised units).
+      block: lanes of the compiled forward batch.
+      starts: gradient starts, vmapped together.
+      screen: the share of the gradient method's budget spent on its random screen.
+      learning_rate: Adam's step in normalised coordinates.
+      line_search: fractions of each Adam step tried.
+      cmaes_population: CMA-ES's population.
+      cmaes_sigma: CMA-ES's initial step in normalised coordinates.
+      gradient_cost: one gradient evaluation's cost in forward runs; None: measured.
+      smooth_saturation: gradients with smooth limits (verdicts always with the hard ones).
+      table: the ``[falsify]`` table as written (after overrides).
+      source: the search file's path, when it came from one.
+    """
 
     config: Config
     space: SearchSpace
@@ -139,8 +159,17 @@ def parse_methods(value) -> tuple:
 
 
 def load_falsify(source, sets=(), budget=None, methods=None, seed=None) -> FalsifySpec:
-    """Read and validate a search file (path or dict) before anything compiles; ``budget``,
-    ``methods`` and ``seed`` override the ``[falsify]`` table, ``sets`` the config.
+    """Read and validate a search file (path or dict) before anything compiles.
+
+    Args:
+      source: a search TOML path (a config plus a ``[falsify]`` table), or its content as a dict.
+      sets: ``SECTION.KEY=VALUE`` overrides of the config.
+      budget: override ``falsify.budget``.
+      methods: override ``falsify.methods`` (a list or ``"a,b"``).
+      seed: override ``falsify.seed``.
+
+    Returns:
+      The :class:`FalsifySpec`.
 
     Raises:
       ConfigError: one line naming the field, the value and the allowed range.
@@ -337,7 +366,7 @@ class Evaluator:
 
 def evaluate_chunks(evaluate: Callable, chunks: list, map_fn: Callable = map) -> list:
     """``[evaluate(chunk) for chunk in chunks]`` through ``map_fn``: the chunks (point arrays)
-    are independent, so any executor's map (issue 14: Dask's, :func:`executor_map`) can take
+    are independent, so any executor's map (Dask's: :func:`executor_map`) can take
     the place of ``map``."""
     return list(map_fn(evaluate, chunks))
 
@@ -547,7 +576,10 @@ def falsify(source, *, budget=None, methods=None, seed=None, sets=(), out=None, 
 
     Args:
       source: a search file (TOML path), its content as a dict, or a :class:`FalsifySpec`.
-      budget, methods, seed: override the ``[falsify]`` table (``methods``: a list or "a,b").
+      budget: override ``falsify.budget``, closed-loop simulations per method.
+      methods: override ``falsify.methods``: a list or ``"a,b"`` of ``gradient``, ``cmaes``,
+        ``sobol``, ``lhs``, ``random``.
+      seed: override ``falsify.seed``.
       sets: ``SECTION.KEY=VALUE`` overrides of the config.
       out: write ``evaluations.parquet``, ``report.json``, ``search.json``, ``worst.toml``,
         ``budget.png``, ``worst_trajectory.png`` and ``worst_errors.png`` here.
@@ -558,6 +590,7 @@ def falsify(source, *, budget=None, methods=None, seed=None, sets=(), out=None, 
         process; another (Dask), one task per chunk (:func:`executor_map`). CMA-ES generations
         and descent steps depend on the step before and stay in this process.
       log: a function taking one line of text (default: print to stderr).
+      plots: write the PNG figures with ``out``.
 
     Returns:
       :class:`FalsifyResult`.

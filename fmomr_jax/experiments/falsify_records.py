@@ -54,11 +54,19 @@ class FalsifyResult:
     record (``search.json``), every evaluation (a dict of columns) and the verdict line."""
 
     report: dict
+    """``report.json``'s content: per method the best margin found and the budget it took, the
+    worst case re-simulated in float64 with the hard limits, the timings."""
     search: dict
+    """``search.json``'s content: the search file's settings and the space."""
     evaluations: dict
+    """Every evaluated point as columns (``method``, ``budget``, the searched values, ``margin``
+    ...), as ``evaluations.parquet`` holds them."""
     verdict: str
+    """The one-line verdict."""
     out: Path | None = None
+    """The output directory, or None."""
     logs: dict = field(default_factory=dict)
+    """Method -> its :class:`MethodLog`."""
 
 
 __all__ = ["FalsifyResult", "MethodLog", "OUTPUTS"]

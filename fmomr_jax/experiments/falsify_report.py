@@ -1,4 +1,4 @@
-"""A falsification's outputs (issue 13): the report, the evaluations table, the worst case, plots.
+"""A falsification's outputs: the report, the evaluations table, the worst case, plots.
 
 ``report.json`` has exactly the issue's schema::
 

@@ -1,4 +1,4 @@
-"""Differentiable objectives from a closed-loop rollout (issue 4; MODEL.md section 10).
+"""Differentiable objectives from a closed-loop rollout (docs/model.md §11).
 
 Every term is a per-run integral accumulated in the scan carry next to the metrics of
 ``metrics.py``, so memory is O(batch) whatever the horizon (gradients: see ``checkpoint``
@@ -28,7 +28,7 @@ accumulating against the moving reference, so failing is never cheaper than trac
 The metrics' IAE, ISE and ITAE stop at the failure instead; both fold the same increments
 (``metrics.error_integrals``). The metrics' ``soft_outside`` is the surrogate ``outside`` at
 kappa = 0.1 b, written as Ts / (1 + exp(-x)): the two expressions are kept apart, since one
-would move the other's last bit, and the tuning's result with it (issue 18).
+would move the other's last bit, and the tuning's result with it.
 
 The run's loss is ``sum_term weight_term * sum_j axis_weight_j * term_j`` (effort,
 twist_effort and saturation are scalars); :func:`aggregate` turns a batch of run losses into one number
@@ -77,12 +77,20 @@ class Objective:
     """Weights and smoothing of the tuning loss (static: hashable, a change recompiles).
 
     Attributes:
-      iae, ise, itae, outside, late, effort, twist_effort, saturation: weights of the terms above.
+      iae: the weight of the IAE per axis (the module's terms; 0 leaves a term out).
+      ise: the weight of the ISE.
+      itae: the weight of the ITAE.
+      outside: the weight of the soft time outside the band.
+      late: the weight of the soft time outside the band after f T_j.
+      effort: the weight of the mean-square torque.
+      twist_effort: the weight of the mean-square commanded twist.
+      saturation: the weight of the soft share of time near a limit.
       axis_weights: weights of the axes (x, y, theta) in the per-axis terms.
       late_fraction: f, the target as a fraction of each axis's bound T_j (1: the bound).
       late_width: w, seconds: width of the time sigmoid around f T_j.
       band_softness: kappa / b, width of the band sigmoid relative to the band.
-      saturation_ratio, saturation_width: r and v of the saturation penalty (|u|/L units).
+      saturation_ratio: r of the saturation penalty, in |u|/L units.
+      saturation_width: v of the saturation penalty, in |u|/L units.
       aggregate: 'mean' | 'soft_max' | 'cvar' over the batch of runs.
       temperature: of 'soft_max', in loss units (tau log mean exp(l / tau)).
       cvar_alpha: 'cvar' is the mean loss of the worst (1 - alpha) share of runs.
@@ -107,6 +115,14 @@ class Objective:
     cvar_alpha: float = _DEFAULT["cvar_alpha"]
 
     def replace(self, **changes) -> "Objective":
+        """This objective with some weights changed.
+
+        Args:
+          **changes: field name -> new value.
+
+        Returns:
+          A new :class:`Objective` (a new compiled rollout where it is used).
+        """
         return dataclasses.replace(self, **changes)
 
 
@@ -182,20 +198,35 @@ def rollout_unjitted(params: Params, settings: Settings, objective: Objective, t
 
 @functools.partial(jax.jit, static_argnames=("settings", "objective", "truncate"))
 def rollout(params: Params, settings: Settings, objective: Objective = Objective(), truncate: bool = False):
-    """One closed loop (the same ``closed_loop._step`` as :func:`fmomr_jax.simulate`).
+    """One closed loop (the same step as :func:`fmomr_jax.simulate`) with the objective's
+    integrals folded in the carry; jitted, differentiable in ``params``.
 
-    Returns ``(metrics, terms)``: the per-run metrics of ``metrics.finalize`` and the
-    objective integrals of the module docstring (``Float[Array, "3"]`` per axis, scalars for
-    effort and saturation). ``settings.checkpoint_segments > 0`` bounds gradient memory.
-    ``settings.record`` is ignored (no time series are kept). ``truncate``: cut the
-    gradient through the loop state at each segment boundary (truncated backpropagation;
-    the values are unchanged).
+    Args:
+      params: :class:`~fmomr_jax.Params`, unbatched.
+      settings: :class:`~fmomr_jax.Settings`; ``checkpoint_segments > 0`` bounds gradient
+        memory; ``record`` is ignored (no time series are kept).
+      objective: the :class:`Objective` (static).
+      truncate: cut the gradient through the loop state at each segment boundary (truncated
+        backpropagation; the values are unchanged).
+
+    Returns:
+      ``(metrics, terms)``: the run's metrics (as :func:`fmomr_jax.simulate`'s) and the
+      objective's terms of the module docstring (``Float[Array, "3"]`` per axis, scalars for
+      effort, twist_effort and saturation).
     """
     return rollout_unjitted(params, settings, objective, truncate)
 
 
 def run_loss(terms: dict, objective: Objective):
-    """The weighted sum of one run's terms (works on batched terms: leading axes kept)."""
+    """The weighted sum of one run's terms (works on batched terms: leading axes kept).
+
+    Args:
+      terms: the terms of :func:`rollout`.
+      objective: the :class:`Objective` whose weights apply.
+
+    Returns:
+      The run loss, a scalar (or one per run for batched terms).
+    """
     axis_weights = jnp.asarray(objective.axis_weights, terms["iae"].dtype)
     total = jnp.zeros(terms["effort"].shape, terms["effort"].dtype)
     for name in TERMS:
@@ -212,6 +243,13 @@ def aggregate(losses, objective: Objective):
 
     mean; soft_max = tau log mean exp(l / tau) (between the mean and the max, -> max as
     tau -> 0); cvar = mean of the worst ceil((1 - alpha) n) runs (a subgradient at ties).
+
+    Args:
+      losses: the run losses, ``Float[Array, "batch"]``.
+      objective: its ``aggregate``, ``temperature`` and ``cvar_alpha`` apply.
+
+    Returns:
+      The loss, a scalar.
     """
     losses = jnp.ravel(losses)
     if objective.aggregate == "mean":
@@ -229,8 +267,15 @@ def batch_loss(params: Params, settings: Settings, objective: Objective, axes=No
     """Aggregated loss over a batch: ``vmap`` of :func:`rollout` over the leaves in ``axes``,
     the batch split over the local devices (:func:`fmomr_jax.engine.devices.map_over_devices`).
 
-    ``axes``: an in_axes pytree (``fmomr_jax.batch_axes``); None for one unbatched run.
-    Returns ``(loss, (metrics, terms))``, metrics and terms with a leading batch axis.
+    Args:
+      params: :class:`~fmomr_jax.Params`, batched on the leaves ``axes`` marks.
+      settings: :class:`~fmomr_jax.Settings`.
+      objective: the :class:`Objective`.
+      axes: an in_axes pytree (:func:`fmomr_jax.batch_axes`); None for one unbatched run.
+      truncate: truncated backpropagation, as in :func:`rollout`.
+
+    Returns:
+      ``(loss, (metrics, terms))``, metrics and terms with a leading batch axis.
     """
     if axes is None:
         result, terms = rollout_unjitted(params, settings, objective, truncate)

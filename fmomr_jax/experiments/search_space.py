@@ -1,4 +1,4 @@
-"""The set a falsification searches (issue 13): ``[falsify.vary]``, its coordinates and projection.
+"""The set a falsification searches: ``[falsify.vary]``, its coordinates and projection.
 
 ``[falsify.vary]`` uses the sweep's format (:mod:`fmomr_jax.experiments.distributions`) for bounded sets,
 plus ``box`` for a vector field searched component by component::
@@ -104,12 +104,19 @@ def _parse_box(path, spec, cfg_data, schema) -> tuple[tuple, tuple, int]:
 
 @dataclass(frozen=True)
 class SearchSpace:
-    """The searched set: its entries and the dimension of z."""
+    """The searched set: its entries and the dimension of z.
+
+    A point of the set is a vector z of :attr:`dim` normalised coordinates: each ``uniform``,
+    ``log_uniform`` or ``box`` coordinate in [0, 1], a start pose's ``disk`` as (x, y) in the
+    unit disk and its heading in [0, 1]. :meth:`values` maps z to the fields' natural units.
+    """
 
     entries: tuple
+    """The ``[falsify.vary]`` entries, one per searched path, each with its offset in z."""
 
     @property
     def dim(self) -> int:
+        """The number of coordinates of z."""
         return sum(e.size for e in self.entries)
 
     # -- sets and maps in z ---------------------------------------------------------------
@@ -123,7 +130,14 @@ class SearchSpace:
         return z
 
     def project(self, z):
-        """The nearest point of the set to each z (``Float[Array, "... dim"]``; jnp or np)."""
+        """The nearest point of the set to each z.
+
+        Args:
+          z: points, ``Float[Array, "... dim"]`` (a jax or a NumPy array).
+
+        Returns:
+          The projected points, the same shape and array type.
+        """
         xp = jnp if isinstance(z, jnp.ndarray) and not isinstance(z, np.ndarray) else np
         parts = []
         for e in self.entries:
@@ -138,7 +152,15 @@ class SearchSpace:
         return xp.concatenate(parts, axis=-1)
 
     def contains(self, z, tol: float = 1e-12) -> np.ndarray:
-        """Whether each z lies in the set (``Bool[ndarray, "..."]``)."""
+        """Whether each z lies in the set.
+
+        Args:
+          z: points, ``Float[Array, "... dim"]``.
+          tol: the slack allowed at the boundary.
+
+        Returns:
+          ``Bool[ndarray, "..."]``.
+        """
         z = np.asarray(z, np.float64)
         ok = np.ones(z.shape[:-1], bool)
         for e in self.entries:
@@ -151,7 +173,14 @@ class SearchSpace:
         return ok
 
     def from_unit(self, u) -> np.ndarray:
-        """Points of the unit cube ``Float[ndarray, "n dim"]`` -> z, uniform over the set."""
+        """Points of the unit cube -> z, uniform over the set (the disk by area).
+
+        Args:
+          u: points of the unit cube, ``Float[ndarray, "n dim"]`` (a Sobol or Latin-hypercube design).
+
+        Returns:
+          z, ``Float[ndarray, "n dim"]``.
+        """
         u = np.asarray(u, np.float64)
         z = u.copy()
         for e in self.entries:
@@ -162,7 +191,14 @@ class SearchSpace:
         return z
 
     def values(self, z) -> dict:
-        """z -> ``{path: value}`` in natural units (jnp arrays; traceable)."""
+        """z -> the searched fields' values in natural units (traceable).
+
+        Args:
+          z: points, ``Float[Array, "... dim"]``.
+
+        Returns:
+          ``{path: value}``, jax arrays with the leading axes of ``z`` (a start pose: ``(..., 3)``).
+        """
         z = jnp.asarray(z)
         out = {}
         for e in self.entries:
@@ -185,13 +221,28 @@ class SearchSpace:
         return out
 
     def apply(self, params, z):
-        """``params`` with the searched fields set from one z (unbatched; traceable)."""
+        """``params`` with the searched fields set from one z (unbatched; traceable).
+
+        Args:
+          params: the search's :class:`~fmomr_jax.Params`.
+          z: one point, ``Float[Array, "dim"]``.
+
+        Returns:
+          New :class:`~fmomr_jax.Params`.
+        """
         from ..params import replace
 
         return replace(params, **self.values(z))
 
     def inputs(self, z) -> dict:
-        """One z -> ``{path: float or list}``, as a config file writes the values."""
+        """One z -> the values as a config file writes them.
+
+        Args:
+          z: one point, ``Float[Array, "dim"]``.
+
+        Returns:
+          ``{path: float or list}``.
+        """
         out = {}
         for path, value in self.values(np.asarray(z, np.float64)).items():
             value = np.asarray(value, np.float64)
@@ -199,8 +250,15 @@ class SearchSpace:
         return out
 
     def columns(self, z) -> dict:
-        """Points ``Float[ndarray, "n dim"]`` -> flat table columns of their natural values:
-        ``initial.pose.x`` ..., ``path`` for a scalar, ``path[j]`` for a box component."""
+        """Points -> flat table columns of their natural values: ``initial.pose.x`` ...,
+        ``path`` for a scalar, ``path[j]`` for a box component.
+
+        Args:
+          z: points, ``Float[ndarray, "n dim"]``.
+
+        Returns:
+          ``{column: Float[ndarray, "n"]}``.
+        """
         values = {k: np.asarray(v, np.float64) for k, v in self.values(np.asarray(z, np.float64)).items()}
         cols = {}
         for e in self.entries:
@@ -216,6 +274,7 @@ class SearchSpace:
         return cols
 
     def describe(self) -> list[str]:
+        """One line per entry, as the search file writes it (``outer.T_y = {uniform = [...]}``)."""
         return [f"{e.path} = {{{', '.join(f'{k} = {v}' for k, v in e.spec)}}}" for e in self.entries]
 
 

@@ -77,23 +77,33 @@ SIZES = ("runs", "seed", "chunk", "block")
 
 @dataclass(frozen=True)
 class SweepSpec:
-    """A validated sweep: the base config, the distributions and the sweep's sizes."""
+    """A validated sweep (:func:`load_sweep`): the base config, the distributions and the sweep's sizes."""
 
     config: Config
+    """The fixed config every run starts from (the file's, with its overrides)."""
     distributions: tuple
+    """The ``[sweep.vary]`` distributions, one per varied path."""
     runs: int
+    """Closed loops in all."""
     seed: int
+    """The seed every draw depends on (not the chunks or the devices)."""
     chunk: int
+    """Runs per chunk file."""
     block: int
-    table: dict = field(default_factory=dict)  # the [sweep] table as written (after overrides)
+    """Runs per compiled batch within a chunk."""
+    table: dict = field(default_factory=dict)
+    """The ``[sweep]`` table as written (after overrides)."""
     source: str = ""
+    """The sweep file's path, when it came from one."""
 
     @property
     def static(self):
+        """The distributions of static choices (a controller, a plant): runs are grouped by them."""
         return [d for d in self.distributions if d.static]
 
     @property
     def traced(self):
+        """The distributions of traced values: vmapped within a group."""
         return [d for d in self.distributions if not d.static]
 
     def identity(self) -> dict:
@@ -105,8 +115,16 @@ class SweepSpec:
 def load_sweep(sweep_file, sets=(), runs=None, chunk=None, seed=None, preset=None) -> SweepSpec:
     """Read and validate a sweep file (path or dict) before anything compiles.
 
-    ``sets`` are ``--set SECTION.KEY=VALUE`` overrides of the fixed config; ``runs``, ``chunk``
-    and ``seed`` override the ``[sweep]`` table.
+    Args:
+      sweep_file: a sweep TOML path (a config plus a ``[sweep]`` table), or its content as a dict.
+      sets: ``--set SECTION.KEY=VALUE`` overrides of the fixed config.
+      runs: override ``sweep.runs``.
+      chunk: override ``sweep.chunk``.
+      seed: override ``sweep.seed``.
+      preset: the base preset, in place of the file's ``preset``.
+
+    Returns:
+      The :class:`SweepSpec`.
 
     Raises:
       ConfigError: one line naming the field, the value and the allowed range.
@@ -387,13 +405,21 @@ class SweepResult:
     ``out/results.parquet`` when the sweep wrote one); ``summary``: summary.json's content (None
     on a process that does not merge); ``verdict``: the one-line verdict."""
 
-    rows: Any  # the in-memory table, or None when it lives in out/results.parquet
+    rows: Any
+    """The in-memory table, or None when it lives in ``out/results.parquet``."""
     summary: dict | None
+    """The content of ``summary.json``: counts, fractions settled by T, quantiles, the worst
+    run, timing, versions (docs/sweeps.md); None on a process that does not merge."""
     out: Path | None
+    """The output directory, or None."""
     verdict: str = ""
+    """The one-line verdict: ``bound held in N of M runs (...); worst: ...``."""
 
     @property
     def table(self):
+        """One row per run: the varied inputs, every metric per axis (``settling_time.y`` ...),
+        ``status``, ``status_name``, ``within_bound.all`` (a ``pyarrow.Table``; ``.to_pandas()``
+        with pandas)."""
         if self.rows is None and self.out is not None and (self.out / "results.parquet").exists():
             import pyarrow.parquet as pq
 
@@ -435,14 +461,19 @@ def sweep(sweep_file, *, runs=None, chunk=None, seed=None, sets=(), out=None, re
 
     Args:
       sweep_file: a sweep TOML path or the same content as a dict.
-      runs, chunk, seed: override the file's ``[sweep]`` table.
+      runs: override the file's ``sweep.runs`` (closed loops in all).
+      chunk: override ``sweep.chunk`` (runs per chunk file).
+      seed: override ``sweep.seed`` (the draws depend on it alone, not on chunks or devices).
       sets: ``SECTION.KEY=VALUE`` overrides of the fixed config.
       out: output directory (None: keep everything in memory, nothing written, no resume).
       resume: finish the sweep in ``out``, reusing its valid chunks.
       progress: show a progress bar (runs done, runs/s, ETA) on stderr.
       devices: the devices to shard over (default: all local devices).
-      process_index, process_count: this process's share of the chunks (default:
-        ``jax.process_index()``, ``jax.process_count()``).
+      process_index: this process's index among ``process_count`` processes that share ``out``
+        and split its chunks (job arrays; default ``jax.process_index()``).
+      process_count: the number of those processes (default ``jax.process_count()``).
+      plots: write the PNG figures with ``out`` (``settling_vs_e0.png``, ``settling_hist.png``,
+        ``violation_map.png`` where a field is varied).
       log: a function taking one line of text (default: print to stderr).
       executor: where the chunks run (:mod:`fmomr_jax.experiments.executor`); default: this process.
         A Dask executor needs ``out``: its workers write the chunks there.

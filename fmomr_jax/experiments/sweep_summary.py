@@ -5,7 +5,7 @@ excluded from every fraction and quantile over settling, torque and noise floor;
 counts them as runs where the bound did not hold. Axis fractions "settled by T" are over the
 ok runs; "bound held" is over all runs (all three axes settled by their T, status ok).
 
-Noise floor (MODEL.md section 7): each run reports the rms of |e| over its last second
+Noise floor (docs/model.md §8.1): each run reports the rms of |e| over its last second
 (``floor_rms.*``). Where the band is below three times that floor, whether the error "stays in
 the band" is decided by the noise, not by the controller: the summary counts those runs
 (``floor_limited``), gives the fraction without them, and warns. The count is made only with

@@ -14,15 +14,23 @@ from .tune_spec import TuneSpec
 
 @dataclass
 class TuneResult:
-    """Outcome of :func:`tune`: tuned values (natural units), history rows and the report."""
+    """Outcome of :func:`~fmomr_jax.tune`: tuned values (natural units), history rows and the report."""
 
-    initial: dict  # {path: float or list}
-    tuned: dict  # best values found
-    history: list  # rows: step, loss, grad_norm, each tuned value
+    initial: dict
+    """The starting values, ``{path: float or list}``, in the fields' units."""
+    tuned: dict
+    """The values handed back, the same form."""
+    history: list
+    """The chosen path's rows: step, loss, grad_norm, each tuned value."""
     report: dict
-    stopped: str  # why the loop ended
-    paths: list = field(default_factory=list)  # every path's history in the last round (the chosen one too)
-    rounds: list = field(default_factory=list)  # per round: training runs, chosen path, fresh verification
+    """``report.json``'s content: the hard-limit metrics before and after on both batches, the
+    training objective before and after, every path's outcome and every round's verification."""
+    stopped: str
+    """Why the loop ended (steps done, early stopping, the target met)."""
+    paths: list = field(default_factory=list)
+    """Every path's history in the last round (the chosen one too)."""
+    rounds: list = field(default_factory=list)
+    """Per round: the training runs, the chosen path, the fresh verification."""
 
 
 def tuned_overrides(overrides: dict, tuned: dict) -> dict:

@@ -58,15 +58,21 @@ class TuneSpec:
     Attributes:
       fields: traced config paths to tune (``outer.T_y``, ...).
       bounds: ``{path: (low, high)}``, narrowing each field's allowed range.
-      steps: optimiser steps at most; patience / min_improvement: early stopping after
-        ``patience`` steps without a relative improvement of the best loss by min_improvement.
-      optimizer, learning_rate: an optax optimiser by name; clip_norm: global gradient-norm clip.
+      steps: optimiser steps at most.
+      patience: early stopping after ``patience`` steps without a relative improvement of the
+        best loss by ``min_improvement``.
+      min_improvement: the relative improvement that counts, for ``patience``.
+      optimizer: an optax optimiser by name (``"adam"`` ...).
+      learning_rate: its learning rate, in the unconstrained variables.
+      clip_norm: the global gradient-norm clip.
       run_clip_norm: clip each run's gradient to this norm before combining (inf: exact gradient).
       truncate: truncated backpropagation, the gradient through the loop state cut at each
         checkpoint segment's start (``objectives.rollout``); biased, but bounded in chaotic runs.
       smooth_saturation: train with L tanh(x/L) limits (verification always uses hard ones).
       checkpoint_segments: segments of the checkpointed scan (0: the divisor nearest sqrt(N)).
-      train_runs, held_out_runs, seed: the batches drawn from ``vary`` (sweep distributions).
+      train_runs: the training batch's size, drawn from ``vary`` (sweep distributions).
+      held_out_runs: the held-out batch's size, drawn from ``vary`` with the next run ids.
+      seed: the seed of both draws.
       vary: the ``[tune.vary]`` table, in the sweep's ``[sweep.vary]`` format.
       objective: :class:`~fmomr_jax.experiments.objectives.Objective`.
       restarts: optimiser paths per round; path 0 starts at the file's gains, path j > 0 at
@@ -74,10 +80,13 @@ class TuneSpec:
         of each field, about a relative spread for a positive field) with its own draw. Each
         path has its own optax state; the winner is the best on the held-out runs with the
         hard limits (share within the bound, then the lower mean IAE), not on the training loss.
-      rounds, round_runs, target: counterexample rounds. After a round, ``round_runs`` fresh
-        draws of ``vary`` (run ids beyond every earlier batch) verify the winner with the hard
-        limits; if a share ``target`` of them holds the bound, stop; else the violators join the
-        training batch and the next round starts from the winner's gains. ``rounds = 1``: none.
+      restart_spread: the perturbation of the paths j > 0 (above).
+      rounds: counterexample rounds. After a round, ``round_runs`` fresh draws of ``vary`` (run
+        ids beyond every earlier batch) verify the winner with the hard limits; if a share
+        ``target`` of them holds the bound, stop; else the violators join the training batch and
+        the next round starts from the winner's gains. ``rounds = 1``: none.
+      round_runs: the fresh draws of each round's verification.
+      target: the share of them that ends the rounds.
       select_every: 0: a path hands back its lowest-loss point. K >= 1: every K steps, and at
         its lowest-loss point, the path's gains are verified on the held-out runs with the hard
         limits, and the path hands back the verified point that holds the bound in the largest
@@ -150,7 +159,16 @@ def load_tuning_file(path, sets=()) -> tuple[Config, TuneSpec, dict]:
     """A tuning file (a path, or its content as a dict): a config override (may name ``preset``)
     plus a ``[tune]`` table.
 
-    Returns the validated config, the spec and the file's config part (for ``tuned.toml``).
+    Args:
+      path: the tuning TOML path, or its content as a dict.
+      sets: ``SECTION.KEY=VALUE`` overrides of its config.
+
+    Returns:
+      ``(config, spec, overrides)``: the validated :class:`~fmomr_jax.Config`, the
+      :class:`TuneSpec`, and the file's config part (what ``tuned.toml`` is written from).
+
+    Raises:
+      ConfigError: a bad file or value, one line, before anything compiles.
     """
     is_path = isinstance(path, (str, Path))
     data = read_toml(path) if is_path else dict(path)

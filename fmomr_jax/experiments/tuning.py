@@ -231,10 +231,14 @@ def tune(source, spec: TuneSpec | None = None, *, sets=(), out=None, optimizer=N
         ``loss.png`` and ``report.json`` here (:func:`write_outputs`), as ``fmomr tune --out``.
       optimizer: an ``optax.GradientTransformation`` to descend with, or an optimiser's name
         (:func:`make_optimizer`); None: the table's ``optimizer`` and ``learning_rate``.
-      train, held_out: batches ``{path: array}``; by default drawn from ``spec.vary``.
+      train: the training batch ``{path: array}`` (each array with a leading batch axis of
+        ``spec.train_runs``); by default drawn from ``spec.vary``.
+      held_out: the held-out batch the winner is chosen on, the same form; by default drawn
+        from ``spec.vary`` with other run ids.
       log: called with one line per step (loss, gradient norm, current values); None: silent.
       executor: where the hard-limit verifications run (:func:`verification_metrics`, chunks
         of ``verify_chunk_runs`` runs); the optimiser itself always runs in this process.
+      verify_chunk_runs: runs per verification chunk (``fmomr tune --verify-chunk``).
 
     Returns:
       :class:`TuneResult`; ``report`` holds the hard-limit metrics before and after on both

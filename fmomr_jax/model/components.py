@@ -1,7 +1,7 @@
 """Components: the parts of the closed loop a user brings in a file of their own.
 
 A component is a frozen dataclass registered as a JAX pytree (the pattern of diffrax's terms
-and brax's environments, without a framework: :doc:`docs/architecture.md` says why). Its
+and brax's environments, without a framework: docs/architecture.md says why). Its
 parameters, declared with :func:`param`, are traced leaves: vmapped over by a sweep,
 differentiated by the tuner, changed without recompiling. Its options, declared with
 :func:`static`, are part of the pytree's structure: a change compiles once more. The class
@@ -12,7 +12,7 @@ component (``[outer]`` for the outer law) is checked by the same engine as the b
 (:mod:`fmomr_jax.fields`), and its fields are valid ``--set``, ``[sweep.vary]`` and
 ``[tune] fields`` paths.
 
-The kinds a user can replace (:data:`KINDS`), each a base class with the call the loop makes:
+The kinds a user can replace (:data:`~fmomr_jax.registry.KINDS`), each a base class with the call the loop makes:
 
 - :class:`OuterLaw` (``outer``): body twist from the body-frame error, in place of (11);
 - :class:`InnerLaw` (``inner``): wheel torques, in place of (20);
@@ -51,11 +51,27 @@ def param(default: Any = dataclasses.MISSING, *, low: float | None = None, high:
           unit: str = "", doc: str = "", above_dt: bool = False):
     """A traced parameter of a component, with its allowed range and unit.
 
-    ``size = n`` makes it a vector of n (a config may give one number for all); ``rules``: a
-    (K, 4) rule-base array (K numbers, the same on every input, or K rows of 4); ``default``
-    a number (or a tuple of n). Without a default the config must give it. ``above_dt``: a time
-    that must be longer than the sample time (a predefined time T): the config refuses
-    ``settings.dt`` >= it, and the tuner keeps it above dt.
+    The range and unit are what the config checks a value against (``--set``,
+    ``[sweep.vary]``, ``[tune] fields``), and the tuner's reparameterisation keeps a tuned value
+    inside the range.
+
+    Args:
+      default: a number (or a tuple of ``size`` numbers); without one the config must give it.
+      low: the lower end of the range; None: unbounded below.
+      high: the upper end of the range; None: unbounded above.
+      low_open: ``low`` itself is outside the range (``low < x``); False: ``low <= x``.
+      high_open: ``high`` itself is outside the range.
+      size: n > 0 makes it a vector of n (a config may give one number for all).
+      rules: a (K, 4) rule-base array (K numbers, the same on every input, or K rows of 4).
+      integer: an integer (a seed), an int32 leaf.
+      unit: the unit shown in messages and the explorer (``"s"``, ``"m/s"``).
+      doc: one line on what it is.
+      above_dt: a time that must be longer than the sample time (a predefined time T): the
+        config refuses ``settings.dt`` >= it, and the tuner keeps it above dt.
+
+    Returns:
+      A ``dataclasses.field`` carrying the config field; use it as a class attribute's default
+      in a :func:`component`.
     """
     kind = "rules" if rules else "int" if integer else "vector" if size else "float"
     spec = Field(kind, size=size, low=low, high=high, low_open=low_open, high_open=high_open, unit=unit, doc=doc,
@@ -65,14 +81,31 @@ def param(default: Any = dataclasses.MISSING, *, low: float | None = None, high:
 
 def static(default: Any = dataclasses.MISSING, *, doc: str = ""):
     """A static option of a component (hashable: a string, a number, a tuple): part of the
-    compiled structure, so a change compiles once more. Not settable from a config file."""
+    compiled structure, so a change compiles once more. Not settable from a config file.
+
+    Args:
+      default: the option's default; without one the component's constructor needs it.
+      doc: one line on what it is.
+
+    Returns:
+      A ``dataclasses.field``; use it as a class attribute's default in a :func:`component`.
+    """
     return dataclasses.field(default=default, metadata={_STATIC: doc})
 
 
 @dataclass_transform(frozen_default=True, field_specifiers=(param, static, dataclasses.field))
 def component(cls):
     """Make ``cls`` a frozen dataclass and a JAX pytree: :func:`param` fields (and undecorated
-    ones) are its traced leaves, :func:`static` fields its structure."""
+    ones) are its traced leaves, :func:`static` fields its structure. Use it as a class
+    decorator on a subclass of one of the interfaces (:class:`OuterLaw`, ...).
+
+    Args:
+      cls: the class.
+
+    Returns:
+      The same class, now a frozen dataclass registered as a pytree (its structure includes
+      the class, so a compiled loop never serves another component class).
+    """
     cls = dataclasses.dataclass(frozen=True)(cls)
     fields = dataclasses.fields(cls)
     statics = [f.name for f in fields if _STATIC in f.metadata]
@@ -198,8 +231,17 @@ class OuterLaw(Component):
         return jnp.stack([jnp.asarray(getattr(self, n)) for n in names])
 
     def band_entry_time(self, e0, band, context):
-        """The predicted time to enter the band from e0, per axis (``predicted``); NaN by
-        default (the law makes no prediction)."""
+        """The predicted time to enter the band from e0, per axis (the ``predicted`` metric);
+        NaN by default (the law makes no prediction).
+
+        Args:
+          e0: the initial body-frame error, ``Float[Array, "3"]``, m, m, rad.
+          band: the settling band b (``settings.band``).
+          context: the :class:`~fmomr_jax.model.controllers.LoopContext`.
+
+        Returns:
+          The time per axis, ``Float[Array, "3"]``, s.
+        """
         del band, context
         return jnp.full_like(e0, math.nan)
 
@@ -207,12 +249,18 @@ class OuterLaw(Component):
 class InnerInputs(NamedTuple):
     """What the loop gives an :class:`InnerLaw` each sample (all ``Float[Array, "4"]`` but M)."""
 
-    wheel_error: Any  # e_w = omega_d - omega
-    wheel_speed: Any  # omega
-    wheel_speed_d_dot: Any  # omega_d', backward difference over one sample (0 at k = 0)
-    network_term: Any  # the T1FNN's F_hat (16)-(18) when the controller adapts it, else 0
-    inertia: Any  # M of (3), Float[Array, "4 4"]
-    damping: Any  # D of (4), its diagonal
+    wheel_error: Any
+    """e_w = omega_d - omega, rad/s."""
+    wheel_speed: Any
+    """omega, the true wheel speeds, rad/s."""
+    wheel_speed_d_dot: Any
+    """omega_d', the backward difference of omega_d over one sample (0 at k = 0), rad/s^2."""
+    network_term: Any
+    """The compensator's F_hat (the T1FNN's (16)-(18)), N m; 0 without a compensator."""
+    inertia: Any
+    """M of (3), ``Float[Array, "4 4"]``, kg m^2."""
+    damping: Any
+    """The diagonal of D of (4), N m s/rad."""
 
 
 class InnerLaw(Component):
@@ -221,8 +269,15 @@ class InnerLaw(Component):
     kind: ClassVar[str] = "inner"
 
     def torque(self, inputs: InnerInputs, context):
-        """Wheel torques tau, ``Float[Array, "4"]``, from :class:`InnerInputs` and the
-        :class:`~fmomr_jax.model.controllers.LoopContext`."""
+        """Wheel torques tau, before the torque limit.
+
+        Args:
+          inputs: the :class:`InnerInputs` of this sample.
+          context: the :class:`~fmomr_jax.model.controllers.LoopContext`.
+
+        Returns:
+          tau, ``Float[Array, "4"]``, N m.
+        """
         raise NotImplementedError(f"{describe(type(self))} must define torque(inputs, context)")
 
 
@@ -234,12 +289,28 @@ class Compensator(Component):
     kind: ClassVar[str] = "compensator"
 
     def init(self, dtype):
-        """The state at t = 0 (a pytree of arrays of ``dtype``)."""
+        """The state at t = 0.
+
+        Args:
+          dtype: the loop's float dtype (``settings.dtype``).
+
+        Returns:
+          A pytree of arrays of ``dtype`` (the T1FNN: zero weights, ``Float[Array, "K 4"]``).
+        """
         raise NotImplementedError(f"{describe(type(self))} must define init(dtype)")
 
     def compensate(self, state, wheel_speed, wheel_error, context):
-        """``(F_hat, next state)``: the term added to the torque at t_k, ``Float[Array, "4"]``,
-        from the state at t_k, and the state after the sample's adaptation."""
+        """The term added to the torque at t_k, and the state after the sample's adaptation.
+
+        Args:
+          state: the state at t_k.
+          wheel_speed: omega at t_k, ``Float[Array, "4"]``, rad/s (the T1FNN's inputs).
+          wheel_error: e_w at t_k, ``Float[Array, "4"]``, rad/s (what (19) adapts on).
+          context: the :class:`~fmomr_jax.model.controllers.LoopContext`.
+
+        Returns:
+          ``(F_hat, next state)``: F_hat ``Float[Array, "4"]`` in N m, from the state at t_k.
+        """
         raise NotImplementedError(f"{describe(type(self))} must define compensate(state, wheel_speed, "
                                   f"wheel_error, context)")
 
@@ -251,25 +322,36 @@ class Reference(Component):
     kind: ClassVar[str] = "reference"
 
     def at(self, t):
-        """``(pose_d, pose_d_dot)`` at time t: (X_d, Y_d, theta_d) in the world frame and its
-        time derivative, each ``Float[Array, "3"]``."""
+        """The reference at time t.
+
+        Args:
+          t: the time, s, a scalar.
+
+        Returns:
+          ``(pose_d, pose_d_dot)``: (X_d, Y_d, theta_d) in the world frame (m, m, rad) and its
+          time derivative, each ``Float[Array, "3"]``.
+        """
         raise NotImplementedError(f"{describe(type(self))} must define at(t)")
 
 
 class Sensor(Component):
     """The measurement: in place of the paper's Gaussian noise on the measured pose and world
-    velocity (MODEL.md). Called once per sample, before the estimator."""
+    velocity (docs/model.md §8.1). Called once per sample, before the estimator."""
 
     kind: ClassVar[str] = "sensor"
 
     def measure(self, pose, velocity, k, context):
-        """``(measured pose, measured velocity)`` at t_k, each ``Float[Array, "3"]``.
+        """The measurement at t_k.
 
         Args:
-          pose: the true world pose (X, Y, theta) at t_k.
-          velocity: the world velocity from the wheel speeds (2), turned with the estimated heading.
+          pose: the true world pose (X, Y, theta) at t_k, ``Float[Array, "3"]``, m and rad.
+          velocity: the world velocity from the wheel speeds (2), turned with the estimated
+            heading, ``Float[Array, "3"]``, m/s and rad/s.
           k: the sample index, an int32 scalar (a noise stream is drawn from it).
           context: the :class:`~fmomr_jax.model.controllers.LoopContext`.
+
+        Returns:
+          ``(measured pose, measured velocity)``, each ``Float[Array, "3"]``.
         """
         raise NotImplementedError(f"{describe(type(self))} must define measure(pose, velocity, k, context)")
 
@@ -282,7 +364,15 @@ class Estimator(Component):
     kind: ClassVar[str] = "estimator"
 
     def init(self, pose, dtype):
-        """The state at t = 0, from the start pose (a pytree of arrays of ``dtype``)."""
+        """The state at t = 0, from the start pose.
+
+        Args:
+          pose: the start pose (X, Y, theta), ``Float[Array, "3"]``.
+          dtype: the loop's float dtype.
+
+        Returns:
+          A pytree of arrays of ``dtype`` (the Kalman filter: the diagonal of H, R).
+        """
         raise NotImplementedError(f"{describe(type(self))} must define init(pose, dtype)")
 
     def estimate(self, state, last_estimate, measured, velocity, first, context):
@@ -296,7 +386,10 @@ class Estimator(Component):
           first: a boolean scalar, true at k = 0 (there is no interval before it).
           context: the :class:`~fmomr_jax.model.controllers.LoopContext`.
 
-        ``gain`` is recorded (``kalman_gain``); an estimator without one returns ones.
+        Returns:
+          ``(estimate, next state, gain)``: the pose fed back, ``Float[Array, "3"]``; the state;
+          the gain per axis, ``Float[Array, "3"]``, recorded as ``kalman_gain`` (an estimator
+          without one returns ones).
         """
         raise NotImplementedError(f"{describe(type(self))} must define estimate(state, last_estimate, measured, "
                                   f"velocity, first, context)")
@@ -309,7 +402,15 @@ class Disturbance(Component):
     kind: ClassVar[str] = "disturbance"
 
     def torque(self, wheel_speed, t):
-        """d(omega, t), ``Float[Array, "4"]``."""
+        """d(omega, t), evaluated at every RK4 stage.
+
+        Args:
+          wheel_speed: omega, ``Float[Array, "4"]``, rad/s.
+          t: the time, s.
+
+        Returns:
+          d, ``Float[Array, "4"]``, N m.
+        """
         raise NotImplementedError(f"{describe(type(self))} must define torque(wheel_speed, t)")
 
 
@@ -317,15 +418,26 @@ class PlantInputs(NamedTuple):
     """What the loop gives a :class:`Plant` for one sample: the actuation, held over it, and the
     robot's constants (computed once per run, outside the scan)."""
 
-    torque: Any  # tau, Float[Array, "4"], after the torque limit
-    twist: Any  # the commanded body twist (v_x, v_y, w_z), Float[Array, "3"], after the twist limit
-    wheel_speed_d: Any  # omega_d = J twist (1), Float[Array, "4"], after the wheel-speed limit
-    t: Any  # t_k, the start of the sample
-    heading: Any  # (sin theta, cos theta) of the true heading at t_k (the first RK4 stage's)
-    robot: Any  # the robot's RobotParams (radius, lx, ly, mass, I_z, I_w, damping)
-    forward_jacobian: Any  # Jf of (2), Float[Array, "3 4"]: body twist = Jf omega
-    inertia_inv: Any  # M^-1 of (3), Float[Array, "4 4"]
-    load: Any  # the torque F(omega, t) on the wheels: the plant's own forces plus the disturbance
+    torque: Any
+    """tau, ``Float[Array, "4"]``, N m, after the torque limit."""
+    twist: Any
+    """The commanded body twist (v_x, v_y, w_z), ``Float[Array, "3"]``, m/s and rad/s, after the
+    twist limit."""
+    wheel_speed_d: Any
+    """omega_d = J twist (1), ``Float[Array, "4"]``, rad/s, after the wheel-speed limit."""
+    t: Any
+    """t_k, the start of the sample, s."""
+    heading: Any
+    """(sin theta, cos theta) of the true heading at t_k (the first RK4 stage's)."""
+    robot: Any
+    """The robot's ``RobotParams`` (radius, lx, ly, mass, I_z, I_w, damping)."""
+    forward_jacobian: Any
+    """Jf of (2), ``Float[Array, "3 4"]``: body twist = Jf omega."""
+    inertia_inv: Any
+    """M^-1 of (3), ``Float[Array, "4 4"]``, 1/(kg m^2)."""
+    load: Any
+    """The torque F(omega, t) on the wheels, a function: the plant's own forces plus the
+    disturbance."""
 
 
 class Plant(Component):
@@ -343,12 +455,30 @@ class Plant(Component):
     trapezoid of both ends."""
 
     def forces(self, wheel_speed, t):
-        """F(omega, t), ``Float[Array, "4"]``: none by default."""
+        """The plant's own uncertainty F(omega, t) of (4): none by default.
+
+        Args:
+          wheel_speed: omega, ``Float[Array, "4"]``, rad/s.
+          t: the time, s.
+
+        Returns:
+          F, ``Float[Array, "4"]``, N m.
+        """
         return jnp.zeros_like(wheel_speed)
 
     def advance(self, pose, wheel_speed, inputs: PlantInputs, context):
-        """``(pose, wheel_speed)`` at t_{k+1}, ``Float[Array, "3"]`` and ``Float[Array, "4"]``, from
-        those at t_k; ``context.dt`` is the sample, ``context.substeps`` the integrator's steps."""
+        """The true state one sample later, the inputs held over the sample.
+
+        Args:
+          pose: the world pose (X, Y, theta) at t_k, ``Float[Array, "3"]``, m and rad.
+          wheel_speed: omega at t_k, ``Float[Array, "4"]``, rad/s.
+          inputs: the :class:`PlantInputs` of the sample.
+          context: the :class:`~fmomr_jax.model.controllers.LoopContext`: ``context.dt`` is the
+            sample, ``context.substeps`` the integrator's steps.
+
+        Returns:
+          ``(pose, wheel_speed)`` at t_{k+1}, ``Float[Array, "3"]`` and ``Float[Array, "4"]``.
+        """
         raise NotImplementedError(f"{describe(type(self))} must define advance(pose, wheel_speed, inputs, context)")
 
 

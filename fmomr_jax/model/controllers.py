@@ -1,5 +1,5 @@
 """Control laws: the outer position loop (7), (8), (11), the inner wheel-speed loop (12)-(15),
-(20), and the baselines of Sec. 5.1 (docs/model.md).
+(20), and the baselines of Sec. 5.1 (docs/model.md §5, §6, §10).
 
 Outer loop (11), body-frame error e = (e_x, e_y, e_th):
     v_x = phi_x(e_x)/T_x + X_d' cos th + Y_d' sin th   [+ w_z e_y with coupling]
@@ -53,7 +53,7 @@ def loop_function(context, law: str):
 
 def predefined_time_rate(function, e, T, *, discretization, dt):
     """phi(e)/T of one loop's predefined-time function (6), or under the default ``exact``
-    discretization the rate that moves e along the nominal solution for one sample (docs/model.md)."""
+    discretization the rate that moves e along the nominal solution for one sample (docs/model.md §4)."""
     if discretization == "exact":
         return function.exact_rate(e, T, dt)
     return function.explicit_rate(e, T, dt)
@@ -143,7 +143,7 @@ class PaperInner(InnerLaw):
 @register("outer", "proportional")
 @component
 class ProportionalOuter(PaperOuter):
-    """The FP baseline of Sec. 5.1: v = K_p e + the feedforward (docs/model.md). It keeps the
+    """The FP baseline of Sec. 5.1: v = K_p e + the feedforward (docs/model.md §10). It keeps the
     paper's predefined times (and the loops' predefined-time function gives their curve) as the
     promise a comparison holds it to (the ``bound`` and ``predicted`` metrics, as for the law it
     is compared with); the law itself uses K_p alone."""
@@ -160,7 +160,7 @@ class ProportionalOuter(PaperOuter):
 @component
 class SlidingModeInner(InnerLaw):
     """The SMC baseline of Sec. 5.1: tau = M (omega_d' + lambda_s sat(e_w / boundary)) + D omega
-    + k_d e_w, plus the compensator's term (docs/model.md)."""
+    + k_d e_w, plus the compensator's term (docs/model.md §10)."""
 
     k_d: Any = param(low=0.0, low_open=False)
     smc_gain: Any = param(low=0.0, low_open=False, unit="rad/s^2", doc="lambda_s")

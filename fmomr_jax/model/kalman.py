@@ -6,7 +6,7 @@ State P = [X, Y, theta] (world frame), A = I, C = I, input the measured world-fr
     gain     K  = H- (H- + R)^-1                                     (23)
     update   P  = P- + K (P_meas - P-);   H = (I - K) H-             (24), (25)
 
-**Choice** (docs/model.md): B = Ts I with Q the velocity-noise covariance. Read literally
+**Choice** (docs/model.md §8): B = Ts I with Q the velocity-noise covariance. Read literally
 (B = I, Q unscaled), Q = diag(20) against R = diag(0.01) gives K close to 1 and the filter
 passes the noise through, contradicting the paper's Figs. 13-15. The paper swaps the names:
 R is the position-measurement noise. With diagonal Q, R and a diagonal start, H stays
@@ -25,12 +25,34 @@ from .components import Estimator, component, param
 
 
 def predict(estimate, covariance, velocity, Q, dt):
-    """(21)-(22): P- = P + Ts V, H- = H + Ts^2 Q (diagonal covariance)."""
+    """The prediction (21)-(22): P- = P + Ts V, H- = H + Ts^2 Q (diagonal covariance).
+
+    Args:
+      estimate: P, the estimated pose (X, Y, theta), ``Float[Array, "3"]``, m and rad.
+      covariance: the diagonal of H, ``Float[Array, "3"]``.
+      velocity: V, the measured world velocity over the interval, ``Float[Array, "3"]``, m/s
+        and rad/s.
+      Q: the diagonal of the velocity-noise covariance, ``Float[Array, "3"]``, (m/s)^2.
+      dt: the sample time Ts, s.
+
+    Returns:
+      (P-, the diagonal of H-), each ``Float[Array, "3"]``.
+    """
     return estimate + dt * velocity, covariance + dt**2 * Q
 
 
 def update(prior_estimate, prior_covariance, measurement, R):
-    """(23)-(25): gain, corrected estimate and covariance. Returns (estimate, covariance, gain)."""
+    """The update (23)-(25): gain, corrected estimate and covariance.
+
+    Args:
+      prior_estimate: P-, ``Float[Array, "3"]``, m and rad.
+      prior_covariance: the diagonal of H-, ``Float[Array, "3"]``.
+      measurement: the measured pose P_meas, ``Float[Array, "3"]``.
+      R: the diagonal of the position-noise covariance, ``Float[Array, "3"]``, m^2.
+
+    Returns:
+      (estimate P, the diagonal of H, the gain K), each ``Float[Array, "3"]``.
+    """
     gain = prior_covariance / (prior_covariance + R)
     estimate = prior_estimate + gain * (measurement - prior_estimate)
     covariance = (1.0 - gain) * prior_covariance
@@ -38,7 +60,18 @@ def update(prior_estimate, prior_covariance, measurement, R):
 
 
 def steady_state_gain(Q, R, dt, iterations: int = 200_000):
-    """Fixed point of the gain recursion (plain Python/NumPy; for docs and checks)."""
+    """The fixed point of the gain recursion (plain NumPy; for docs and checks): the gain the
+    filter settles to, equal to the discrete algebraic Riccati solution.
+
+    Args:
+      Q: the diagonal of the velocity-noise covariance, 3 numbers, (m/s)^2.
+      R: the diagonal of the position-noise covariance, 3 numbers, m^2.
+      dt: the sample time Ts, s.
+      iterations: the most recursion steps (it stops once H no longer changes).
+
+    Returns:
+      The steady gain per axis, a NumPy array of 3 (0.0437 each for Table 3 at Ts = 1 ms).
+    """
     import numpy as np
 
     Qd = np.asarray(Q, float) * dt**2
@@ -57,8 +90,10 @@ def steady_state_gain(Q, R, dt, iterations: int = 200_000):
 @register("estimator", "kalman")
 @component
 class KalmanFilter(Estimator):
-    """The paper's filter (21)-(25), one scalar filter per axis; its state is the diagonal of H,
-    R at t = 0. At k = 0 there is no interval to predict over: the update alone runs."""
+    """The paper's filter (21)-(25), one scalar filter per axis (docs/model.md §8); its state is
+    the diagonal of H, ``Float[Array, "3"]``, R at t = 0. At k = 0 there is no interval to
+    predict over: the update alone runs. ``components.estimator = "kalman"`` makes it from the
+    config's ``[filter]`` section."""
 
     Q: Any = param(low=0.0, size=3, doc="diagonal, positive definite")
     R: Any = param(low=0.0, size=3, doc="diagonal, positive definite")

@@ -17,7 +17,15 @@ def inverse_jacobian(radius, lx, ly):
 
     J = (1/R) [[1, -1, -L], [1, 1, L], [1, -1, L], [1, 1, -L]],  L = l_x + l_y.
 
-    Returns ``Float[Array, "4 3"]``.
+    Args:
+      radius: wheel radius R, m (``robot.radius``).
+      lx: l_x, m, one of the two half-distances of the wheel layout (Table 1: 0.16 m); only
+        the sum L = l_x + l_y enters.
+      ly: l_y, m, the other half-distance (Table 1: 0.12 m).
+
+    Returns:
+      J, ``Float[Array, "4 3"]``: rows are wheels 1-4 (front-left, front-right, rear-right,
+      rear-left), columns the body twist (v_x m/s, v_y m/s, w_z rad/s); ``J @ v`` is in rad/s.
     """
     L = lx + ly
     one = jnp.ones_like(L)
@@ -37,7 +45,16 @@ def forward_jacobian(radius, lx, ly):
 
     Jf = (R/4) [[1, 1, 1, 1], [-1, 1, -1, 1], [-1/L, 1/L, 1/L, -1/L]].
 
-    It is the exact left inverse of (1): ``Jf J = I_3``. Returns ``Float[Array, "3 4"]``.
+    It is the exact left inverse of (1): ``Jf J = I_3``.
+
+    Args:
+      radius: wheel radius R, m.
+      lx: l_x, m.
+      ly: l_y, m.
+
+    Returns:
+      Jf, ``Float[Array, "3 4"]``: the body twist (v_x, v_y, w_z) in m/s, m/s, rad/s from the
+      four wheel speeds in rad/s.
     """
     L = lx + ly
     one = jnp.ones_like(L)
@@ -56,25 +73,57 @@ def rotate_to_world(sin, cos, body_twist):
 
     X' = cos(th) v_x - sin(th) v_y,  Y' = sin(th) v_x + cos(th) v_y,  th' = w_z.
 
-    Components along the first axis: ``body_twist`` is ``(3, ...)``.
+    Args:
+      sin: sin(theta) of the heading, a scalar or an array broadcasting with ``body_twist[0]``.
+      cos: cos(theta), the same shape.
+      body_twist: (v_x, v_y, w_z) along the first axis, ``Float[Array, "3 ..."]``, m/s and rad/s.
+
+    Returns:
+      (X', Y', theta'), ``Float[Array, "3 ..."]``, m/s and rad/s.
     """
     v = body_twist
     return jnp.stack([cos * v[0] - sin * v[1], sin * v[0] + cos * v[1], v[2]])
 
 
 def rotate_to_body(sin, cos, world_vector):
-    """A world-frame planar vector ``(a_X, a_Y)`` in the body frame: Rot(th)^T a."""
+    """A world-frame planar vector ``(a_X, a_Y)`` in the body frame: Rot(th)^T a.
+
+    Args:
+      sin: sin(theta) of the heading.
+      cos: cos(theta).
+      world_vector: ``(a_X, a_Y, ...)`` along the first axis (entries past the second ignored),
+        in any unit.
+
+    Returns:
+      The body-frame components ``Float[Array, "2 ..."]``, in the unit of ``world_vector``.
+    """
     a = world_vector
     return jnp.stack([cos * a[0] + sin * a[1], -sin * a[0] + cos * a[1]])
 
 
 def body_to_world(theta, body_twist):
-    """:func:`rotate_to_world` at heading ``theta``."""
+    """:func:`rotate_to_world` at heading ``theta``.
+
+    Args:
+      theta: heading, rad.
+      body_twist: (v_x, v_y, w_z), ``Float[Array, "3 ..."]``, m/s and rad/s.
+
+    Returns:
+      (X', Y', theta'), ``Float[Array, "3 ..."]``.
+    """
     return rotate_to_world(*sincos(theta), body_twist)
 
 
 def world_to_body(theta, world_vector):
-    """:func:`rotate_to_body` at heading ``theta``."""
+    """:func:`rotate_to_body` at heading ``theta``.
+
+    Args:
+      theta: heading, rad.
+      world_vector: ``(a_X, a_Y, ...)`` along the first axis.
+
+    Returns:
+      The body-frame components, ``Float[Array, "2 ..."]``.
+    """
     return rotate_to_body(*sincos(theta), world_vector)
 
 
@@ -87,6 +136,12 @@ def wrap_angle(angle):
 
     Equal to atan2(sin, cos) to rounding (tested), without its three transcendental calls (on
     CPU each is a scalar library call in float64). An odd multiple of pi goes to +pi.
+
+    Args:
+      angle: any array of angles, rad.
+
+    Returns:
+      The angles in (-pi, pi], the shape of ``angle``.
     """
     turns = jnp.round(angle * (1.0 / (2.0 * np.pi)))
     wrapped = (angle - turns * _TWO_PI_HI) - turns * _TWO_PI_LO

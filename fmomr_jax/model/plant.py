@@ -51,7 +51,8 @@ def rk4(f, y, t, h, substeps, first=None):
 @register("plant", "dynamic")
 @component
 class DynamicPlant(Plant):
-    """The wheel dynamics (4) under the held torque, RK4 over the sample (the paper's plant)."""
+    """The wheel dynamics (4) under the held torque, RK4 over the sample (the paper's plant,
+    ``components.plant = "dynamic"``; docs/model.md §1.3, §9)."""
 
     uncertainty: Any = static("paper", doc="F(omega, t) of (38): 'paper', 'paper_alt', 'none' (the "
                                            "plant.uncertainty key), or a jittable function")
@@ -75,7 +76,15 @@ class DynamicPlant(Plant):
     @classmethod
     def from_section(cls, values: dict):
         """Its traced fields (a subclass's) from its section, and ``uncertainty`` from the
-        config's ``plant.uncertainty`` (in ``values``; default ``"paper"``)."""
+        config's ``plant.uncertainty``.
+
+        Args:
+          values: the validated ``[plant]`` section, ``{name: value}`` (``uncertainty``
+            defaults to ``"paper"``).
+
+        Returns:
+          The plant.
+        """
         uncertainty = values.get("uncertainty", "paper")
         resolve_uncertainty(uncertainty)  # a name it knows, or a function
         return dataclasses.replace(super().from_section(values), uncertainty=uncertainty)
@@ -85,7 +94,8 @@ class DynamicPlant(Plant):
 @component
 class KinematicPlant(Plant):
     """Perfect velocity tracking: the pose moves with the commanded twist (RK4 over the sample,
-    for the turning heading), and the wheel speeds are omega_d at the end of the sample."""
+    for the turning heading), and the wheel speeds are omega_d at the end of the sample
+    (``components.plant = "kinematic"``: it checks the outer loop against t_b)."""
 
     holds_twist = True
 

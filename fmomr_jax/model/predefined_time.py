@@ -9,7 +9,7 @@ The nominal law e' = -phi(e)/T makes h(|e(t)|) fall at exactly rate 1/T, so e re
 at t* = T h(|e0|) < T for every e0 (the predefined bound), and enters the band |e| <= b at
 t_b(e0) = T (h(|e0|) - h(b)).
 
-Sampling (MODEL.md section 8). The literal gain grows like exp(a^(2m)/(2 sigma^2)) (about
+Sampling (docs/model.md §4). The literal gain grows like exp(a^(2m)/(2 sigma^2)) (about
 e^12.5 at |e| = 1 for m = sigma = 0.2) and blows up under forward Euler. The default
 ``exact`` discretization replaces phi(e)/T by the rate that carries the nominal error along
 its exact continuous solution over one sample Ts:
@@ -52,21 +52,50 @@ def _safe_positive(a):
 
 
 def h(a, m, sigma):
-    """h(a) = 1 - exp(-a^(2m) / (2 sigma^2)) of (10) on a = |e| >= 0; h(0) = 0, h(inf) = 1."""
+    """h(a) = 1 - exp(-a^(2m) / (2 sigma^2)) of (10) on a = |e| >= 0; h(0) = 0, h(inf) = 1.
+
+    Args:
+      a: error magnitudes |e| >= 0, any shape (m or rad: the loop's unit).
+      m: the exponent m, 0 < m < 1/2 (Table 3: 0.2).
+      sigma: sigma > 0 (Table 3: 0.2).
+
+    Returns:
+      h(a) in [0, 1), the shape of ``a``.
+    """
     mask, a_safe = _safe_positive(a)
     value = -jnp.expm1(-(a_safe ** (2.0 * m)) / (2.0 * sigma**2))
     return jnp.where(mask, value, jnp.zeros_like(value))
 
 
 def h_inverse(y, m, sigma):
-    """h^-1(y) = (-2 sigma^2 ln(1 - y))^(1/(2m)) for y in [0, 1)."""
+    """h^-1(y) = (-2 sigma^2 ln(1 - y))^(1/(2m)) for y in [0, 1).
+
+    Args:
+      y: values of h in [0, 1), any shape.
+      m: the exponent m, 0 < m < 1/2 (Table 3: 0.2).
+      sigma: sigma > 0 (Table 3: 0.2).
+
+    Returns:
+      The magnitudes a with h(a) = y, the shape of ``y``.
+    """
     mask, y_safe = _safe_positive(y)
     value = (-2.0 * sigma**2 * jnp.log1p(-y_safe)) ** (1.0 / (2.0 * m))
     return jnp.where(mask, value, jnp.zeros_like(value))
 
 
 def phi(e, m, sigma):
-    """phi(e) = sign(e) (sigma^2/m) |e|^(1-2m) exp(|e|^(2m) / (2 sigma^2)), the gain of (6)."""
+    """phi(e) = sign(e) (sigma^2/m) |e|^(1-2m) exp(|e|^(2m) / (2 sigma^2)), the gain of (6):
+    sign(e) / h'(|e|), 0 at e = 0.
+
+    Args:
+      e: errors, any shape.
+      m: the exponent m, 0 < m < 1/2 (Table 3: 0.2).
+      sigma: sigma > 0 (Table 3: 0.2).
+
+    Returns:
+      phi(e), the shape of ``e``: about e^12.5 at |e| = 1 for m = sigma = 0.2, why the loop
+      samples the law exactly (docs/model.md §4).
+    """
     a = jnp.abs(e)
     mask, a_safe = _safe_positive(a)
     value = (sigma**2 / m) * a_safe ** (1.0 - 2.0 * m) * jnp.exp(a_safe ** (2.0 * m) / (2.0 * sigma**2))
@@ -74,20 +103,49 @@ def phi(e, m, sigma):
 
 
 def settling_time(e0, T, m, sigma):
-    """Nominal time to reach zero from e0: t* = T h(|e0|) < T (:meth:`PaperFunction.settling_time`)."""
+    """Nominal time to reach zero from e0: t* = T h(|e0|) < T (:meth:`PaperFunction.settling_time`).
+
+    Args:
+      e0: initial errors, any shape.
+      T: the predefined time, s.
+      m: the exponent m, 0 < m < 1/2 (Table 3: 0.2).
+      sigma: sigma > 0 (Table 3: 0.2).
+
+    Returns:
+      t*, s, the shape of ``e0``.
+    """
     return PaperFunction(m, sigma).settling_time(e0, T)
 
 
 def band_entry_time(e0, band, T, m, sigma):
     """Nominal time to enter |e| <= band from e0: t_b = T (h(|e0|) - h(band)), 0 if inside
-    (:meth:`PaperFunction.band_entry_time`)."""
+    (:meth:`PaperFunction.band_entry_time`).
+
+    Args:
+      e0: initial errors, any shape.
+      band: the band b > 0, in the error's unit.
+      T: the predefined time, s.
+      m: the exponent m, 0 < m < 1/2 (Table 3: 0.2).
+      sigma: sigma > 0 (Table 3: 0.2).
+
+    Returns:
+      t_b, s, the shape of ``e0``.
+    """
     return PaperFunction(m, sigma).band_entry_time(e0, band, T)
 
 
 def explicit_rate(e, T, m, sigma, dt=None):
     """The literal law's rate phi(e)/T ('explicit' discretization: held over the sample).
 
-    ``dt`` is accepted for a common signature with :func:`exact_rate` and unused.
+    Args:
+      e: errors, any shape.
+      T: the predefined time, s.
+      m: the exponent m, 0 < m < 1/2 (Table 3: 0.2).
+      sigma: sigma > 0 (Table 3: 0.2).
+      dt: unused; accepted for a common signature with :func:`exact_rate`.
+
+    Returns:
+      The rate, the error's unit per s, the shape of ``e``.
     """
     del dt
     return phi(e, m, sigma) / T
@@ -96,8 +154,20 @@ def explicit_rate(e, T, m, sigma, dt=None):
 def exact_rate(e, T, m, sigma, dt):
     """Exact-flow rate (e - u)/Ts that moves e along the nominal solution for one sample.
 
-    Properties (tested): after ceil(T h(|e0|)/Ts) samples the nominal error is exactly 0;
-    |rate| <= |e|/Ts; rate -> phi(e)/T as Ts -> 0; finite for any finite e in float32/64.
+    rate = (e - u)/Ts with u = sign(e) h^-1(max(h(|e|) - Ts/T, 0)), evaluated through
+    ``logaddexp`` (docs/model.md §4). Properties (tested): after ceil(T h(|e0|)/Ts) samples
+    the nominal error is exactly 0; |rate| <= |e|/Ts; rate -> phi(e)/T as Ts -> 0; finite for
+    any finite e in float32 and float64.
+
+    Args:
+      e: errors, any shape.
+      T: the predefined time, s (T > Ts).
+      m: the exponent m, 0 < m < 1/2 (Table 3: 0.2).
+      sigma: sigma > 0 (Table 3: 0.2).
+      dt: the sample time Ts, s.
+
+    Returns:
+      The rate, the error's unit per s, the shape of ``e``.
     """
     a = jnp.abs(e)
     mask_a, a_safe = _safe_positive(a)
@@ -127,7 +197,7 @@ RATES = {"exact": exact_rate, "explicit": explicit_rate}
 # and stays below 1. The nominal law e' = -(1/T) sign(e) / g'(|e|) makes g(|e(t)|) fall at rate
 # exactly 1/T, so e reaches 0 at t* = T g(|e0|) < T: the predefined bound, whatever e0. The
 # paper's h is one such g; any other is swept, tuned and verified the same way. Sampled exactly
-# (MODEL.md section 8), one sample of the nominal system is
+# (docs/model.md §4), one sample of the nominal system is
 #
 #     e_{k+1} = sign(e_k) g^-1( max(g(|e_k|) - Ts/T, 0) )                       (exact_step)
 #
@@ -137,9 +207,18 @@ RATES = {"exact": exact_rate, "explicit": explicit_rate}
 def exact_step(g, g_inverse, e, T, dt):
     """The nominal error one sample later, sign(e) g^-1(max(g(|e|) - Ts/T, 0)), sampled exactly.
 
-    ``g`` and ``g_inverse`` act elementwise on magnitudes (their parameters closed over). Zero
-    from sample ceil(T g(|e0|)/Ts) on; never beyond |e| (a rounding guard); safe to differentiate
-    at e = 0 and where the step lands on 0.
+    Zero from sample ceil(T g(|e0|)/Ts) on; never beyond |e| (a rounding guard); safe to
+    differentiate at e = 0 and where the step lands on 0.
+
+    Args:
+      g: the predefined-time function, elementwise on magnitudes (its parameters closed over).
+      g_inverse: its inverse on [0, 1), elementwise.
+      e: errors e_k, any shape.
+      T: the predefined time, s.
+      dt: the sample time Ts, s.
+
+    Returns:
+      e_{k+1}, the shape of ``e``.
     """
     a = jnp.abs(e)
     mask_a, a_safe = _safe_positive(a)
@@ -152,12 +231,31 @@ def exact_step(g, g_inverse, e, T, dt):
 
 
 def exact_rate_from(g, g_inverse, e, T, dt):
-    """The exact-flow rate (e - exact_step(e)) / Ts of any predefined-time function."""
+    """The exact-flow rate (e - exact_step(e)) / Ts of any predefined-time function.
+
+    Args:
+      g: the predefined-time function, elementwise on magnitudes (its parameters closed over).
+      g_inverse: its inverse on [0, 1), elementwise.
+      e: errors, any shape.
+      T: the predefined time, s.
+      dt: the sample time Ts, s.
+
+    Returns:
+      The rate, the error's unit per s, the shape of ``e``.
+    """
     return (e - exact_step(g, g_inverse, e, T, dt)) / dt
 
 
 def derivative(g, a):
-    """g'(a), elementwise, by forward-mode autodiff (g acts elementwise)."""
+    """g'(a), elementwise, by forward-mode autodiff.
+
+    Args:
+      g: a function acting elementwise.
+      a: where to take the derivative, any shape.
+
+    Returns:
+      g'(a), the shape of ``a``.
+    """
     return jax.jvp(g, (a,), (jnp.ones_like(a),))[1]
 
 
@@ -168,6 +266,13 @@ def phi_from(g, e):
     Autodiff inherits the conditioning of how g is written: h through expm1 has the derivative
     expm1(x) + 1 in JAX, which loses digits where h is near 1 (2.8e-8 relative at |e| = 4), so
     :class:`PaperFunction` keeps the closed form of phi.
+
+    Args:
+      g: the predefined-time function, elementwise on magnitudes.
+      e: errors, any shape.
+
+    Returns:
+      phi(e), the shape of ``e``.
     """
     a = jnp.abs(e)
     mask, a_safe = _safe_positive(a)
@@ -183,6 +288,13 @@ def numeric_inverse(g, y):
     and no failure mode but a g that is not increasing. The gradient comes from one Newton step
     from the result with the result held constant (the implicit function theorem):
     dr = (dy - dg) / g'(r), exact at the solution.
+
+    Args:
+      g: an increasing function, elementwise on magnitudes.
+      y: values in [0, 1), float32 or float64, any shape.
+
+    Returns:
+      r with g(r) = y, the shape and dtype of ``y``.
     """
     y = jnp.asarray(y)
     float_t = y.dtype
@@ -214,6 +326,8 @@ class PredefinedTimeFunction(Component):
     one, :meth:`g_inverse` (else the numeric inverse is used) and a faster :meth:`exact_rate`.
     Parameters are the :func:`~fmomr_jax.model.components.param` fields of the subclass (traced leaves:
     vmapped, differentiated); decorate it with :func:`~fmomr_jax.model.components.component`.
+    The contract g must keep (g(0) = 0, increasing, g < 1) and what it buys (the bound
+    T g(|e0|) < T from any e0): docs/model.md §3.2.
 
     In the loop one component serves the four loops (:data:`LOOPS`): each law asks for its
     loop's function with :meth:`loop`. By default every parameter is a vector over the four
@@ -226,7 +340,14 @@ class PredefinedTimeFunction(Component):
     vector_fields: ClassVar[bool] = True
 
     def loop(self, i: int) -> "PredefinedTimeFunction":
-        """The function of loop ``i`` (0, 1, 2: x, y, theta of the outer law; 3: the wheels)."""
+        """The function of one loop.
+
+        Args:
+          i: the loop: 0, 1, 2 for x, y, theta of the outer law, 3 for the wheels.
+
+        Returns:
+          The function with scalar parameters (element ``i`` of each vector).
+        """
         return jax.tree_util.tree_map(lambda a: a[i], self)
 
     def axes(self) -> "PredefinedTimeFunction | None":
@@ -236,32 +357,104 @@ class PredefinedTimeFunction(Component):
         return None
 
     def g(self, r):
+        """The function itself, what a subclass must give (docs/model.md §3.2): g(0) = 0,
+        increasing, g < 1.
+
+        Args:
+          r: error magnitudes |e| >= 0, any shape.
+
+        Returns:
+          g(r) in [0, 1), the shape of ``r``.
+        """
         raise NotImplementedError
 
     def g_inverse(self, y):
+        """g^-1 on [0, 1): by default :func:`numeric_inverse` (bisection, within one ulp);
+        a subclass with a closed form gives it.
+
+        Args:
+          y: values in [0, 1), any shape.
+
+        Returns:
+          r with g(r) = y, the shape of ``y``.
+        """
         return numeric_inverse(self.g, y)
 
     def exact_rate(self, e, T, dt):
-        """Exact-flow rate of the nominal law, one sample (MODEL.md section 8)."""
+        """The exact-flow rate of the nominal law over one sample (docs/model.md §4), what the
+        loop uses under ``settings.discretization = "exact"``.
+
+        Args:
+          e: errors, any shape.
+          T: the predefined time, s.
+          dt: the sample time Ts, s.
+
+        Returns:
+          The rate (e - e_{k+1})/Ts, the shape of ``e``.
+        """
         return exact_rate_from(self.g, self.g_inverse, e, T, dt)
 
     def exact_step(self, e, T, dt):
+        """The nominal error one sample later, sign(e) g^-1(max(g(|e|) - Ts/T, 0)).
+
+        Args:
+          e: errors e_k, any shape.
+          T: the predefined time, s.
+          dt: the sample time Ts, s.
+
+        Returns:
+          e_{k+1}, the shape of ``e``.
+        """
         return exact_step(self.g, self.g_inverse, e, T, dt)
 
     def phi(self, e):
+        """The literal gain phi(e) = sign(e) / g'(|e|), 0 at e = 0 (:func:`phi_from`).
+
+        Args:
+          e: errors, any shape.
+
+        Returns:
+          phi(e), the shape of ``e``.
+        """
         return phi_from(self.g, e)
 
     def explicit_rate(self, e, T, dt=None):
-        """The literal law's rate phi(e)/T (``dt`` unused)."""
+        """The literal law's rate phi(e)/T, held over the sample (``"explicit"``).
+
+        Args:
+          e: errors, any shape.
+          T: the predefined time, s.
+          dt: unused.
+
+        Returns:
+          The rate, the shape of ``e``.
+        """
         del dt
         return self.phi(e) / T
 
     def settling_time(self, e0, T):
-        """Nominal time to reach zero: T g(|e0|) < T."""
+        """Nominal time to reach zero: T g(|e0|) < T.
+
+        Args:
+          e0: initial errors, any shape.
+          T: the predefined time, s.
+
+        Returns:
+          The time, s, the shape of ``e0``.
+        """
         return T * self.g(jnp.abs(e0))
 
     def band_entry_time(self, e0, band, T):
-        """Nominal time to enter |e| <= band: T (g(|e0|) - g(band)), 0 if inside."""
+        """Nominal time to enter |e| <= band: T (g(|e0|) - g(band)), 0 if inside.
+
+        Args:
+          e0: initial errors, any shape.
+          band: the band b > 0, in the error's unit.
+          T: the predefined time, s.
+
+        Returns:
+          t_b, s, the shape of ``e0``.
+        """
         return T * jnp.maximum(self.g(jnp.abs(e0)) - self.g(jnp.asarray(band, jnp.result_type(e0))), 0.0)
 
 
@@ -338,7 +531,15 @@ class ArctanFunction(PredefinedTimeFunction):
 
 def register_predefined_time_function(name: str, cls: type | None = None):
     """Register a :class:`PredefinedTimeFunction` subclass under ``name`` (shorthand for
-    ``fmomr_jax.register("predefined_time", name, cls)``); usable as a decorator."""
+    ``fmomr_jax.register("predefined_time", name, cls)``); usable as a decorator.
+
+    Args:
+      name: the name ``components.predefined_time`` takes.
+      cls: the class; None returns a decorator.
+
+    Returns:
+      The class (or, without ``cls``, the decorator).
+    """
     from ..registry import register
 
     return register("predefined_time", name, cls)

@@ -19,6 +19,17 @@ from .components import Reference, component, param
 
 
 def circle(t, radius, rate):
+    """The paper's circle (37): X_d = r sin(w t), Y_d = r cos(w t), theta_d = 0.
+
+    Args:
+      t: time, s.
+      radius: r, m.
+      rate: w, rad/s.
+
+    Returns:
+      (pose_d, pose_d_dot): (X_d, Y_d, theta_d) in m, m, rad and its time derivative, each
+      ``Float[Array, "3"]``.
+    """
     s, c = jnp.sin(rate * t), jnp.cos(rate * t)
     zero = jnp.zeros_like(s)
     pose = jnp.stack([radius * s, radius * c, zero])
@@ -27,6 +38,17 @@ def circle(t, radius, rate):
 
 
 def line(t, radius, rate):
+    """A straight line: X_d = w t, Y_d = r, theta_d = 0.
+
+    Args:
+      t: time, s.
+      radius: r, m.
+      rate: w, the speed along X, m/s.
+
+    Returns:
+      (pose_d, pose_d_dot): (X_d, Y_d, theta_d) in m, m, rad and its time derivative, each
+      ``Float[Array, "3"]``.
+    """
     t = jnp.asarray(t, dtype=jnp.result_type(radius))
     zero = jnp.zeros_like(t)
     pose = jnp.stack([rate * t, radius + zero, zero])
@@ -35,6 +57,17 @@ def line(t, radius, rate):
 
 
 def figure8(t, radius, rate):
+    """The lemniscate of Gerono: X_d = r sin(w t), Y_d = (r/2) sin(2 w t), theta_d = 0.
+
+    Args:
+      t: time, s.
+      radius: r, m.
+      rate: w, rad/s.
+
+    Returns:
+      (pose_d, pose_d_dot): (X_d, Y_d, theta_d) in m, m, rad and its time derivative, each
+      ``Float[Array, "3"]``.
+    """
     s1, c1 = jnp.sin(rate * t), jnp.cos(rate * t)
     s2, c2 = jnp.sin(2 * rate * t), jnp.cos(2 * rate * t)
     zero = jnp.zeros_like(s1)
@@ -58,7 +91,13 @@ def _rate():
 @register("reference", "circle")
 @component
 class Circle(Reference):
-    """The paper's circle (37): X_d = r sin(w t), Y_d = r cos(w t), theta_d = 0."""
+    """The paper's circle (37): X_d = r sin(w t), Y_d = r cos(w t), theta_d = 0
+    (``components.reference = "circle"``).
+
+    Attributes:
+      radius: r, m (``reference.radius``; the paper: 1).
+      rate: w, rad/s (``reference.rate``; the paper: 1).
+    """
 
     radius: Any = _radius()
     rate: Any = _rate()
@@ -70,7 +109,13 @@ class Circle(Reference):
 @register("reference", "line")
 @component
 class Line(Reference):
-    """A straight line at speed w, offset r: X_d = w t, Y_d = r, theta_d = 0."""
+    """A straight line at speed w, offset r: X_d = w t, Y_d = r, theta_d = 0
+    (``components.reference = "line"``).
+
+    Attributes:
+      radius: r, m (``reference.radius``).
+      rate: w, the speed, m/s (``reference.rate``).
+    """
 
     radius: Any = _radius()
     rate: Any = _rate()
@@ -82,7 +127,13 @@ class Line(Reference):
 @register("reference", "figure8")
 @component
 class Figure8(Reference):
-    """The lemniscate of Gerono: X_d = r sin(w t), Y_d = (r/2) sin(2 w t), theta_d = 0."""
+    """The lemniscate of Gerono: X_d = r sin(w t), Y_d = (r/2) sin(2 w t), theta_d = 0
+    (``components.reference = "figure8"``).
+
+    Attributes:
+      radius: r, m (``reference.radius``).
+      rate: w, rad/s (``reference.rate``).
+    """
 
     radius: Any = _radius()
     rate: Any = _rate()
@@ -98,7 +149,15 @@ REFERENCE_CLASSES = {"circle": Circle, "line": Line, "figure8": Figure8}
 def reference_function(params, settings):
     """``t -> (pose_d, pose_d_dot)`` of the loop: ``params.reference`` (a component), or the
     Python API's ``settings.reference = f(t, radius, rate)`` with that component's radius and
-    rate."""
+    rate.
+
+    Args:
+      params: the loop's :class:`~fmomr_jax.Params`.
+      settings: its :class:`~fmomr_jax.Settings`.
+
+    Returns:
+      A function of the time t (s) returning (pose_d, pose_d_dot), each ``Float[Array, "3"]``.
+    """
     if callable(settings.reference):
         r = params.reference
         return lambda t: settings.reference(t, r.radius, r.rate)

@@ -1,4 +1,4 @@
-"""The paper's sensor: Gaussian noise on the measured pose and world velocity (MODEL.md).
+"""The paper's sensor: Gaussian noise on the measured pose and world velocity (docs/model.md §8.1).
 
 At sample k the two noise vectors are ``normal(fold_in(key(seed), k), (2, 3))``: a stream per
 run (a sweep gives each run its own seed) that does not depend on how runs are batched. With
@@ -8,9 +8,9 @@ In a batch whose runs share the seed (the explorer's starts, :func:`~fmomr_jax.s
 the draw is materialised (:func:`~fmomr_jax.engine.fastmath.materialise`, chosen by
 :meth:`GaussianNoise.for_batch`): left to itself, XLA copies the PRNG's hash rounds and the
 inverse error function into every fusion that reads the noise and computes them there once per
-run, although every run has the same draw. Materialised, 1,000 paper-preset runs over 2 s took
-0.42 s instead of 0.68 s (2-core CPU, docs/performance.md). Where each run has its own seed (a
-sweep) the draw is per run anyway, and materialising it was 4 % slower, so it is left as it is.
+run, although every run has the same draw; materialised, the explorer's batch runs markedly
+faster (docs/performance.md). Where each run has its own seed (a sweep) the draw is per run
+anyway, and materialising it was slower, so it is left as it is.
 """
 
 from __future__ import annotations
@@ -30,7 +30,8 @@ from .components import Sensor, component, param, static
 @component
 class GaussianNoise(Sensor):
     """Additive white Gaussian noise, standard deviations per axis, on the measured pose and
-    on the measured world velocity."""
+    on the measured world velocity (docs/model.md §8.1; ``components.sensor = "gaussian"``, the
+    config's ``[noise]`` section)."""
 
     position_std: Any = param(low=0.0, low_open=False, size=3)
     velocity_std: Any = param(low=0.0, low_open=False, size=3)

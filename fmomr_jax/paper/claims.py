@@ -1,6 +1,6 @@
 """The paper's published numbers, the conditions we reproduce them under, and its claims.
 
-Qin et al., Processes 2023, 11(1), 23, Sec. 5 (MODEL.md sections 9-11). Three things live here:
+Qin et al., Processes 2023, 11(1), 23, Sec. 5 (docs/model.md §10, §11, §13). Three things live here:
 
 - :data:`TABLE4`: the overshoot peaks and settling times the paper publishes (Table 4);
 - the *reproduction conditions*: the paper states no sample time, actuator limits, noise
@@ -54,7 +54,7 @@ def scenario(kind: str, controller: str, t_final: float, *, filter: bool = True,
     """The :class:`~fmomr_jax.config.Config` of one reproduction run (time series recorded).
 
     ``kind``: ``"clean"`` (preset ``nominal``: noise off, band 0.02; Figs. 6-12, Table 4) or
-    ``"noisy"`` (preset ``paper``: noise of MODEL.md section 7, band 0.05; Figs. 13-15).
+    ``"noisy"`` (preset ``paper``: noise of docs/model.md §8.1, band 0.05; Figs. 13-15).
     Both add :data:`REPRODUCTION_LIMITS`; ``sets`` (``SECTION.KEY=VALUE`` strings or
     ``(section, key, value)`` triples) are applied last, so a user can move any of them.
     """
@@ -157,7 +157,7 @@ def steady_window(t_final: float) -> float:
 
 
 # ---------------------------------------------------------------------------------------------
-# Claims of Sec. 5 (MODEL.md section 11)
+# Claims of Sec. 5 (docs/model.md §13)
 # ---------------------------------------------------------------------------------------------
 
 

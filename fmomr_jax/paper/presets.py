@@ -1,6 +1,6 @@
 """Named presets, as plain nested dictionaries in the TOML config's form.
 
-- ``paper``: Tables 2-3 of the paper, measurement noise as docs/model.md (position
+- ``paper``: Tables 2-3 of the paper, measurement noise as docs/model.md §8.1 (position
   std 0.1 m = sqrt(R), velocity std sqrt(20) m/s = sqrt(Q)), band 0.05 (the noise leaves a
   floor of about 0.013 m rms, so a 0.02 band is never entered for good).
 - ``nominal``: the same robot and gains, noise off, band 0.02; uncertainty and network on.
@@ -50,7 +50,7 @@ _PAPER: dict[str, dict[str, Any]] = {
         "T_x": 1.0,
         "T_y": 0.5,
         "T_theta": 1.0,
-        # Baseline gains (docs/model.md), chosen by paper.baseline_grid_search: the best mean
+        # Baseline gains (docs/model.md §10), chosen by paper.baseline_grid_search: the best mean
         # IAE of smc and fpfnnsmc under the paper's noise and the reproduction limits
         # (docs/reproduction.md). smc_gain / smc_boundary = 500 1/s = 0.5 / Ts.
         "kp_x": 7.0,
