@@ -4,7 +4,7 @@ The runs (all under :func:`fmomr_jax.paper.claims.scenario`, i.e. the reproducti
 
 - ``clean``: preset ``nominal`` (no noise, band 0.02) for ``ptc``, ``ptc_no_fnn``, ``smc``,
   ``fpfnnsmc``: Figs. 6-12 and Table 4;
-- ``noisy``: preset ``paper`` (the noise of MODEL.md section 7, band 0.05), the same four
+- ``noisy``: preset ``paper`` (the noise of docs/model.md §8.1, band 0.05), the same four
   controllers, plus ``ptc`` with the filter off: Figs. 13-15, and the claims re-checked
   under noise.
 
@@ -102,7 +102,7 @@ def write_table4(rows: list[dict], out: Path, note: str = ""):
         for r in rows:
             writer.writerow({k: ("" if isinstance(v, float) and math.isnan(v) else v) for k, v in r.items()})
     unit = {"x": "m", "y": "m", "theta": "rad"}
-    lines = ["# Table 4: overshoot peak and settling time, ours beside the paper's", ""]
+    lines = ["# Table 4: overshoot peak and settling time, ours beside the paper's", "", provenance(), ""]
     if note:
         lines += [note, ""]
     lines += ["| axis | controller | overshoot (ours) | overshoot (paper) "
@@ -180,9 +180,16 @@ def _verdict(claim) -> str:
     return text
 
 
+def provenance() -> str:
+    """The line under each written table's title: the command and the version that wrote it."""
+    from .. import __version__
+
+    return f"Written by `fmomr figures` (fmomr_jax {__version__})."
+
+
 def write_claims(judged: dict, out: Path, header: str = ""):
     """``claims.md``: each claim with its numbers and verdict, per scenario (``judged``: kind -> claims)."""
-    lines = ["# The claims of Sec. 5, checked", ""]
+    lines = ["# The claims of Sec. 5, checked", "", provenance(), ""]
     if header:
         lines += [header, ""]
     lines += ["| claim | where | " + " | ".join(f"{k} run" for k in judged) + " |",
@@ -356,7 +363,7 @@ SENSITIVITY_VARIANTS = (
     ("twist 2, torque 1e3", 2.0, 1e3, None),
     ("used limits, baseline kp = 3", 2.0, 1e4, {"kp": 3.0}),
     ("used limits, baseline kp = 15", 2.0, 1e4, {"kp": 15.0}),
-    ("used limits, old placeholder baseline gains kp = 5, smc_gain = 50, smc_boundary = 0.5", 2.0, 1e4,
+    ("used limits, small baseline gains kp = 5, smc_gain = 50, smc_boundary = 0.5", 2.0, 1e4,
      {"kp": 5.0, "smc_gain": 50.0, "smc_boundary": 0.5}),
 )
 
@@ -408,7 +415,7 @@ def sensitivity(t_final: float = 10.0, sets=(), kinds=("clean", "noisy")) -> lis
 def write_sensitivity(rows: list[dict], out: Path):
     from ..engine.metrics import STATUS_NAMES
 
-    lines = ["# How the reproduced numbers move with the unstated conditions", "",
+    lines = ["# How the reproduced numbers move with the unstated conditions", "", provenance(), "",
              "Settling time (s) and overshoot peak per axis, position IAE (IAE_x + IAE_y, m s).", "",
              "| scenario (band) | variant | controller | status | settling x / y / theta "
              "| overshoot x / y / theta | position IAE | peak torque [N m] |",
