@@ -65,6 +65,7 @@ def _swept(example: str, tmp_path, monkeypatch, runs: int = 6):
     return pq.read_table(out / "results.parquet")
 
 
+@pytest.mark.extended  # about 11 s on 2 cores
 def test_a_user_disturbance_with_traced_parameters_is_varied_by_a_sweep(tmp_path, monkeypatch):
     table = _swept("disturbance/sweep.toml", tmp_path, monkeypatch)
     amplitude = table.column("disturbance.amplitude").to_numpy()

@@ -84,6 +84,7 @@ def test_a_bad_free_text_value_shows_the_clis_line_in_the_widget(explorer, capsy
     assert explorer.controls["inner.k_d"].value == pytest.approx(3.0)
 
 
+@pytest.mark.extended  # about 11 s on 2 cores
 def test_a_dragged_slider_runs_only_its_last_value():
     ex = Explorer("nominal", batch=4, horizon=0.5, debounce_s=0.2)
     updates = ex.updates

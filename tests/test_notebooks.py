@@ -10,9 +10,9 @@ NOTEBOOKS = sorted((Path(__file__).parent.parent / "notebooks").glob("*.ipynb"))
 # Behind the slow marker: its small mode compiles a search of its own (about 40 s on 2 cores),
 # past what the default suite can take; tests/test_falsify.py covers the same code.
 SLOW = {"04_falsification.ipynb"}
-# Behind the extended marker (CI runs them after the default suite): 20 to 90 s each on 2 cores.
-# The explorer's notebook stays in the default suite.
-EXTENDED = {"01_paper_walkthrough.ipynb", "02_settling_bound_monte_carlo.ipynb", "03_gradient_tuning.ipynb"}
+# Behind the extended marker (CI runs them after the default suite): 18 to 90 s each on 2 cores.
+# tests/test_explore.py checks the explorer itself in the default suite.
+EXTENDED = {"00_explore.ipynb", "01_paper_walkthrough.ipynb", "02_settling_bound_monte_carlo.ipynb", "03_gradient_tuning.ipynb"}
 MARKS = {**{name: pytest.mark.slow for name in SLOW}, **{name: pytest.mark.extended for name in EXTENDED}}
 PARAMS = [pytest.param(p, id=p.name, marks=MARKS[p.name]) if p.name in MARKS else pytest.param(p, id=p.name)
           for p in NOTEBOOKS]

@@ -104,18 +104,36 @@ def _slider_range(field, value: float):
 class Explorer:
     """The explorer of a config (``preset`` -> ``config`` -> ``sets``, as :func:`fmomr_jax.load_config`).
 
+    Shown by Jupyter when it is a cell's value; docs/exploration.md is the guide.
+
     Args:
+      preset: the base preset, ``"paper"`` or ``"nominal"``.
+      config: a TOML file or dict of overrides, as for :func:`fmomr_jax.load_config`.
+      sets: ``SECTION.KEY=VALUE`` overrides.
       batch: starts in the batch (a disk of radius ``disk`` m around the reference start, heading
         within +-0.5 rad, fixed by ``seed``).
       horizon: the initial horizon t_final, s (a dropdown changes it: one compilation per value).
+      disk: the radius of the batch's disk of start positions, m.
+      seed: the seed of the batch's starts.
       debounce_s: seconds of quiet before an update runs; 0 runs each change at once (tests).
       dpi: of the figure.
 
-    Attributes (read by tests and users): ``controls`` (path -> widget), ``static`` (setting ->
-    dropdown), ``text`` and ``message`` (the free-text field and its message), ``image`` (the
-    figure), ``view`` (its :class:`~fmomr_jax.experiments.explore_view.ExplorerFigure`), ``error`` (the
-    message shown, as plain text), ``last`` (the arrays the figure shows), ``latency`` (seconds of
-    the last update: simulate, redraw, total).
+    Attributes:
+      base: the :class:`~fmomr_jax.Config` it started from.
+      data: the current config as a nested dict (the dropdowns' and the text field's changes).
+      controls: config path -> its slider (``"outer.T_y"``, ``"initial.pose.x"`` ...).
+      static: setting -> its dropdown (``"controller"``, ``"predefined_time"``,
+        ``"discretization"``, ``"plant"``, ``"filter"``, ``"t_final"``).
+      text: the free-text field (``SECTION.KEY=VALUE``).
+      message: the widget that shows its one-line message.
+      image: the figure, an ``ipywidgets.Image``.
+      status: the line under the figure: how many runs held the bound, the update's time.
+      view: the figure's :class:`~fmomr_jax.experiments.explore_view.ExplorerFigure`.
+      error: the message shown, as plain text ("" when none).
+      last: the arrays the figure shows.
+      latency: seconds of the last update: ``simulate_s``, ``draw_s``, ``total_s``.
+      updates: updates so far.
+      widget: the whole explorer, an ``ipywidgets.HBox`` (to place it in a layout of your own).
     """
 
     def __init__(self, preset: str | None = "paper", config=None, sets=(), *, batch: int = 1000,
@@ -182,8 +200,8 @@ class Explorer:
                                                              step=0.01, description=f"start {name}",
                                                              readout_format=".3g")
         for widget in controls.values():
-            widget.style = {"description_width": "150px"}
-            widget.layout = w.Layout(width="420px")
+            widget.style = {"description_width": "200px"}
+            widget.layout = w.Layout(width="470px")
             widget.observe(self._changed, names="value")
         return controls
 
@@ -203,9 +221,13 @@ class Explorer:
                                   description="horizon [s]"),
         }
         for name, dropdown in self.static.items():
+            # The sliders' label width, so that no dropdown's label is cut and the columns line up.
+            dropdown.style = {"description_width": "200px"}
+            dropdown.layout = w.Layout(width="470px")
             dropdown.observe(lambda change, name=name: self._static_changed(name, change["new"]), names="value")
         self.text = w.Text(placeholder="SECTION.KEY=VALUE, e.g. outer.T_y=0.4", description="set",
-                           layout=w.Layout(width="420px"), continuous_update=False)
+                           style={"description_width": "200px"}, layout=w.Layout(width="470px"),
+                           continuous_update=False)
         self.text.observe(lambda change: self.apply_text(change["new"]), names="value")
         self.message = w.HTML(value="")
         self.image = w.Image(format="png")
@@ -315,7 +337,14 @@ class Explorer:
         return True
 
     def apply_text(self, text: str) -> bool:
-        """Apply ``SECTION.KEY=VALUE`` (the free-text field); a bad one shows its message."""
+        """Apply ``SECTION.KEY=VALUE`` (the free-text field); a bad one shows its message.
+
+        Args:
+          text: one ``SECTION.KEY=VALUE``, VALUE in TOML syntax, checked as ``fmomr --set`` is.
+
+        Returns:
+          Whether it was applied (an update follows, after the debounce).
+        """
         text = text.strip()
         if not text:
             return False
@@ -341,7 +370,11 @@ class Explorer:
         return True
 
     def values(self) -> dict:
-        """The config the controls show now (validated): sliders applied to :attr:`data`."""
+        """The config the controls show now: the sliders' values applied to :attr:`data`.
+
+        Returns:
+          The config as a nested dict, section -> key -> value.
+        """
         data = copy.deepcopy(self.data)
         pose = list(data["initial"]["pose"])
         for path, widget in self.controls.items():
@@ -361,7 +394,14 @@ class Explorer:
 
     def starts(self, data) -> np.ndarray:
         """The batch's start poses: the sweep's disk around the reference start, heading within
-        +-0.5 rad of the reference's (``initial.pose = { disk = R, heading = [-0.5, 0.5] }``)."""
+        +-0.5 rad of the reference's (``initial.pose = { disk = R, heading = [-0.5, 0.5] }``).
+
+        Args:
+          data: a config dict (its reference's start is the disk's centre).
+
+        Returns:
+          ``Float[ndarray, "batch 3"]``, m and rad.
+        """
         # Kept per reference: the disk's centre is the reference's pose at t = 0, which takes a
         # JAX call that would wait behind a running loop.
         key = repr((data.get("components"), data.get("reference")))
@@ -371,7 +411,15 @@ class Explorer:
         return self._starts[key]
 
     def simulate(self, data=None):
-        """(one recorded run, the batch result, config) for ``data`` (default: the controls)."""
+        """Simulate what the explorer shows.
+
+        Args:
+          data: a config dict; None: :meth:`values`, what the controls show.
+
+        Returns:
+          ``(one, batch, cfg)``: the recorded run from the start-pose sliders, the batch's
+          :class:`~fmomr_jax.SimulationResult`, and the :class:`~fmomr_jax.Config`.
+        """
         cfg = Config(validate(data if data is not None else self.values()))
         params, settings = cfg.params, cfg.settings
         starts = jnp.asarray(self.starts(cfg.data))
