@@ -1,4 +1,4 @@
-"""Latency of one explorer update (issue 15): simulate plus redraw, end to end.
+"""Latency of one explorer update: simulate plus redraw, end to end.
 
 Builds the explorer headless on a preset (default ``paper``, 1,000 starts over 2 s), warms it
 (the compilations), then moves the T_y slider ``--updates`` times (default 20) and prints the

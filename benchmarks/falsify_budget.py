@@ -1,4 +1,4 @@
-"""Does gradient search find the worst case sooner than the black-box methods? (issue 13, item 6)
+"""Does gradient search find the worst case sooner than the black-box methods?
 
 Runs ``fmomr falsify`` on the shipped search files (default: ``falsify/torque_limit.toml``, the
 rare violation, and ``falsify/disturbance.toml``, the 16-parameter disturbance) for each seed,
@@ -13,8 +13,8 @@ spread of the best margin so far against budget) into ``--out``.
     .venv/bin/python benchmarks/falsify_budget.py [--files falsify/torque_limit.toml,falsify/disturbance.toml]
         [--seeds 10] [--budget N] [--out docs/figures/falsification]
 
-Target (issue 13): on the disturbance file, gradient search needs at most a tenth of uniform
-random's budget to the first violation and at most half of CMA-ES's.
+The question, in numbers: on the disturbance file, does gradient search need at most a tenth of
+uniform random's budget to the first violation, and at most half of CMA-ES's?
 """
 
 import argparse

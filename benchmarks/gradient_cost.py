@@ -1,4 +1,4 @@
-"""Gradient cost of the tuning objective (issue 4, "Measure").
+"""Gradient cost of the tuning objective.
 
 For a batch of runs (default 256 start poses on a 1 m disk) over a horizon at Ts = 1 ms
 (default 10 s), under a smooth 1e4 N m torque limit (the shipped example's setting):

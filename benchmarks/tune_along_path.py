@@ -1,4 +1,4 @@
-"""Is the lowest loss the most runs within the bound? Each path of a tuning, step by step (issue 18).
+"""Is the lowest loss the most runs within the bound? Each path of a tuning, step by step.
 
 Reads the ``history_path<j>.csv`` (or ``history.csv``) files that ``fmomr tune FILE --out DIR``
 wrote, and verifies the gains of every ``--every``-th step, and of each path's last step, with

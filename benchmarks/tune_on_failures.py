@@ -1,4 +1,4 @@
-"""Can any gains of this law fix the runs a tuning left outside the bound? (issue 18)
+"""Can any gains of this law fix the runs a tuning left outside the bound?
 
 Takes a tuning's output directory (``fmomr tune FILE --out DIR``). It verifies the tuned gains
 the way the README does (``DIR/sweep_tuned.toml``, 1,024 fresh runs over 10 s, hard limits) and

@@ -1,4 +1,4 @@
-"""Does the shipped tuning example give a good result whatever the last bit? (issue 18, item 4)
+"""Does the shipped tuning example give a good result whatever the last bit?
 
 Runs ``fmomr tune`` on the example (default ``tuning/torque_limit.toml``, with its own
 ``restarts`` and ``rounds``) from rounding-level perturbations of its start gains: every
@@ -10,7 +10,7 @@ float64. It prints one line per tuning and the spread of the verified share, in 
     .venv/bin/python benchmarks/tune_robustness.py [--file F] [--eps 1e-12,1e-11,1e-10,3e-10,1e-9]
         [--float32] [--runs 1024] [--t-final 10] [--out DIR]
 
-Target (issue 18): every perturbation >= 99 % of the 1,024 runs within the bound, spread <= 1 point.
+Target: every perturbation >= 99 % of the 1,024 runs within the bound, spread <= 1 point.
 """
 
 import argparse

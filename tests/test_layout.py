@@ -1,4 +1,4 @@
-"""The package's layout by layer (issue 12, item 5), read from the source with ``ast``:
+"""The package's layout by layer, read from the source with ``ast``:
 
 - the model imports nothing of the engine but its leaf of kernels (``engine.fastmath``), and
   neither the model nor the engine imports the experiments, the paper's figures and claims or
