@@ -22,7 +22,7 @@ def _positive_int(text):
 
 def register(sub):
     p = sub.add_parser("bench", help="measure closed-loop throughput: JAX, batched NumPy, scalar loop")
-    add_config_arguments(p)
+    add_config_arguments(p, preset_default="nominal; with --config, the file's `preset`, else paper")
     p.add_argument("--batch", type=_positive_int, nargs="+", default=[1, 64, 1024, 4096, 16384], metavar="N",
                    help="batch sizes (default: 1 64 1024 4096 16384)")
     p.add_argument("--steps", type=_positive_int, default=1000, metavar="N", help="samples per run (default 1000)")
