@@ -113,6 +113,7 @@ nav:
       - On a Dask cluster: distributed.md
       - The explorer: exploration.md
       - Writing a component: components.md
+      - The laws of the literature: laws.md
       - Reproducing the paper: reproduction.md
   - The model: model.md
   - Reference:

@@ -43,6 +43,13 @@ from .model.components import (  # noqa: E402
 from .model.controllers import LoopContext, PaperInner, PaperOuter, ProportionalOuter, SlidingModeInner  # noqa: E402
 from .model.fuzzy import T1FNN  # noqa: E402
 from .model.kalman import KalmanFilter  # noqa: E402
+from .model.laws import (  # noqa: E402
+    ExponentialFunction,
+    FixedTimeFunction,
+    FixedTimeSupFunction,
+    KappaExponentialFunction,
+    KappaRationalFunction,
+)
 from .model.plant import DynamicPlant, KinematicPlant  # noqa: E402
 from .model.predefined_time import ArctanFunction, PaperFunction, PaperPredefinedTime, PredefinedTimeFunction  # noqa: E402
 from .params import Params, Settings, get_field, replace  # noqa: E402
@@ -59,9 +66,14 @@ __all__ = [
     "Disturbance",
     "DynamicPlant",
     "Estimator",
+    "ExponentialFunction",
+    "FixedTimeFunction",
+    "FixedTimeSupFunction",
     "InnerInputs",
     "InnerLaw",
     "KalmanFilter",
+    "KappaExponentialFunction",
+    "KappaRationalFunction",
     "KinematicPlant",
     "LoopContext",
     "LoopState",

@@ -334,10 +334,17 @@ class PredefinedTimeFunction(Component):
     loops in the config (``p = [0.4, 0.4, 0.4, 0.4]``) and :meth:`loop` takes element i; a
     class that names a field per loop itself (:class:`PaperPredefinedTime`: ``m_x`` ...
     ``sigma_w``) sets ``vector_fields = False`` and overrides :meth:`loop`.
+
+    ``strongly_predefined`` is the class's claim that the bound is the supremum: sup over e0 of
+    the settling time T g(|e0|) equals T, that is g -> 1 as r -> inf. False by default (nothing
+    claimed: T is a bound, perhaps one no start reaches); the paper's h, the arctangent, the
+    kappa and exponential classes and Aldana-Lopez et al.'s fixed-time law set it True
+    (docs/laws.md).
     """
 
     kind: ClassVar[str] = "predefined_time"
     vector_fields: ClassVar[bool] = True
+    strongly_predefined: ClassVar[bool] = False
 
     def loop(self, i: int) -> "PredefinedTimeFunction":
         """The function of one loop.
@@ -461,7 +468,10 @@ class PredefinedTimeFunction(Component):
 @component
 class PaperFunction(PredefinedTimeFunction):
     """The paper's h(a) = 1 - exp(-a^(2m) / (2 sigma^2)) of (10), 0 < m < 1/2, sigma > 0, with
-    its closed-form inverse and the fast exact-flow rate the loop uses (:func:`exact_rate`)."""
+    its closed-form inverse and the fast exact-flow rate the loop uses (:func:`exact_rate`).
+    Strongly predefined: h -> 1, so sup over e0 of T h(|e0|) is T."""
+
+    strongly_predefined: ClassVar[bool] = True
 
     m: Any = param(low=0.0, high=0.5)
     sigma: Any = param(low=0.0)
@@ -483,9 +493,11 @@ class PaperFunction(PredefinedTimeFunction):
 class PaperPredefinedTime(PredefinedTimeFunction):
     """The paper's h (10) in all four loops, with its own m and sigma per loop: the outer law's
     axes x, y, theta and the wheel loop w (Table 3: 0.2 each). The loops' default
-    predefined-time function; :meth:`loop` gives one loop's :class:`PaperFunction`."""
+    predefined-time function; :meth:`loop` gives one loop's :class:`PaperFunction`. Strongly
+    predefined, as h is."""
 
     vector_fields: ClassVar[bool] = False
+    strongly_predefined: ClassVar[bool] = True
 
     m_x: Any = param(0.2, low=0.0, high=0.5, doc="m of h in the x loop")
     m_y: Any = param(0.2, low=0.0, high=0.5, doc="m of h in the y loop")
@@ -517,8 +529,11 @@ class ArctanFunction(PredefinedTimeFunction):
     arXiv 2001.08318), with g^-1(y) = tan((pi/2) y^(1/(1 - rho2))).
 
     phi(e) = sign(e) (pi/2) (1 + r^2) ((2/pi) arctan r)^rho2 / (1 - rho2): zero at e = 0, and
-    growing like r^2 far out (the paper's h grows like exp(r^(2m))).
+    growing like r^2 far out (the paper's h grows like exp(r^(2m))). Strongly predefined:
+    g -> 1, so sup over e0 of T g(|e0|) is T (more of the kappa-class: :mod:`fmomr_jax.model.laws`).
     """
+
+    strongly_predefined: ClassVar[bool] = True
 
     rho2: Any = param(0.5, low=0.0, high=1.0, doc="rho2 of Jimenez-Rodriguez et al. 2020")
 

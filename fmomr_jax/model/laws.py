@@ -1,0 +1,370 @@
+"""The predefined-time laws of the literature, as predefined-time functions g (docs/model.md §3.2).
+
+Each class gives g on the error magnitude r = |e| (g(0) = 0, increasing, g < 1); the law it
+induces is e' = -(1/T) sign(e) / g'(|e|), whose settling time from e0 is T(e0) = T g(|e0|) < T,
+and the loop samples it exactly (docs/model.md §4) from g and g^-1. A law is
+*strongly predefined* (:attr:`PredefinedTimeFunction.strongly_predefined`) when
+sup over e0 of T(e0) = T, that is g -> 1 as r -> inf; otherwise T is a bound that no start reaches.
+
+Shipped here, each registered by name for ``components.predefined_time``:
+
+| name | class | g(r) | strongly predefined |
+|---|---|---|---|
+| ``kappa_exp`` | :class:`KappaExponentialFunction` | (1 - a^(-r))^(1 - rho2) | yes |
+| ``kappa_rational`` | :class:`KappaRationalFunction` | (r / (r + a))^(1 - rho2) | yes |
+| ``exponential`` | :class:`ExponentialFunction` | 1 - exp(-r^p) | yes |
+| ``fixed_time`` | :class:`FixedTimeFunction` | t(r) / B (Polyakov's bound B) | no: sup = T gamma / B |
+| ``fixed_time_sup`` | :class:`FixedTimeSupFunction` | t(r) / gamma (its least upper bound) | yes |
+
+with t(r) = integral_0^r ds / (alpha s^p + beta s^q), 0 < p < 1 < q, the settling time of
+Polyakov's fixed-time law x' = -(alpha |x|^p + beta |x|^q) sign x from |x0| = r. Its closed form
+(:func:`fixed_time_integral`): with u = (beta/alpha) s^(q-p), then v = u / (1 + u),
+
+    t(r) = gamma I_V(m_p, m_q),   V = U / (1 + U),   U = (beta/alpha) r^(q-p),
+    gamma = Gamma(m_p) Gamma(m_q) / (alpha (q - p)) (alpha/beta)^m_p,
+    m_p = (1 - p)/(q - p),   m_q = (q - 1)/(q - p),
+
+I the regularised incomplete beta function. The module lives beside
+:mod:`fmomr_jax.model.predefined_time` (the family's machinery and the paper's h) so that
+module stays the paper's; the classes here use only its public base class.
+"""
+
+from __future__ import annotations
+
+from typing import Any, ClassVar
+
+import jax
+import jax.numpy as jnp
+from jax.scipy.special import betainc, betaln
+
+from .components import component, param
+from .predefined_time import PredefinedTimeFunction
+
+
+def _safe_positive(a):
+    """(mask, a with the non-positive entries replaced by 1) for NaN-free gradients."""
+    mask = a > 0
+    return mask, jnp.where(mask, a, jnp.ones_like(a))
+
+
+@jax.custom_jvp
+def _one_minus_exp_neg(z):
+    """1 - exp(-z) through expm1, with the derivative exp(-z) written out: JAX's own derivative of
+    expm1 is expm1 + 1, which is 0 once exp(-z) < 1e-16 (and the gain 1/g' infinite)."""
+    return -jnp.expm1(-z)
+
+
+@_one_minus_exp_neg.defjvp
+def _one_minus_exp_neg_jvp(primals, tangents):
+    (z,), (dz,) = primals, tangents
+    return _one_minus_exp_neg(z), jnp.exp(-z) * dz
+
+
+def _kappa_power_inverse(y, rho2):
+    """kappa = y^(1/(1 - rho2)), the kappa-class's first step back from g."""
+    mask, y_safe = _safe_positive(y)
+    return mask, y_safe ** (1.0 / (1.0 - rho2))
+
+
+@component
+class KappaExponentialFunction(PredefinedTimeFunction):
+    """The kappa-class of Jimenez-Rodriguez et al. with kappa(r) = 1 - a^(-r), a > 1:
+    g(r) = (1 - a^(-r))^(1 - rho2), 0 <= rho2 < 1.
+
+    Reference: E. Jimenez-Rodriguez, A. J. Munoz-Vazquez, J. D. Sanchez-Torres, M. Defoort,
+    A. G. Loukianov, "A Lyapunov-like characterization of predefined-time stability",
+    IEEE TAC 65(11), 2020, and "Consistent discretization of a class of predefined-time stable
+    systems", IFAC 2020 (arXiv 2001.08318). Their law
+    x' = -(1/(rho1 (1 - rho2))) kappa(|x|)^rho2 / kappa'(|x|) sign x is the law of this g with
+    rho1 = T.
+
+    T(x0) = T (1 - a^(-|x0|))^(1 - rho2) < T, and sup T(x0) = T (strongly predefined).
+    g^-1(y) = -ln(1 - y^(1/(1 - rho2))) / ln a. At rho2 = 0 the gain phi(0+) = 1/ln a is
+    finite, so the law is discontinuous at 0 (a sign term); rho2 > 0 makes it continuous.
+
+    Args:
+      a: the base a > 1 of kappa.
+      rho2: the exponent rho2, 0 <= rho2 < 1.
+    """
+
+    strongly_predefined: ClassVar[bool] = True
+
+    a: Any = param(2.0, low=1.0, doc="base a > 1 of kappa(r) = 1 - a^(-r) (Jimenez-Rodriguez et al. 2020)")
+    rho2: Any = param(0.5, low=0.0, low_open=False, high=1.0, doc="rho2 of Jimenez-Rodriguez et al. 2020")
+
+    def g(self, r):
+        kappa = _one_minus_exp_neg(r * jnp.log(self.a))
+        return kappa ** (1.0 - self.rho2)
+
+    def g_inverse(self, y):
+        mask, kappa = _kappa_power_inverse(y, self.rho2)
+        value = -jnp.log1p(-kappa) / jnp.log(self.a)
+        return jnp.where(mask, value, jnp.zeros_like(value))
+
+
+@component
+class KappaRationalFunction(PredefinedTimeFunction):
+    """The kappa-class of Jimenez-Rodriguez et al. with kappa(r) = r / (r + a), a > 0:
+    g(r) = (r / (r + a))^(1 - rho2), 0 <= rho2 < 1.
+
+    Reference: Jimenez-Rodriguez et al., IEEE TAC 65(11), 2020, and IFAC 2020
+    (arXiv 2001.08318), as :class:`KappaExponentialFunction`.
+
+    T(x0) = T (|x0| / (|x0| + a))^(1 - rho2) < T, and sup T(x0) = T (strongly predefined).
+    g^-1(y) = a k / (1 - k) with k = y^(1/(1 - rho2)). The gain phi grows like r^2 / a far out;
+    at rho2 = 0, phi(0+) = a is finite (a discontinuous law).
+
+    Args:
+      a: the scale a > 0 of kappa, in the error's unit.
+      rho2: the exponent rho2, 0 <= rho2 < 1.
+    """
+
+    strongly_predefined: ClassVar[bool] = True
+
+    a: Any = param(1.0, low=0.0, doc="scale a > 0 of kappa(r) = r / (r + a) (Jimenez-Rodriguez et al. 2020)")
+    rho2: Any = param(0.5, low=0.0, low_open=False, high=1.0, doc="rho2 of Jimenez-Rodriguez et al. 2020")
+
+    def g(self, r):
+        return (r / (r + self.a)) ** (1.0 - self.rho2)
+
+    def g_inverse(self, y):
+        mask, kappa = _kappa_power_inverse(y, self.rho2)
+        value = self.a * kappa / (1.0 - kappa)
+        return jnp.where(mask, value, jnp.zeros_like(value))
+
+
+@component
+class ExponentialFunction(PredefinedTimeFunction):
+    """The exponential class of Sanchez-Torres et al.: g(r) = 1 - exp(-r^p), 0 < p <= 1.
+
+    Reference: J. D. Sanchez-Torres, D. Gomez-Gutierrez, E. Lopez, A. G. Loukianov,
+    "A class of predefined-time stable dynamical systems", IMA J. Math. Control Inf. 35, 2018.
+    The law is x' = -(1/(p T)) exp(|x|^p) |x|^(1-p) sign x (their Tc is T).
+
+    T(x0) = T (1 - exp(-|x0|^p)) < T, and sup T(x0) = T (strongly predefined).
+    g^-1(y) = (-ln(1 - y))^(1/p). At p = 1 the gain phi(0+) = 1 is finite (a discontinuous
+    law). The paper's h (10) is this class at p = 2m with r rescaled
+    (examples/predefined_time/sanchez_torres.py writes the same class as a user's own).
+
+    Args:
+      p: the exponent p, 0 < p <= 1.
+    """
+
+    strongly_predefined: ClassVar[bool] = True
+
+    p: Any = param(0.5, low=0.0, high=1.0, high_open=False, doc="exponent p of Sanchez-Torres et al. 2018")
+
+    def g(self, r):
+        mask, r_safe = _safe_positive(r)
+        value = _one_minus_exp_neg(r_safe**self.p)
+        return jnp.where(mask, value, jnp.zeros_like(value))
+
+    def g_inverse(self, y):
+        mask, y_safe = _safe_positive(y)
+        value = (-jnp.log1p(-y_safe)) ** (1.0 / self.p)
+        return jnp.where(mask, value, jnp.zeros_like(value))
+
+
+# ---------------------------------------------------------------------------------------------
+# Fixed time: Polyakov 2012 and its least upper bound (Aldana-Lopez et al. 2019)
+# ---------------------------------------------------------------------------------------------
+
+_TAIL = 36.0
+"""|log-odds| beyond which I_V is its leading tail term (relative error below 1e-15)."""
+
+
+def _incomplete_beta_of_log_odds(x, a, b):
+    """I_V(a, b) at V = 1/(1 + exp(-x)), for every finite x, finite and differentiable in x.
+
+    |x| <= 36: JAX's betainc on the smaller of V and 1 - V (the complement
+    I_V(a, b) = 1 - I_(1-V)(b, a) keeps the digits near 1). Beyond: the tails'
+    leading terms I_V ~ V^a / (a B(a, b)) and 1 - I_V ~ (1 - V)^b / (b B(a, b)),
+    relative error about V (resp. 1 - V) < 2.4e-16, which keep the value and its gradient in x
+    finite where V or 1 - V underflows (float32 below about 1e-38).
+    """
+    ln_beta = betaln(a, b)
+    low_tail = jnp.exp(a * jax.nn.log_sigmoid(x) - jnp.log(a) - ln_beta)
+    high_tail = -jnp.expm1(b * jax.nn.log_sigmoid(-x) - jnp.log(b) - ln_beta)
+    xc = jnp.clip(x, -_TAIL, _TAIL)
+    left = xc <= 0
+    s = jax.nn.sigmoid(jnp.where(left, xc, -xc))  # <= 1/2
+    inner = betainc(jnp.where(left, a, b), jnp.where(left, b, a), s)
+    mid = jnp.where(left, inner, 1.0 - inner)
+    return jnp.where(x < -_TAIL, low_tail, jnp.where(x > _TAIL, high_tail, mid))
+
+
+def _fixed_time_exponents(p, q):
+    return (1.0 - p) / (q - p), (q - 1.0) / (q - p)
+
+
+def fixed_time_least_upper_bound(alpha, beta, p, q):
+    """gamma = Gamma(m_p) Gamma(m_q) / (alpha (q - p)) (alpha/beta)^m_p, the supremum over x0 of
+    the settling time of x' = -(alpha |x|^p + beta |x|^q) sign x (Aldana-Lopez et al. 2019,
+    k = 1; Gamma(k) = 1), m_p = (1 - p)/(q - p), m_q = (q - 1)/(q - p).
+
+    Reference: R. Aldana-Lopez, D. Gomez-Gutierrez, E. Jimenez-Rodriguez, J. D. Sanchez-Torres,
+    M. Defoort, "Enhancing the settling time estimation of a class of fixed-time stable systems",
+    Int. J. Robust Nonlinear Control 29(12), 2019 (arXiv 1809.07012).
+
+    Args:
+      alpha: alpha > 0.
+      beta: beta > 0.
+      p: the exponent near 0, 0 < p < 1.
+      q: the exponent far out, q > 1.
+
+    Returns:
+      gamma, s: 4.8368 for alpha = beta = 1/2, p = 1/2, q = 2.
+    """
+    m_p, m_q = _fixed_time_exponents(p, q)
+    # Gamma(m_p) Gamma(m_q) = B(m_p, m_q) Gamma(m_p + m_q) = B(m_p, m_q), as m_p + m_q = 1
+    return jnp.exp(betaln(m_p, m_q) + m_p * jnp.log(alpha / beta)) / (alpha * (q - p))
+
+
+def fixed_time_classical_bound(alpha, beta, p, q):
+    """B = 1/(alpha (1 - p)) + 1/(beta (q - 1)), Polyakov's bound on the settling time of
+    x' = -(alpha |x|^p + beta |x|^q) sign x (k = 1), above its least upper bound
+    (:func:`fixed_time_least_upper_bound`).
+
+    Reference: A. Polyakov, "Nonlinear feedback design for fixed-time stabilization of linear
+    control systems", IEEE TAC 57(8), 2012, Lemma 1.
+
+    Args:
+      alpha: alpha > 0.
+      beta: beta > 0.
+      p: the exponent near 0, 0 < p < 1.
+      q: the exponent far out, q > 1.
+
+    Returns:
+      B, s: 6 for alpha = beta = 1/2, p = 1/2, q = 2.
+    """
+    return 1.0 / (alpha * (1.0 - p)) + 1.0 / (beta * (q - 1.0))
+
+
+def _fixed_time_fraction(r, alpha, beta, p, q):
+    """t(r) / gamma = I_V(m_p, m_q), V = U/(1 + U), U = (beta/alpha) r^(q-p); 0 at r = 0."""
+    mask, r_safe = _safe_positive(r)
+    m_p, m_q = _fixed_time_exponents(p, q)
+    log_odds = jnp.log(beta / alpha) + (q - p) * jnp.log(r_safe)  # ln U
+    value = _incomplete_beta_of_log_odds(log_odds, m_p, m_q)
+    return jnp.where(mask, value, jnp.zeros_like(value))
+
+
+def fixed_time_integral(r, alpha, beta, p, q):
+    """t(r) = integral_0^r ds / (alpha s^p + beta s^q), in closed form: gamma I_V(m_p, m_q)
+    with V = U/(1 + U), U = (beta/alpha) r^(q-p) (module docstring). It is the settling time of
+    x' = -(alpha |x|^p + beta |x|^q) sign x from |x0| = r, and rises to
+    gamma = :func:`fixed_time_least_upper_bound` as r -> inf.
+
+    Derivatives in r, alpha and beta are available; JAX's betainc has none in its a and b,
+    so none in p and q.
+
+    Args:
+      r: magnitudes r >= 0, any shape.
+      alpha: alpha > 0.
+      beta: beta > 0.
+      p: the exponent near 0, 0 < p < 1.
+      q: the exponent far out, q > 1.
+
+    Returns:
+      t(r), s, the shape of ``r``.
+    """
+    return fixed_time_least_upper_bound(alpha, beta, p, q) * _fixed_time_fraction(r, alpha, beta, p, q)
+
+
+_FIXED_TIME_FIELDS = dict(
+    alpha=lambda: param(0.5, low=0.0, doc="alpha > 0, the gain of |e|^p (Polyakov 2012)"),
+    beta=lambda: param(0.5, low=0.0, doc="beta > 0, the gain of |e|^q (Polyakov 2012)"),
+    p=lambda: param(0.5, low=0.0, high=1.0, doc="exponent 0 < p < 1 of the term near 0 (Polyakov 2012)"),
+    q=lambda: param(2.0, low=1.0, doc="exponent q > 1 of the term far out (Polyakov 2012)"),
+)
+
+
+@component
+class FixedTimeFunction(PredefinedTimeFunction):
+    """Polyakov's fixed-time law normalised by his bound: g(r) = t(r) / B.
+
+    x' = -(alpha |x|^p + beta |x|^q) sign x, 0 < p < 1 < q (k = 1 of the paper's
+    (alpha |x|^p + beta |x|^q)^k) settles from x0 at t(|x0|) = integral_0^|x0| ds/(alpha s^p +
+    beta s^q) (:func:`fixed_time_integral`), below B = 1/(alpha (1 - p)) + 1/(beta (q - 1))
+    (:func:`fixed_time_classical_bound`). With g = t / B the loop's law is
+    e' = -(B/T)(alpha |e|^p + beta |e|^q) sign e: Polyakov's law at T = B, time-scaled otherwise.
+
+    T(x0) = T t(|x0|) / B, and sup T(x0) = T gamma / B < T (gamma:
+    :func:`fixed_time_least_upper_bound`): not strongly predefined, the bound is conservative
+    (gamma / B = 0.806 at alpha = beta = 1/2, p = 1/2, q = 2). g^-1 is numeric.
+
+    Reference: A. Polyakov, "Nonlinear feedback design for fixed-time stabilization of linear
+    control systems", IEEE TAC 57(8), 2012.
+
+    Args:
+      alpha: alpha > 0.
+      beta: beta > 0.
+      p: the exponent near 0, 0 < p < 1.
+      q: the exponent far out, q > 1.
+    """
+
+    strongly_predefined: ClassVar[bool] = False
+
+    alpha: Any = _FIXED_TIME_FIELDS["alpha"]()
+    beta: Any = _FIXED_TIME_FIELDS["beta"]()
+    p: Any = _FIXED_TIME_FIELDS["p"]()
+    q: Any = _FIXED_TIME_FIELDS["q"]()
+
+    def g(self, r):
+        scale = (fixed_time_least_upper_bound(self.alpha, self.beta, self.p, self.q)
+                 / fixed_time_classical_bound(self.alpha, self.beta, self.p, self.q))
+        return scale * _fixed_time_fraction(r, self.alpha, self.beta, self.p, self.q)
+
+
+@component
+class FixedTimeSupFunction(PredefinedTimeFunction):
+    """The strongly predefined-time law of Aldana-Lopez et al.: Polyakov's integral normalised by
+    its least upper bound, g(r) = t(r) / gamma = I_V(m_p, m_q).
+
+    The law is x' = -(gamma/T)(alpha |x|^p + beta |x|^q) sign x, gamma =
+    Gamma(m_p) Gamma(m_q) / (alpha (q - p)) (alpha/beta)^m_p, m_p = (1 - p)/(q - p),
+    m_q = (q - 1)/(q - p) (k = 1); g is the regularised incomplete beta function at
+    V = U/(1 + U), U = (beta/alpha) r^(q-p).
+
+    T(x0) = T I_V(m_p, m_q) < T, and sup T(x0) = T (strongly predefined). g^-1 is numeric.
+
+    Reference: R. Aldana-Lopez, D. Gomez-Gutierrez, E. Jimenez-Rodriguez, J. D. Sanchez-Torres,
+    M. Defoort, "Enhancing the settling time estimation of a class of fixed-time stable systems",
+    Int. J. Robust Nonlinear Control 29(12), 2019 (arXiv 1809.07012).
+
+    Args:
+      alpha: alpha > 0.
+      beta: beta > 0.
+      p: the exponent near 0, 0 < p < 1.
+      q: the exponent far out, q > 1.
+    """
+
+    strongly_predefined: ClassVar[bool] = True
+
+    alpha: Any = _FIXED_TIME_FIELDS["alpha"]()
+    beta: Any = _FIXED_TIME_FIELDS["beta"]()
+    p: Any = _FIXED_TIME_FIELDS["p"]()
+    q: Any = _FIXED_TIME_FIELDS["q"]()
+
+    def g(self, r):
+        return _fixed_time_fraction(r, self.alpha, self.beta, self.p, self.q)
+
+
+LAWS: dict[str, type] = {
+    "kappa_exp": KappaExponentialFunction,
+    "kappa_rational": KappaRationalFunction,
+    "exponential": ExponentialFunction,
+    "fixed_time": FixedTimeFunction,
+    "fixed_time_sup": FixedTimeSupFunction,
+}
+"""The laws of this module by their registered name."""
+
+
+def _register():
+    from ..registry import register
+
+    for name, cls in LAWS.items():
+        register("predefined_time", name, cls)
+
+
+_register()
