@@ -280,43 +280,6 @@ _FIXED_TIME_FIELDS = dict(
 
 
 @component
-class FixedTimeFunction(PredefinedTimeFunction):
-    """Polyakov's fixed-time law normalised by his bound: g(r) = t(r) / B.
-
-    x' = -(alpha |x|^p + beta |x|^q) sign x, 0 < p < 1 < q (k = 1 of the paper's
-    (alpha |x|^p + beta |x|^q)^k) settles from x0 at t(|x0|) = integral_0^|x0| ds/(alpha s^p +
-    beta s^q) (:func:`fixed_time_integral`), below B = 1/(alpha (1 - p)) + 1/(beta (q - 1))
-    (:func:`fixed_time_classical_bound`). With g = t / B the loop's law is
-    e' = -(B/T)(alpha |e|^p + beta |e|^q) sign e: Polyakov's law at T = B, time-scaled otherwise.
-
-    T(x0) = T t(|x0|) / B, and sup T(x0) = T gamma / B < T (gamma:
-    :func:`fixed_time_least_upper_bound`): not strongly predefined, the bound is conservative
-    (gamma / B = 0.806 at alpha = beta = 1/2, p = 1/2, q = 2). g^-1 is numeric.
-
-    Reference: A. Polyakov, "Nonlinear feedback design for fixed-time stabilization of linear
-    control systems", IEEE TAC 57(8), 2012.
-
-    Args:
-      alpha: alpha > 0.
-      beta: beta > 0.
-      p: the exponent near 0, 0 < p < 1.
-      q: the exponent far out, q > 1.
-    """
-
-    strongly_predefined: ClassVar[bool] = False
-
-    alpha: Any = _FIXED_TIME_FIELDS["alpha"]()
-    beta: Any = _FIXED_TIME_FIELDS["beta"]()
-    p: Any = _FIXED_TIME_FIELDS["p"]()
-    q: Any = _FIXED_TIME_FIELDS["q"]()
-
-    def g(self, r):
-        scale = (fixed_time_least_upper_bound(self.alpha, self.beta, self.p, self.q)
-                 / fixed_time_classical_bound(self.alpha, self.beta, self.p, self.q))
-        return scale * _fixed_time_fraction(r, self.alpha, self.beta, self.p, self.q)
-
-
-@component
 class FixedTimeSupFunction(PredefinedTimeFunction):
     """The strongly predefined-time law of Aldana-Lopez et al.: Polyakov's integral normalised by
     its least upper bound, g(r) = t(r) / gamma = I_V(m_p, m_q).
@@ -348,6 +311,35 @@ class FixedTimeSupFunction(PredefinedTimeFunction):
 
     def g(self, r):
         return _fixed_time_fraction(r, self.alpha, self.beta, self.p, self.q)
+
+
+@component
+class FixedTimeFunction(FixedTimeSupFunction):
+    """Polyakov's fixed-time law normalised by his bound: g(r) = t(r) / B.
+
+    x' = -(alpha |x|^p + beta |x|^q) sign x, 0 < p < 1 < q (k = 1 of the paper's
+    (alpha |x|^p + beta |x|^q)^k) settles from x0 at t(|x0|) = integral_0^|x0| ds/(alpha s^p +
+    beta s^q) (:func:`fixed_time_integral`), below B = 1/(alpha (1 - p)) + 1/(beta (q - 1))
+    (:func:`fixed_time_classical_bound`). With g = t / B the loop's law is
+    e' = -(B/T)(alpha |e|^p + beta |e|^q) sign e: Polyakov's law at T = B, time-scaled otherwise.
+
+    T(x0) = T t(|x0|) / B, and sup T(x0) = T gamma / B < T (gamma:
+    :func:`fixed_time_least_upper_bound`): not strongly predefined, the bound is conservative
+    (gamma / B = 0.806 at alpha = beta = 1/2, p = 1/2, q = 2). g^-1 is numeric.
+
+    Reference: A. Polyakov, "Nonlinear feedback design for fixed-time stabilization of linear
+    control systems", IEEE TAC 57(8), 2012.
+
+    Args: those of :class:`FixedTimeSupFunction` (alpha, beta > 0; 0 < p < 1 < q).
+    """
+
+    strongly_predefined: ClassVar[bool] = False
+
+    # The fields are :class:`FixedTimeSupFunction`'s; g is its g scaled by gamma / B.
+    def g(self, r):
+        scale = (fixed_time_least_upper_bound(self.alpha, self.beta, self.p, self.q)
+                 / fixed_time_classical_bound(self.alpha, self.beta, self.p, self.q))
+        return scale * super().g(r)
 
 
 LAWS: dict[str, type] = {
