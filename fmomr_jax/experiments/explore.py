@@ -101,6 +101,13 @@ def _slider_range(field, value: float):
     return value - span, value + span, False
 
 
+def _label_and_width(w, widget):
+    """One label width and one control width for every control (``w`` is ipywidgets), so that
+    no label is cut ("predefined_time.sigma_theta") and the column lines up."""
+    widget.style = {"description_width": "200px"}
+    widget.layout = w.Layout(width="470px")
+
+
 class Explorer:
     """The explorer of a config (``preset`` -> ``config`` -> ``sets``, as :func:`fmomr_jax.load_config`).
 
@@ -200,8 +207,7 @@ class Explorer:
                                                              step=0.01, description=f"start {name}",
                                                              readout_format=".3g")
         for widget in controls.values():
-            widget.style = {"description_width": "200px"}
-            widget.layout = w.Layout(width="470px")
+            _label_and_width(w, widget)
             widget.observe(self._changed, names="value")
         return controls
 
@@ -221,13 +227,11 @@ class Explorer:
                                   description="horizon [s]"),
         }
         for name, dropdown in self.static.items():
-            # The sliders' label width, so that no dropdown's label is cut and the columns line up.
-            dropdown.style = {"description_width": "200px"}
-            dropdown.layout = w.Layout(width="470px")
+            _label_and_width(w, dropdown)
             dropdown.observe(lambda change, name=name: self._static_changed(name, change["new"]), names="value")
         self.text = w.Text(placeholder="SECTION.KEY=VALUE, e.g. outer.T_y=0.4", description="set",
-                           style={"description_width": "200px"}, layout=w.Layout(width="470px"),
                            continuous_update=False)
+        _label_and_width(w, self.text)
         self.text.observe(lambda change: self.apply_text(change["new"]), names="value")
         self.message = w.HTML(value="")
         self.image = w.Image(format="png")

@@ -38,13 +38,7 @@ import jax.numpy as jnp
 from jax.scipy.special import betainc, betaln
 
 from .components import component, param
-from .predefined_time import PredefinedTimeFunction
-
-
-def _safe_positive(a):
-    """(mask, a with the non-positive entries replaced by 1) for NaN-free gradients."""
-    mask = a > 0
-    return mask, jnp.where(mask, a, jnp.ones_like(a))
+from .predefined_time import PredefinedTimeFunction, safe_positive
 
 
 @jax.custom_jvp
@@ -62,7 +56,7 @@ def _one_minus_exp_neg_jvp(primals, tangents):
 
 def _kappa_power_inverse(y, rho2):
     """kappa = y^(1/(1 - rho2)), the kappa-class's first step back from g."""
-    mask, y_safe = _safe_positive(y)
+    mask, y_safe = safe_positive(y)
     return mask, y_safe ** (1.0 / (1.0 - rho2))
 
 
@@ -155,12 +149,12 @@ class ExponentialFunction(PredefinedTimeFunction):
     p: Any = param(0.5, low=0.0, high=1.0, high_open=False, doc="exponent p of Sanchez-Torres et al. 2018")
 
     def g(self, r):
-        mask, r_safe = _safe_positive(r)
+        mask, r_safe = safe_positive(r)
         value = _one_minus_exp_neg(r_safe**self.p)
         return jnp.where(mask, value, jnp.zeros_like(value))
 
     def g_inverse(self, y):
-        mask, y_safe = _safe_positive(y)
+        mask, y_safe = safe_positive(y)
         value = (-jnp.log1p(-y_safe)) ** (1.0 / self.p)
         return jnp.where(mask, value, jnp.zeros_like(value))
 
@@ -242,7 +236,7 @@ def fixed_time_classical_bound(alpha, beta, p, q):
 
 def _fixed_time_fraction(r, alpha, beta, p, q):
     """t(r) / gamma = I_V(m_p, m_q), V = U/(1 + U), U = (beta/alpha) r^(q-p); 0 at r = 0."""
-    mask, r_safe = _safe_positive(r)
+    mask, r_safe = safe_positive(r)
     m_p, m_q = _fixed_time_exponents(p, q)
     log_odds = jnp.log(beta / alpha) + (q - p) * jnp.log(r_safe)  # ln U
     value = _incomplete_beta_of_log_odds(log_odds, m_p, m_q)

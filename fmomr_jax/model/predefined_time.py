@@ -45,8 +45,16 @@ from ..engine.fastmath import fast_log
 from .components import Component, component, param
 
 
-def _safe_positive(a):
-    """(mask, a with the non-positive entries replaced by 1) for NaN-free gradients."""
+def safe_positive(a):
+    """(mask, a with the non-positive entries replaced by 1), so that a power or log of ``a`` under
+    ``jnp.where(mask, ...)`` has NaN-free gradients.
+
+    Args:
+      a: values, any shape.
+
+    Returns:
+      (a > 0, a with its non-positive entries set to 1), each the shape of ``a``.
+    """
     mask = a > 0
     return mask, jnp.where(mask, a, jnp.ones_like(a))
 
@@ -62,7 +70,7 @@ def h(a, m, sigma):
     Returns:
       h(a) in [0, 1), the shape of ``a``.
     """
-    mask, a_safe = _safe_positive(a)
+    mask, a_safe = safe_positive(a)
     value = -jnp.expm1(-(a_safe ** (2.0 * m)) / (2.0 * sigma**2))
     return jnp.where(mask, value, jnp.zeros_like(value))
 
@@ -78,7 +86,7 @@ def h_inverse(y, m, sigma):
     Returns:
       The magnitudes a with h(a) = y, the shape of ``y``.
     """
-    mask, y_safe = _safe_positive(y)
+    mask, y_safe = safe_positive(y)
     value = (-2.0 * sigma**2 * jnp.log1p(-y_safe)) ** (1.0 / (2.0 * m))
     return jnp.where(mask, value, jnp.zeros_like(value))
 
@@ -97,7 +105,7 @@ def phi(e, m, sigma):
       samples the law exactly (docs/model.md §4).
     """
     a = jnp.abs(e)
-    mask, a_safe = _safe_positive(a)
+    mask, a_safe = safe_positive(a)
     value = (sigma**2 / m) * a_safe ** (1.0 - 2.0 * m) * jnp.exp(a_safe ** (2.0 * m) / (2.0 * sigma**2))
     return jnp.where(mask, jnp.sign(e) * value, jnp.zeros_like(value))
 
@@ -170,7 +178,7 @@ def exact_rate(e, T, m, sigma, dt):
       The rate, the error's unit per s, the shape of ``e``.
     """
     a = jnp.abs(e)
-    mask_a, a_safe = _safe_positive(a)
+    mask_a, a_safe = safe_positive(a)
     # Powers through one shared log each (a^(2m) = exp(2m ln a)), the vectorised log/exp above.
     z = jnp.exp((2.0 * m) * fast_log(a_safe)) / (2.0 * sigma**2)
     # ln(1 - h(a) + Ts/T) = logaddexp(-z, ln(Ts/T)) without forming exp(+z) or 1 - h; the
@@ -180,7 +188,7 @@ def exact_rate(e, T, m, sigma, dt):
     top = jnp.maximum(-z, log_step)
     log_remaining = top + fast_log(1.0 + jnp.exp(-jnp.abs(z + log_step)))
     y = -2.0 * sigma**2 * log_remaining  # = h^-1 argument in "z units"; > 0 iff h(a) > Ts/T
-    mask_y, y_safe = _safe_positive(y)
+    mask_y, y_safe = safe_positive(y)
     u = jnp.where(mask_y, jnp.exp(fast_log(y_safe) / (2.0 * m)), jnp.zeros_like(y))
     u = jnp.where(mask_a, jnp.minimum(u, a_safe), jnp.zeros_like(u))
     return jnp.sign(e) * (a - u) / dt
@@ -221,7 +229,7 @@ def exact_step(g, g_inverse, e, T, dt):
       e_{k+1}, the shape of ``e``.
     """
     a = jnp.abs(e)
-    mask_a, a_safe = _safe_positive(a)
+    mask_a, a_safe = safe_positive(a)
     remaining = g(a_safe) - dt / T
     moving = mask_a & (remaining > 0)
     # Outside ``moving`` the inverse is evaluated at 1/2, a harmless point, and discarded.
@@ -275,7 +283,7 @@ def phi_from(g, e):
       phi(e), the shape of ``e``.
     """
     a = jnp.abs(e)
-    mask, a_safe = _safe_positive(a)
+    mask, a_safe = safe_positive(a)
     return jnp.where(mask, jnp.sign(e) / derivative(g, a_safe), jnp.zeros_like(a))
 
 
