@@ -209,7 +209,7 @@ def _step(params: Params, derived: _Derived, settings: Settings, state: LoopStat
     pose_d, pose_d_dot = reference(t)
 
     # 1. Measurement (the sensor: noise) and estimate (the filter).
-    context = LoopContext(dt, settings.discretization, params.predefined_time, settings.substeps, k)
+    context = LoopContext(dt, settings.discretization, params.predefined_time, settings.substeps, k, t)
     # World velocity from the wheel speeds: twist (2) -> world frame with the estimated heading.
     sin_est, cos_est = sincos_at(state.estimate[2], k)
     velocity = rotate_to_world(sin_est, cos_est, matvec(derived.Jf, state.wheel_speed))
@@ -328,7 +328,8 @@ def _same_state(state, new, init: str):
 def check_components(params: Params, settings: Settings, dtype) -> None:
     """Each user component's outputs have the shape and dtype the loop expects; if not, one
     TypeError names the component, the output and the expected shape, at trace time."""
-    context = LoopContext(settings.dt, settings.discretization, params.predefined_time, settings.substeps)
+    context = LoopContext(settings.dt, settings.discretization, params.predefined_time, settings.substeps,
+                          t=jnp.zeros((), dtype))
     v3, v4 = jax.ShapeDtypeStruct((3,), dtype), jax.ShapeDtypeStruct((4,), dtype)
     scalar = jax.ShapeDtypeStruct((), dtype)
     calls: list[tuple[str, Any, str, Callable, tuple, tuple]] = []

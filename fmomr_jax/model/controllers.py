@@ -51,12 +51,11 @@ def loop_function(context, law: str):
     return context.function
 
 
-def predefined_time_rate(function, e, T, *, discretization, dt):
+def predefined_time_rate(function, e, T, context):
     """phi(e)/T of one loop's predefined-time function (6), or under the default ``exact``
-    discretization the rate that moves e along the nominal solution for one sample (docs/model.md §4)."""
-    if discretization == "exact":
-        return function.exact_rate(e, T, dt)
-    return function.explicit_rate(e, T, dt)
+    discretization the rate that moves e along the nominal solution for one sample (docs/model.md §4):
+    the function's :meth:`~fmomr_jax.PredefinedTimeFunction.rate`."""
+    return function.rate(e, T, context)
 
 
 def band_entry_times(function, e0, band, T):
@@ -86,14 +85,16 @@ def wheel_torque(inputs, G, k_d):
 
 
 class LoopContext(NamedTuple):
-    """What a component may need from the loop beyond its inputs: all static but ``function``
-    and ``k``."""
+    """What a component may need from the loop beyond its inputs: all static but ``function``,
+    ``k`` and ``t``. A law of time (the prescribed-time law of :mod:`fmomr_jax.model.laws`)
+    reads ``t``."""
 
     dt: float  # the sample time Ts
     discretization: str  # settings.discretization: 'exact' | 'explicit'
     function: Any  # the loops' predefined-time function (params.predefined_time): loop(i) is loop i's
     substeps: int = 1  # settings.substeps: the plant's integrator steps per sample
     k: Any = None  # the sample index, an int32 scalar (None outside the loop's step)
+    t: Any = None  # t_k = k Ts, s, a scalar of the loop's dtype (None outside the loop's step)
 
 
 @register("outer", "paper")
@@ -115,7 +116,7 @@ class PaperOuter(OuterLaw):
         # gradient sums in the same order and tuning gives bit for bit the numbers it gave.
         T = self.settling_bound()
         feedback = jnp.stack([
-            predefined_time_rate(function.loop(i), error[i], T[i], discretization=context.discretization, dt=context.dt)
+            predefined_time_rate(function.loop(i), error[i], T[i], context)
             for i in range(3)])
         return feedback + feedforward
 
@@ -135,8 +136,7 @@ class PaperInner(InnerLaw):
 
     def torque(self, inputs, context):
         function = loop_function(context, describe(type(self)))
-        G = predefined_time_rate(function.loop(3), inputs.wheel_error, self.T_w,
-                                 discretization=context.discretization, dt=context.dt)
+        G = predefined_time_rate(function.loop(3), inputs.wheel_error, self.T_w, context)
         return wheel_torque(inputs, G, self.k_d)
 
 

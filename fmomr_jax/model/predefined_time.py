@@ -395,6 +395,25 @@ class PredefinedTimeFunction(Component):
         """
         return numeric_inverse(self.g, y)
 
+    def rate(self, e, T, context):
+        """The rate the laws feed back for the error e, what both loops call once per sample:
+        :meth:`exact_rate` under ``settings.discretization = "exact"``, else :meth:`explicit_rate`.
+        A law of time (:class:`~fmomr_jax.model.laws.PrescribedTimeFunction`) overrides it and
+        reads ``context.t``.
+
+        Args:
+          e: errors, any shape.
+          T: the predefined time, s.
+          context: the :class:`~fmomr_jax.model.controllers.LoopContext` (``dt``,
+            ``discretization``, ``t``).
+
+        Returns:
+          The rate, the error's unit per s, the shape of ``e``.
+        """
+        if context.discretization == "exact":
+            return self.exact_rate(e, T, context.dt)
+        return self.explicit_rate(e, T, context.dt)
+
     def exact_rate(self, e, T, dt):
         """The exact-flow rate of the nominal law over one sample (docs/model.md §4), what the
         loop uses under ``settings.discretization = "exact"``.
