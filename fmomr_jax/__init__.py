@@ -45,10 +45,12 @@ from .model.fuzzy import T1FNN  # noqa: E402
 from .model.kalman import KalmanFilter  # noqa: E402
 from .model.laws import (  # noqa: E402
     ExponentialFunction,
+    FiniteTimeFunction,
     FixedTimeFunction,
     FixedTimeSupFunction,
     KappaExponentialFunction,
     KappaRationalFunction,
+    PrescribedTimeFunction,
 )
 from .model.plant import DynamicPlant, KinematicPlant  # noqa: E402
 from .model.predefined_time import ArctanFunction, PaperFunction, PaperPredefinedTime, PredefinedTimeFunction  # noqa: E402
@@ -67,6 +69,7 @@ __all__ = [
     "DynamicPlant",
     "Estimator",
     "ExponentialFunction",
+    "FiniteTimeFunction",
     "FixedTimeFunction",
     "FixedTimeSupFunction",
     "InnerInputs",
@@ -74,6 +77,7 @@ __all__ = [
     "KalmanFilter",
     "KappaExponentialFunction",
     "KappaRationalFunction",
+    "PrescribedTimeFunction",
     "KinematicPlant",
     "LoopContext",
     "LoopState",

@@ -383,8 +383,11 @@ def check_components(params: Params, settings: Settings, dtype) -> None:
         calls.append(("disturbance", params.disturbance, "torque(wheel_speed, t)",
                       lambda d, w, t: d.torque(w, t), (v4, scalar), (4,)))
     if params.predefined_time is not None:
-        for what, fn in (("loop(0).g(r)", lambda f, r: f.loop(0).g(r)),
-                         ("loop(0).g_inverse(y)", lambda f, r: f.loop(0).g_inverse(r))):
+        checks = [("loop(0).rate(e, T, context)", lambda f, e: f.loop(0).rate(e, jnp.ones((), dtype), context))]
+        if not getattr(params.predefined_time, "time_varying", False):  # a law of time has no g
+            checks += [("loop(0).g(r)", lambda f, r: f.loop(0).g(r)),
+                       ("loop(0).g_inverse(y)", lambda f, r: f.loop(0).g_inverse(r))]
+        for what, fn in checks:
             calls.append(("predefined_time", params.predefined_time, what, fn, (scalar,), ()))
     for kind, part, what, call, args, shape in calls:
         name = f"components.{kind} = {describe(type(part))}"

@@ -15,6 +15,8 @@ Shipped here, each registered by name for ``components.predefined_time``:
 | ``exponential`` | :class:`ExponentialFunction` | 1 - exp(-r^p) | yes |
 | ``fixed_time`` | :class:`FixedTimeFunction` | t(r) / B (Polyakov's bound B) | no: sup = T gamma / B |
 | ``fixed_time_sup`` | :class:`FixedTimeSupFunction` | t(r) / gamma (its least upper bound) | yes |
+| ``prescribed_time`` | :class:`PrescribedTimeFunction` | none: a gain of time, k/(T - t) | no (capped) |
+| ``finite_time`` | :class:`FiniteTimeFunction` | (r / a)^(1 - alpha), unbounded | no bound |
 
 with t(r) = integral_0^r ds / (alpha s^p + beta s^q), 0 < p < 1 < q, the settling time of
 Polyakov's fixed-time law x' = -(alpha |x|^p + beta |x|^q) sign x from |x0| = r. Its closed form
@@ -24,7 +26,11 @@ Polyakov's fixed-time law x' = -(alpha |x|^p + beta |x|^q) sign x from |x0| = r.
     gamma = Gamma(m_p) Gamma(m_q) / (alpha (q - p)) (alpha/beta)^m_p,
     m_p = (1 - p)/(q - p),   m_q = (q - 1)/(q - p),
 
-I the regularised incomplete beta function. The module lives beside
+I the regularised incomplete beta function. The last two are the literature's baselines: the
+prescribed-time law of Song et al. 2017 reads the loop's time (``context.t``) and is no
+function g, and the finite-time law has no bound (``bounded`` is False).
+
+The module lives beside
 :mod:`fmomr_jax.model.predefined_time` (the family's machinery and the paper's h) so that
 module stays the paper's; the classes here use only its public base class.
 """
@@ -336,12 +342,211 @@ class FixedTimeFunction(FixedTimeSupFunction):
         return scale * super().g(r)
 
 
+# ---------------------------------------------------------------------------------------------
+# Two laws that are not predefined-time functions: a law of time and a finite-time baseline
+# ---------------------------------------------------------------------------------------------
+
+
+@component
+class FiniteTimeFunction(PredefinedTimeFunction):
+    """The finite-time baseline u = -k sig^alpha(e) = -k |e|^alpha sign e, 0 <= alpha < 1, as a g:
+    g(r) = (r / a)^(1 - alpha), with k = a^(1 - alpha) / ((1 - alpha) T).
+
+    Its settling time from e0 is T(e0) = |e0|^(1 - alpha) / (k (1 - alpha)) = T (|e0| / a)^(1 - alpha):
+    T is the time from |e0| = a, smaller errors settle sooner and larger ones later, without
+    bound (g is not below 1: the law makes no predefined promise, which is what a comparison
+    with it shows; :attr:`bounded` is False). The loop samples it exactly as any g,
+    e_{k+1} = sign(e_k) g^-1(max(g(|e_k|) - Ts/T, 0)) with g^-1(y) = a y^(1/(1 - alpha)).
+    Sampled by explicit Euler (``settings.discretization = "explicit"``), e_{k+1} =
+    e_k - h k sig^alpha(e_k) does not settle: it ends in the period-2 orbit +-(k h / 2)^(1/(1 - alpha)),
+    whose multiplier (1 - 2 alpha)^2 < 1 makes it attracting for 0 < alpha < 1.
+
+    Reference: S. P. Bhat, D. S. Bernstein, "Finite-time stability of continuous autonomous
+    systems", SIAM J. Control Optim. 38(3), 2000 (the settling-time function of sig^alpha).
+
+    Args:
+      alpha: the exponent, 0 <= alpha < 1 (0: the sign law).
+      a: the error, in the error's unit, from which the law settles at exactly T.
+    """
+
+    strongly_predefined: ClassVar[bool] = False
+    bounded: ClassVar[bool] = False
+
+    alpha: Any = param(0.5, low=0.0, low_open=False, high=1.0, doc="exponent alpha of sig^alpha (finite time)")
+    a: Any = param(1.0, low=0.0, doc="the error from which the law settles at T (its gain k = a^(1-alpha)/((1-alpha) T))")
+
+    def g(self, r):
+        mask, r_safe = safe_positive(r / self.a)
+        value = r_safe ** (1.0 - self.alpha)
+        return jnp.where(mask, value, jnp.zeros_like(value))
+
+    def g_inverse(self, y):
+        mask, y_safe = safe_positive(y)
+        value = self.a * y_safe ** (1.0 / (1.0 - self.alpha))
+        return jnp.where(mask, value, jnp.zeros_like(value))
+
+    def phi(self, e):
+        """sign(e) / g'(|e|) = a^(1 - alpha) |e|^alpha sign(e) / (1 - alpha), in closed form.
+
+        Args:
+          e: errors, any shape.
+
+        Returns:
+          phi(e), the shape of ``e`` (0 at e = 0).
+        """
+        mask, r_safe = safe_positive(jnp.abs(e))
+        value = self.a ** (1.0 - self.alpha) * r_safe**self.alpha / (1.0 - self.alpha)
+        return jnp.where(mask, jnp.sign(e) * value, jnp.zeros_like(value))
+
+    def gain(self, T):
+        """The law's k = a^(1 - alpha) / ((1 - alpha) T) at the loop's T.
+
+        Args:
+          T: the loop's time, s.
+
+        Returns:
+          k, in the error's unit^(1 - alpha) per s.
+        """
+        return self.a ** (1.0 - self.alpha) / ((1.0 - self.alpha) * T)
+
+
+@component
+class PrescribedTimeFunction(PredefinedTimeFunction):
+    """The prescribed-time law of Song, Wang, Holloway and Krstic: a time-varying gain that grows
+    without bound as t -> T, u = -(k / (T - t)) e for t < T, capped as implementations cap it.
+
+    Uncapped, e(t) = e0 ((T - t) / T)^k reaches zero at exactly t = T from every e0 (and the
+    command k e0 (T - t)^(k-1) / T^k stays bounded for k >= 1). The gain
+    (k/T) mu(t), mu = T / (T - t), is capped at mu <= ``mu_max``: from t_c = T (1 - 1/mu_max)
+    on, and after T, the law is the linear e' = -(k mu_max / T) e, so the error is
+    e0 mu_max^-k at t_c and decays exponentially after (never exactly zero). The time counts
+    from the run's start (t = 0), so the law acts once: an error that appears after T (a
+    disturbance, the wheels' error driven by the outer loop) meets the capped linear gain.
+
+    Sampled exactly (``discretization = "exact"``), one sample multiplies e by
+    exp(-(G(t_{k+1}) - G(t_k))), G(t) the integral of the capped gain from 0 (closed form,
+    :meth:`gain_integral`); explicit Euler holds the gain of t_k over the sample. It is not a
+    function g of the error (:meth:`g` raises): it reads ``context.t``, which
+    :class:`~fmomr_jax.model.controllers.LoopContext` carries.
+
+    Band entry from e0 (:meth:`band_entry_time`, the ``predicted`` metric): T (1 - (b/|e0|)^(1/k))
+    while that is before t_c, else t_c + (T / (k mu_max)) ln(|e0| mu_max^-k / b); within T
+    whenever |e0| < b (e mu_max)^k, so the capped law is not bounded for every e0
+    (:attr:`bounded` is False) though it is in practice.
+
+    Reference: Y. Song, Y. Wang, J. Holloway, M. Krstic, "Time-varying feedback for regulation
+    of normal-form nonlinear systems in prescribed finite time", Automatica 83, 2017.
+
+    Args:
+      k: the exponent k > 0 of the decay ((T - t)/T)^k.
+      mu_max: the cap of mu = T / (T - t), >= 1.
+    """
+
+    strongly_predefined: ClassVar[bool] = False
+    bounded: ClassVar[bool] = False
+    time_varying: ClassVar[bool] = True
+
+    k: Any = param(2.0, low=0.0, doc="exponent k of the decay ((T - t)/T)^k (Song et al. 2017)")
+    mu_max: Any = param(100.0, low=1.0, low_open=False, doc="cap of the gain's mu = T/(T - t)")
+
+    def g(self, r):
+        raise TypeError("PrescribedTimeFunction is a law of time, not a function g of the error: its rate "
+                        "reads context.t (rate(e, T, context)); band_entry_time gives its settling")
+
+    def g_inverse(self, y):
+        raise TypeError("PrescribedTimeFunction has no g and no inverse (a law of time)")
+
+    def gain(self, t, T):
+        """The capped gain (k/T) min(T/(T - t), mu_max) at t (mu_max from T on).
+
+        Args:
+          t: the time, s.
+          T: the prescribed time, s.
+
+        Returns:
+          The gain, 1/s.
+        """
+        remaining = T - t
+        capped = remaining <= T / self.mu_max
+        safe = jnp.where(capped, jnp.ones_like(remaining), remaining)
+        return jnp.where(capped, self.k * self.mu_max / T, self.k / safe)
+
+    def gain_integral(self, t, T):
+        """G(t), the integral of :meth:`gain` from 0 to t: k ln(T/(T - t)) up to
+        t_c = T (1 - 1/mu_max), then k ln(mu_max) + (k mu_max / T)(t - t_c).
+
+        Args:
+          t: the time, s (>= 0).
+          T: the prescribed time, s.
+
+        Returns:
+          G(t), dimensionless.
+        """
+        t_c = T * (1.0 - 1.0 / self.mu_max)
+        early = t < t_c
+        safe = jnp.where(early, t, jnp.zeros_like(t))
+        log_part = -self.k * jnp.log1p(-safe / T)
+        return jnp.where(early, log_part, self.k * jnp.log(self.mu_max) + (self.k * self.mu_max / T) * (t - t_c))
+
+    def rate(self, e, T, context):
+        if context.t is None:
+            raise ValueError("PrescribedTimeFunction needs the loop's time: context.t is None (call it "
+                             "from the loop's step, whose LoopContext carries t)")
+        t = jnp.asarray(context.t, jnp.result_type(e))
+        if context.discretization == "exact":
+            decay = self.gain_integral(t + context.dt, T) - self.gain_integral(t, T)
+            return e * (-jnp.expm1(-decay)) / context.dt
+        return self.gain(t, T) * e
+
+    def exact_rate(self, e, T, dt):
+        raise TypeError("PrescribedTimeFunction's rate depends on t: call rate(e, T, context)")
+
+    def explicit_rate(self, e, T, dt=None):
+        raise TypeError("PrescribedTimeFunction's rate depends on t: call rate(e, T, context)")
+
+    def settling_time(self, e0, T):
+        """The uncapped law's time to zero: T from every e0 != 0 (0 at e0 = 0). The capped law
+        is within |e0| mu_max^-k of zero at T (1 - 1/mu_max) (:meth:`band_entry_time`).
+
+        Args:
+          e0: initial errors, any shape.
+          T: the prescribed time, s.
+
+        Returns:
+          The time, s, the shape of ``e0``.
+        """
+        return jnp.where(e0 != 0, T * jnp.ones_like(e0), jnp.zeros_like(e0))
+
+    def band_entry_time(self, e0, band, T):
+        """The capped law's time to enter |e| <= band from e0 (the class docstring's formula).
+
+        Args:
+          e0: initial errors, any shape.
+          band: the band b > 0, in the error's unit.
+          T: the prescribed time, s.
+
+        Returns:
+          t_b, s, the shape of ``e0`` (0 inside the band).
+        """
+        r0 = jnp.abs(e0)
+        band = jnp.asarray(band, jnp.result_type(e0))
+        outside = r0 > band
+        r_safe = jnp.where(outside, r0, 2.0 * band)
+        ratio = band / r_safe  # < 1
+        early = T * (1.0 - ratio ** (1.0 / self.k))
+        t_c = T * (1.0 - 1.0 / self.mu_max)
+        late = t_c + (T / (self.k * self.mu_max)) * (jnp.log(r_safe / band) - self.k * jnp.log(self.mu_max))
+        return jnp.where(outside, jnp.where(early <= t_c, early, late), jnp.zeros_like(r0))
+
+
 LAWS: dict[str, type] = {
     "kappa_exp": KappaExponentialFunction,
     "kappa_rational": KappaRationalFunction,
     "exponential": ExponentialFunction,
     "fixed_time": FixedTimeFunction,
     "fixed_time_sup": FixedTimeSupFunction,
+    "prescribed_time": PrescribedTimeFunction,
+    "finite_time": FiniteTimeFunction,
 }
 """The laws of this module by their registered name."""
 

@@ -348,11 +348,18 @@ class PredefinedTimeFunction(Component):
     claimed: T is a bound, perhaps one no start reaches); the paper's h, the arctangent, the
     kappa and exponential classes and Aldana-Lopez et al.'s fixed-time law set it True
     (docs/laws.md).
+
+    ``bounded`` says that T bounds the settling time from every e0 (g < 1); the finite-time
+    baseline and the capped prescribed-time law of :mod:`fmomr_jax.model.laws` set it False.
+    ``time_varying`` marks a law of time, with no g: it overrides :meth:`rate`, which reads
+    ``context.t``, and :meth:`band_entry_time`.
     """
 
     kind: ClassVar[str] = "predefined_time"
     vector_fields: ClassVar[bool] = True
     strongly_predefined: ClassVar[bool] = False
+    bounded: ClassVar[bool] = True
+    time_varying: ClassVar[bool] = False
 
     def loop(self, i: int) -> "PredefinedTimeFunction":
         """The function of one loop.
