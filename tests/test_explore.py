@@ -11,6 +11,7 @@ from fmomr_jax import cli
 
 pytest.importorskip("ipywidgets")
 from fmomr_jax.experiments.explore import Explorer  # noqa: E402
+from fmomr_jax.model.predefined_time import PREDEFINED_TIME_FUNCTIONS  # noqa: E402
 
 SMALL = dict(batch=12, horizon=0.5, debounce_s=0)
 
@@ -70,6 +71,11 @@ def test_a_static_choice_compiles_once_and_switching_back_hits_the_session_cache
     explorer.static["predefined_time"].value = "paper"
     assert "predefined_time.rho2" not in explorer.controls
     assert "predefined_time.m_y" in explorer.controls and "predefined_time.sigma_w" in explorer.controls
+    # every law of the library is offered, with its own fields
+    assert set(PREDEFINED_TIME_FUNCTIONS) <= set(explorer.static["predefined_time"].options)
+    explorer.static["predefined_time"].value = "kappa_rational"
+    assert {"predefined_time.a", "predefined_time.rho2"} <= set(explorer.controls)
+    explorer.static["predefined_time"].value = "paper"
 
 
 def test_a_bad_free_text_value_shows_the_clis_line_in_the_widget(explorer, capsys):

@@ -63,6 +63,7 @@ from ..engine.programs import ensure_headroom
 from ..engine.reads import check_read
 from ..model.controllers import CONTROLLERS
 from ..params import replace
+from ..registry import registered
 from . import distributions
 from .explore_view import ExplorerFigure
 
@@ -217,7 +218,10 @@ class Explorer:
         function = chosen.get("predefined_time", "paper")
         self.static = {
             "controller": w.Dropdown(options=list(CONTROLLERS), value=chosen["controller"], description="controller"),
-            "predefined_time": w.Dropdown(options=["paper", "arctan"], value=function, description="g (both laws)"),
+            # every registered law (the shipped ones of docs/laws.md and a user's), and the
+            # config's own when it names one by import path
+            "predefined_time": w.Dropdown(options=list(dict.fromkeys([*registered("predefined_time"), function])),
+                                          value=function, description="g (both laws)"),
             "discretization": w.Dropdown(options=["exact", "explicit"], value=s["discretization"],
                                          description="discretization"),
             "plant": w.Dropdown(options=["dynamic", "kinematic"], value=chosen["plant"], description="plant"),
