@@ -38,7 +38,7 @@ tiny = tiny_sweep
     "change, message",
     [
         (lambda d: d["sweep"].update(runz=10), "sweep.runz is not a known key: allowed ['block', 'chunk', "
-                                              "'description', 'runs', 'seed', 'vary'] (did you mean 'runs'?)"),
+                                              "'confidence', 'description', 'runs', 'seed', 'vary'] (did you mean 'runs'?)"),
         (lambda d: d["sweep"].update(runs=0), "sweep.runs = 0 is out of range"),
         (lambda d: d["sweep"]["vary"]["limits"].update(torque={"log_uniform": [1e5, 1e2]}),
          "sweep.vary.limits.torque: log_uniform = [100000.0, 100.0] has low >= high: allowed low < high"),
@@ -364,10 +364,14 @@ def test_summary_warns_when_the_band_is_below_three_noise_floors_and_verdict_nam
     # The worst ok run: run 2 never settled (the failed run 4 is not a candidate).
     assert s["worst"]["inputs"]["run_id"] == 2 and s["worst"]["settling_time"] is None
     assert verdict(s) == ("bound held in 2 of 5 runs (40.0 %); 1 failed (1 diverged, 0 non-finite); "
+                          "violation probability below 0.92 at 95 % confidence (Clopper-Pearson, i.i.d. starts from "
+                          "the sweep's distribution); share within the bound in [5.27 %, 85.34 %] at 95 % (two-sided); "
                           "worst: y never settled (T: T_y = 0.5 s) (run 2, e0 = [0, 1, 0])")
     s2 = summarize(_synthetic_table([0.2, 0.81], [0.01, 0.01], [0, 0]), spec, {}, {})
-    assert verdict(s2) == ("bound held in 1 of 2 runs (50.0 %); worst: y settled at 0.81 s > T_y = 0.5 s "
-                           "(run 1, e0 = [0, 1, 0])")
+    assert verdict(s2) == ("bound held in 1 of 2 runs (50.0 %); violation probability below 0.97 at 95 % "
+                           "confidence (Clopper-Pearson, i.i.d. starts from the sweep's distribution); share within "
+                           "the bound in [1.26 %, 98.74 %] at 95 % (two-sided); worst: y settled at 0.81 s > "
+                           "T_y = 0.5 s (run 1, e0 = [0, 1, 0])")
     # Without injected noise there is no floor verdict.
     data["preset"] = "nominal"
     assert summarize(table, load_sweep(data), {}, {})["noise_floor"]["floor_limited"] is None

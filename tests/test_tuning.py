@@ -314,6 +314,11 @@ def test_counterexample_rounds_add_the_violators_and_stop_at_the_target():
     fresh = tuning.fresh_runs(cfg, spec, 1)["initial.pose"]
     assert not np.any(np.all(np.isclose(fresh[:, None, :], seen[None, :, :]), axis=2))
     assert result.report["rounds"][0]["fresh_runs"] == 8 and "added" not in result.report["rounds"][0]
+    # each round's fresh runs state the Clopper-Pearson bound of their violators
+    from fmomr_jax.experiments.confidence import violation_upper_bound
+
+    first = result.report["rounds"][0]
+    assert first["fresh_violation_upper"] == violation_upper_bound(first["violators"], 8, 0.95)
 
     easy = fm.load_config("nominal", sets=["settings.t_final=0.1"])
     stop = tuning.tune(easy, _small_spec(steps=1, train_runs=4, held_out_runs=4, rounds=3, round_runs=8, target=0.25),

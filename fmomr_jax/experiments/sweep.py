@@ -70,6 +70,8 @@ SWEEP_TABLE = {
     "block": Field("int", low=1, low_open=False, default=256, doc="lanes per device per compiled call"),
     "vary": Field("table", default={}, doc="a table of field = distribution"),
     "description": Field("text", default="", doc="free text"),
+    "confidence": Field("float", low=0.0, high=1.0, default=0.95,
+                        doc="the confidence of the bound on the violation probability (Clopper-Pearson)"),
 }
 """The ``[sweep]`` table: each key's range and default (:func:`fmomr_jax.fields.check_table`)."""
 SIZES = ("runs", "seed", "chunk", "block")
@@ -654,7 +656,7 @@ def finish(spec: SweepSpec, store, chunks: list, tables: dict, timing: dict, pro
             store.write(name, png)
     import json
 
-    store.write("summary.json", (json.dumps(_jsonable(summary), indent=2) + "\n").encode())
+    store.write("summary.json", (json.dumps(jsonable(summary), indent=2) + "\n").encode())
     return SweepResult(None, summary, store.out, verdict(summary))
 
 
@@ -682,11 +684,19 @@ def run_config(spec: SweepSpec, table, run_id: int) -> dict:
     return validate(data)
 
 
-def _jsonable(x):
+def jsonable(x):
+    """``x`` with NumPy scalars and arrays as plain Python, non-finite floats as None (JSON).
+
+    Args:
+      x: a dict, list, tuple, NumPy value or plain value.
+
+    Returns:
+      The same structure, ready for ``json.dumps``.
+    """
     if isinstance(x, dict):
-        return {str(k): _jsonable(v) for k, v in x.items()}
+        return {str(k): jsonable(v) for k, v in x.items()}
     if isinstance(x, (list, tuple)):
-        return [_jsonable(v) for v in x]
+        return [jsonable(v) for v in x]
     if isinstance(x, (np.integer,)):
         return int(x)
     if isinstance(x, (np.floating, float)):
@@ -694,9 +704,9 @@ def _jsonable(x):
     if isinstance(x, np.bool_):
         return bool(x)
     if isinstance(x, np.ndarray):
-        return _jsonable(x.tolist())
+        return jsonable(x.tolist())
     return x
 
 
 __all__ = ["BlockRunner", "Chunk", "Counts", "SweepResult", "SweepSpec", "chunk_task", "finish", "load_sweep",
-           "pending_chunks", "plan", "process_runner", "run_chunk", "run_local", "run_remote", "sweep"]
+           "jsonable", "pending_chunks", "plan", "process_runner", "run_chunk", "run_local", "run_remote", "sweep"]

@@ -11,6 +11,13 @@ the band" is decided by the noise, not by the controller: the summary counts tho
 (``floor_limited``), gives the fraction without them, and warns. The count is made only with
 injected noise on and when the last second lies past every bound T (``window_past_bounds``);
 otherwise the "floor" measures an unsettled transient, and the count is left out (None).
+
+Confidence (:mod:`fmomr_jax.experiments.confidence`): the runs that did not hold the bound are
+the violations; the summary's ``confidence`` gives the exact one-sided upper bound on the
+violation probability at ``[sweep] confidence`` (95 % by default) and, with violations, the
+two-sided interval. It is given only where the runs are independent draws from the sweep's
+distribution; a grid gives it per grid cell, and a sweep that draws nothing gives none (the
+reason is written instead).
 """
 
 from __future__ import annotations
@@ -20,6 +27,7 @@ import math
 import numpy as np
 
 from ..engine.metrics import AXES, STATUS_DIVERGED, STATUS_NONFINITE, STATUS_OK
+from . import confidence as C
 
 QUANTILES = (0.0, 0.5, 0.9, 0.99, 1.0)
 FLOOR_FACTOR = 3.0
@@ -112,6 +120,7 @@ def summarize(table, spec, timing: dict, reproduce: dict) -> dict:
             "floor_limited": int(limited.sum()) if floor_judged else None,
             "settled_by_T_not_floor_limited": _fraction(within_all[ok & ~limited]),
         },
+        "confidence": _confidence(table, spec, within_all & ok),
         "worst": _worst(table, ok, settling, bound),
         "failed_examples": [_run_inputs(table, int(i)) | {"status": int(status[i])}
                             for i in np.flatnonzero(~ok)[:5]],
@@ -120,6 +129,38 @@ def summarize(table, spec, timing: dict, reproduce: dict) -> dict:
     }
     summary["warnings"] = _warnings(summary)
     return summary
+
+
+def bound_entry(violations: int, runs: int, level: float) -> dict:
+    """The bounds of ``violations`` in ``runs`` at ``level``: the one-sided upper bound on the
+    violation probability, and with violations its two-sided interval and the share's."""
+    out: dict = {"runs": runs, "violations": violations, "violation_upper": C.violation_upper_bound(violations, runs, level),
+                 "violation_interval": None, "share_interval": None}
+    if violations:
+        low, high = C.violation_interval(violations, runs, level)
+        out["violation_interval"], out["share_interval"] = [low, high], [1.0 - high, 1.0 - low]
+    return out
+
+
+def _confidence(table, spec, held) -> dict:
+    """The ``confidence`` entry: the bound over all runs where they are i.i.d., per grid cell
+    where a grid is the only thing that is not, else none and why."""
+    level = float(spec.table.get("confidence", C.DEFAULT_CONFIDENCE))
+    design = C.sampling_design(spec.distributions, bool(spec.config.data["noise"]["enabled"]))
+    out: dict = {"level": level, "method": C.METHOD, "iid": design["iid"],
+                 "assumption": C.ASSUMPTION if design["iid"] else design["reason"] + (
+                     ": the bound holds per grid cell" if design["per_cell"] else ""), "cells": None}
+    runs = len(held)
+    if design["iid"] and runs:
+        out.update(bound_entry(int(runs - held.sum()), runs, level))
+    elif design["per_cell"] and runs:
+        keys = np.stack([np.asarray(_col(table, path), np.float64).reshape(runs, -1)[:, 0]
+                         for path in design["per_cell"]], axis=1)
+        cells, index = np.unique(keys, axis=0, return_inverse=True)
+        out["cells"] = [{"cell": dict(zip(design["per_cell"], map(float, cell))),
+                         **bound_entry(int((~held[index == i]).sum()), int((index == i).sum()), level)}
+                        for i, cell in enumerate(cells)]
+    return out
 
 
 def _worst(table, ok, settling, bound) -> dict | None:
@@ -172,6 +213,7 @@ def verdict(summary: dict) -> str:
     failed = summary["diverged"] + summary["non_finite"]
     if failed:
         line += f"; {failed:,} failed ({summary['diverged']:,} diverged, {summary['non_finite']:,} non-finite)"
+    line += _confidence_clause(summary.get("confidence"))
     w = summary["worst"]
     if w is not None:
         e0 = ", ".join(f"{v:.3g}" for v in w["inputs"]["e0"])
@@ -185,4 +227,19 @@ def verdict(summary: dict) -> str:
     return line
 
 
-__all__ = ["summarize", "verdict", "input_columns"]
+def _confidence_clause(conf: dict | None) -> str:
+    """``; violation probability below 3.0e-4 at 95 % confidence (...)``, or why there is none."""
+    if conf is None:
+        return ""
+    level = conf["level"]
+    if conf["iid"] and conf.get("violation_upper") is not None:
+        return "; " + C.statement(conf["violations"], conf["runs"], level)
+    if conf["cells"]:
+        worst = max(conf["cells"], key=lambda c: c["violation_upper"])
+        return (f"; violation probability below {C.format_probability(worst['violation_upper'])} in each of the {len(conf['cells'])} "
+                f"grid cells at {100 * level:g} % confidence ({C.METHOD}, i.i.d. within a cell; "
+                f"summary.json: confidence.cells)")
+    return f"; no confidence bound: {conf['assumption']}"
+
+
+__all__ = ["bound_entry", "summarize", "verdict", "input_columns"]

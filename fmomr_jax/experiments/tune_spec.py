@@ -42,6 +42,8 @@ TUNE_TABLE = {
     "round_runs": Field("int", low=1, low_open=False, default=256),
     "target": Field("float", low=0.0, high=1.0, high_open=False, default=0.99),
     "select_every": Field("int", low=0, low_open=False, default=0),
+    "confidence": Field("float", low=0.0, high=1.0, default=0.95,
+                        doc="the confidence of the bound on the fresh runs' violation probability"),
 }
 
 
@@ -93,6 +95,8 @@ class TuneSpec:
         share (ties: the lower loss, then the earlier step). The loss is a smooth surrogate of
         the bound, and a descent that lowers it can lose runs; this is early stopping on the
         held-out runs.
+      confidence: the confidence of the Clopper-Pearson bound on the violation probability each
+        round states from its fresh runs (docs/tuning.md, "Which bound to quote").
     """
 
     fields: tuple
@@ -118,6 +122,7 @@ class TuneSpec:
     round_runs: int = _DEFAULT["round_runs"]
     target: float = _DEFAULT["target"]
     select_every: int = _DEFAULT["select_every"]
+    confidence: float = _DEFAULT["confidence"]
 
 
 def _objective(table: dict) -> objectives.Objective:

@@ -42,7 +42,7 @@ from ..engine.programs import ensure_headroom
 from ..engine.reads import check_read
 from ..errors import ConfigError
 from ..params import Params, Settings, get_field, replace
-from . import objectives
+from . import confidence, objectives
 from .reparam import Reparam, constraint_for
 from .tune_outputs import TuneResult, write_outputs
 from .tune_spec import OPTIMIZERS, TuneSpec, load_tuning_file
@@ -340,10 +340,15 @@ def _tune(cfg: Config, spec: TuneSpec, optimizer, *, train, held_out, log, execu
             break
         fresh = fresh_runs(cfg, spec, round_index)
         within = within_all_axes(verify(reparam.to_natural(u), fresh))
+        violators = int((~within).sum())
+        # Fresh draws the winner was not chosen on: independent evidence, so the bound applies
+        # (docs/tuning.md, "Which bound to quote").
+        upper = confidence.violation_upper_bound(violators, int(within.size), spec.confidence)
         info.update({"fresh_runs": int(within.size), "fresh_within_bound": float(within.mean()),
-                     "violators": int((~within).sum())})
+                     "violators": violators, "fresh_violation_upper": upper, "confidence": spec.confidence})
         log(f"round {round_index}: the winner holds the bound in {within.mean():.1%} of {within.size} fresh runs "
-            f"(target {spec.target:.1%})")
+            f"(target {spec.target:.1%}); violation probability below {confidence.format_probability(upper)} at "
+            f"{100 * spec.confidence:g} % confidence ({confidence.METHOD}, i.i.d. fresh starts)")
         if within.mean() >= spec.target:
             info["stop"] = "target reached"
             break
