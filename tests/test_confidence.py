@@ -86,7 +86,10 @@ def test_a_sweep_of_random_draws_states_the_bound_and_a_grid_only_per_cell():
                                                                                          {"outer.T_y": 0.6}]
     assert sum(c["runs"] for c in conf["cells"]) == 6
     line = verdict(grid.summary)
-    assert "in each of the 2 grid cells at 95 % confidence" in line and "i.i.d. starts" not in line
+    uppers = sorted(C.format_probability(c["violation_upper"]) for c in conf["cells"])
+    span = f"below {uppers[0]}" if uppers[0] == uppers[1] else f"from below {uppers[0]} to below {uppers[1]}"
+    assert f"; per grid cell (2 cells, i.i.d. within a cell) violation probability {span} at 95 % confidence" in line
+    assert "i.i.d. starts" not in line
 
     same = sweep(tiny({}), progress=False, plots=False)  # nothing drawn: six copies of one loop
     assert "no confidence bound: nothing is drawn at random (every run is the same closed loop)" in verdict(

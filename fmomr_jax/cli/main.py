@@ -11,7 +11,7 @@ import importlib
 import sys
 
 # Subcommand modules, in --help order.
-COMMANDS = ["simulate", "sweep", "tune", "falsify", "figures", "bench"]
+COMMANDS = ["simulate", "sweep", "verify", "tune", "falsify", "figures", "bench"]
 
 
 def _command_module(name):
@@ -23,13 +23,16 @@ def _command_module(name):
         raise
 
 
-DESCRIPTION = ("Simulate, sweep, tune, falsify and benchmark the closed loop of Qin et al. (2023): a Mecanum-wheeled "
+DESCRIPTION = ("Simulate, sweep, verify, tune, falsify and benchmark the closed loop of Qin et al. (2023): a Mecanum-wheeled "
                "robot under predefined-time fuzzy neural network control.")
-EPILOG = """exit status: 0 done (a verdict that the bound did not hold is a result, not a failure);
+EPILOG = """exit status: 0 done (a verdict that the bound did not hold is a result, not a failure;
+  fmomr verify: certified);
 1 the job could not finish (an output that cannot be written, a Dask scheduler that cannot be
   reached or a cluster that lost its work: finished chunks are kept);
 2 bad input (one line naming the field, the value and the allowed range), including an option
-  whose optional dependency is not installed (--executor dask without 'fmomr_jax[dask]').
+  whose optional dependency is not installed (--executor dask without 'fmomr_jax[dask]');
+3 fmomr verify: refuted (a counterexample, worst_run.toml in --out);
+4 fmomr verify: undecided after --max-runs runs.
 Run 'fmomr COMMAND --help' for a command's options."""
 
 

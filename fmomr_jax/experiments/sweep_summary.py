@@ -235,10 +235,11 @@ def _confidence_clause(conf: dict | None) -> str:
     if conf["iid"] and conf.get("violation_upper") is not None:
         return "; " + C.statement(conf["violations"], conf["runs"], level)
     if conf["cells"]:
-        worst = max(conf["cells"], key=lambda c: c["violation_upper"])
-        return (f"; violation probability below {C.format_probability(worst['violation_upper'])} in each of the {len(conf['cells'])} "
-                f"grid cells at {100 * level:g} % confidence ({C.METHOD}, i.i.d. within a cell; "
-                f"summary.json: confidence.cells)")
+        uppers = [c["violation_upper"] for c in conf["cells"]]
+        low, high = C.format_probability(min(uppers)), C.format_probability(max(uppers))
+        span = f"below {low}" if low == high else f"from below {low} to below {high}"
+        return (f"; per grid cell ({len(uppers)} cells, i.i.d. within a cell) violation probability {span} at "
+                f"{100 * level:g} % confidence ({C.METHOD}; summary.json: confidence.cells)")
     return f"; no confidence bound: {conf['assumption']}"
 
 
