@@ -25,7 +25,10 @@ from .engine.programs import release as release_compiled  # noqa: E402
 from .experiments.falsification import falsify  # noqa: E402
 from .experiments.sweep import sweep  # noqa: E402
 from .experiments.tuning import tune  # noqa: E402
+from .model.actuator import OneSampleDelay  # noqa: E402
 from .model.components import (  # noqa: E402
+    Actuation,
+    Actuator,
     Compensator,
     Disturbance,
     Estimator,
@@ -59,6 +62,8 @@ __version__ = "0.1.0"
 
 __all__ = [
     "AXES",
+    "Actuation",
+    "Actuator",
     "ArctanFunction",
     "Compensator",
     "Config",
@@ -77,6 +82,7 @@ __all__ = [
     "KinematicPlant",
     "LoopContext",
     "LoopState",
+    "OneSampleDelay",
     "OuterLaw",
     "PaperFunction",
     "PaperPredefinedTime",

@@ -28,6 +28,7 @@ import numpy as np
 from .errors import ConfigError, did_you_mean
 from .fields import Field, check_value
 from .fields import show_value as _show
+from .model.actuator import OneSampleDelay  # noqa: F401 - registers "one_sample_delay"
 from .model.components import describe, section_schema
 from .model.controllers import BUNDLES, CONTROLLER_KEYS, CONTROLLERS, PAPER_CLASSES, paper_section
 from .model.dynamics import UNCERTAINTY_MODELS
@@ -36,7 +37,7 @@ from .model.kalman import KalmanFilter
 from .model.plant import PLANT_CLASSES, DynamicPlant
 from .model.predefined_time import PaperPredefinedTime
 from .model.reference import REFERENCE_CLASSES
-from .model.sensor import GaussianNoise
+from .model.sensor import DelayedGaussianNoise, GaussianNoise
 from .paper.presets import preset as load_preset
 from .registry import KINDS, lookup
 
@@ -85,9 +86,11 @@ SCHEMA: dict[str, dict[str, Field]] = {
     # every components.controller; the components a controller is made of read their own).
     **{kind: paper_section(kind) for kind in PAPER_CLASSES},
     "filter": KalmanFilter.schema(),  # the Kalman filter's fields: filter.Q is its Q
-    "noise": {  # the sensor's fields (noise.seed is its seed), its switch and two aliases
+    # The paper's sensor's fields (noise.seed is its seed), its switch and two aliases, and the
+    # delayed sensor's latency (read by components.sensor = "delayed_gaussian" alone).
+    "noise": {
         "enabled": Field("bool"),
-        **GaussianNoise.schema(),
+        **DelayedGaussianNoise.schema(),
         "position_covariance": Field("vector", size=3, low=0.0, low_open=False),
         "velocity_covariance": Field("vector", size=3, low=0.0, low_open=False),
     },
@@ -119,9 +122,13 @@ SCHEMA: dict[str, dict[str, Field]] = {
 # Keys accepted in a file but not kept in the resolved config (aliases folded in).
 _ALIASES = {("noise", "position_covariance"): "position_std", ("noise", "velocity_covariance"): "velocity_std"}
 
+PAPER_SECTIONS = {"estimator": "filter", "sensor": "noise"}
+"""The config's section of the paper's Kalman filter and noise, by kind (any other component's
+section is its kind's)."""
+
 PAPER_CHOICES: dict[str, dict[str, Any]] = {
     "estimator": {"kalman": KalmanFilter, "none": None},
-    "sensor": {"gaussian": GaussianNoise},
+    "sensor": {"gaussian": GaussianNoise, "delayed_gaussian": DelayedGaussianNoise},
     "reference": dict(REFERENCE_CLASSES),
     "plant": dict(PLANT_CLASSES),
 }
@@ -501,16 +508,19 @@ def with_component_defaults(cfg: dict, schema=None) -> dict:
     named = component_classes(cfg.get("components"))
     held = components_of(cfg, named) if "settings" in cfg else named
     for kind, cls in held.items():
-        if cls is None or kind not in schema:  # absent, or a section of another name ([filter], [noise])
+        # The paper's estimator and sensor are read from sections of another name ([filter],
+        # [noise]): the delayed noise's latency (default 0) is filled in there.
+        section = kind if kind in named or kind in schema else PAPER_SECTIONS.get(kind)
+        if cls is None or section not in schema:  # absent
             continue
-        given = cfg.setdefault(kind, {})
+        given = cfg.setdefault(section, {})
         for key, value in cls.defaults().items():
-            given.setdefault(key, validate_value(f"{kind}.{key}", value, schema))
+            given.setdefault(key, validate_value(f"{section}.{key}", value, schema))
         fields = section_schema(kind, cls)
         missing = [k for k in fields if k not in given]
         if missing:
             owner = cfg["components"][kind] if kind in named else describe(cls)
-            raise ConfigError(f"{kind}.{missing[0]} is missing: {owner} has no default for it, "
+            raise ConfigError(f"{section}.{missing[0]} is missing: {owner} has no default for it, "
                               f"allowed {fields[missing[0]].range_text(missing[0])}")
     return cfg
 
@@ -590,13 +600,11 @@ def build_params(cfg: dict):
         return jnp.asarray(np.asarray(x, float))
 
     named = component_classes(cfg.get("components"))
-    # The config's section of the paper's Kalman filter and noise (any other: its kind's).
-    sections = {"estimator": "filter", "sensor": "noise"}
 
     def section(kind):
         # [plant] holds the reading of F of (4) for a dynamic plant, the paper's or a user's that
         # derives from it (DynamicPlant.from_section).
-        return cfg.get(kind, {}) if kind in named else cfg.get(sections.get(kind, kind), {})
+        return cfg.get(kind, {}) if kind in named else cfg.get(PAPER_SECTIONS.get(kind, kind), {})
 
     parts = {kind: None if cls is None else cls.from_section(section(kind))
              for kind, cls in components_of(cfg, named).items()}

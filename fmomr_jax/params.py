@@ -93,6 +93,10 @@ class Params:
     predefined_time: Any = None
     """The :class:`~fmomr_jax.PredefinedTimeFunction` of the four loops:
     :class:`~fmomr_jax.PaperPredefinedTime` (h (10)) or a user's."""
+    actuator: Any = None
+    """An :class:`~fmomr_jax.Actuator` between the controller's command and the plant
+    (:class:`~fmomr_jax.OneSampleDelay`: a computation delay, docs/model.md §9.1); None: the plant
+    receives the command."""
 
 
 def _aliases():
@@ -102,11 +106,13 @@ def _aliases():
     config's names of the Kalman filter's and the noise's sections."""
     from .model.controllers import CONTROLLER_KEYS
     from .model.kalman import KalmanFilter
-    from .model.sensor import GaussianNoise
+    from .model.sensor import DelayedGaussianNoise, GaussianNoise
 
+    # [noise] holds the delayed noise's latency too: the paper's noise has no such field, so a
+    # path naming it there is refused (resolve_path).
     return {"controller": (CONTROLLER_KEYS, None),
             "filter": ({key: "estimator" for key in KalmanFilter.schema()}, (KalmanFilter,)),
-            "noise": ({key: "sensor" for key in GaussianNoise.schema()}, (GaussianNoise,))}
+            "noise": ({key: "sensor" for key in DelayedGaussianNoise.schema()}, (GaussianNoise,))}
 
 
 @dataclass(frozen=True)

@@ -17,7 +17,7 @@ from typing import Any
 from .errors import ConfigError, did_you_mean
 
 KINDS = ("reference", "sensor", "outer", "inner", "compensator", "estimator", "plant", "disturbance",
-         "predefined_time")
+         "predefined_time", "actuator")
 """The kinds of component a user can bring, each with its base class (:data:`BASES`)."""
 
 _REGISTRY: dict[str, dict[str, type]] = {kind: {} for kind in KINDS}
@@ -25,7 +25,7 @@ _REGISTRY: dict[str, dict[str, type]] = {kind: {} for kind in KINDS}
 
 BASES = {"outer": "OuterLaw", "inner": "InnerLaw", "compensator": "Compensator", "estimator": "Estimator",
          "reference": "Reference", "sensor": "Sensor", "plant": "Plant", "disturbance": "Disturbance",
-         "predefined_time": "PredefinedTimeFunction"}
+         "predefined_time": "PredefinedTimeFunction", "actuator": "Actuator"}
 """The name of the class (``fmomr_jax.<name>``) every component of a kind derives from."""
 
 
@@ -50,7 +50,7 @@ def register(kind: str, name: str, factory: type | None = None):
     Args:
       kind: the kind of component (:data:`KINDS`: ``"outer"``, ``"inner"``, ``"compensator"``,
         ``"estimator"``, ``"reference"``, ``"sensor"``, ``"plant"``, ``"disturbance"``,
-        ``"predefined_time"``).
+        ``"predefined_time"``, ``"actuator"``).
       name: the name a config gives (no ``:``, which marks an import path).
       factory: a subclass of the kind's base class; None returns a decorator.
 

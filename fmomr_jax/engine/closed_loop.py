@@ -1,12 +1,13 @@
 """The sampled closed loop: one jitted entry point, one ``lax.scan`` over samples.
 
 Each sample k (t_k = k Ts), in order:
-1. measure the position and velocity (the sensor: noise if enabled) and estimate the pose (the Kalman filter (21)-(25),
-   or none: the measured pose is fed back);
+1. measure the position and velocity (the sensor: noise if enabled, a latency if it has one) and estimate the pose
+   (the Kalman filter (21)-(25), or none: the measured pose is fed back);
 2. outer law (11) -> commanded twist (twist limit) -> omega_d = J v (1) (wheel-speed limit);
 3. inner law (20) with omega_d' the backward difference over one sample (zero at k = 0)
-   (**Choice**) and the compensator's term (the T1FNN (16)-(18)) -> torque (torque limit),
-   held over the sample;
+   (**Choice**) and the compensator's term (the T1FNN (16)-(18)) -> torque (torque limit);
+   the actuator, when there is one, turns this command into what is applied (a computation
+   delay: docs/model.md §9.1), held over the sample;
 4. the compensator's adaptation (19), once per sample;
 5. the plant over the sample, inputs held: (4) integrated by RK4 with ``settings.substeps``
    substeps (``DynamicPlant``), the kinematic plant, or a user's;
@@ -15,7 +16,7 @@ Each sample k (t_k = k Ts), in order:
 Metrics (``metrics.py``) are folded into the carry from the true error at t_k.
 
 The parts are the components ``params`` holds (``reference``, ``sensor``, ``estimator``,
-``outer``, ``inner``, ``compensator``, ``plant``, ``disturbance``): the paper's, which the config
+``outer``, ``inner``, ``compensator``, ``plant``, ``disturbance``, ``actuator``): the paper's, which the config
 makes from its ``[components]`` (``components.controller``, ``components.plant``, ...), or a user's.
 """
 
@@ -28,7 +29,7 @@ from typing import Any, Callable, NamedTuple
 import jax
 import jax.numpy as jnp
 
-from ..model.components import InnerInputs, PlantInputs, describe
+from ..model.components import Actuation, InnerInputs, PlantInputs, Sensor, describe
 from ..model.controllers import LoopContext, add_coupling, saturate
 from ..model.dynamics import inertia_matrix
 from ..model.kinematics import forward_jacobian, inverse_jacobian, rotate_to_body, rotate_to_world, wrap_angle
@@ -61,6 +62,12 @@ class LoopState(NamedTuple):
     """omega_d of the last sample, ``Float[Array, "4"]``, rad/s."""
     status: Any
     """The run's :class:`~fmomr_jax.Status` code, ``Int[Array, ""]``."""
+    actuator: Any = None
+    """The actuator's state (:class:`~fmomr_jax.OneSampleDelay`: the command waiting to be
+    applied, an :class:`~fmomr_jax.Actuation`); None without an actuator or for a stateless one."""
+    sensor: Any = None
+    """The sensor's state (:class:`~fmomr_jax.model.sensor.DelayedGaussianNoise`: its ring buffer
+    of past samples, ``Float[Array, "N 6"]``); None for a stateless sensor (the paper's)."""
 
 
 class SimulationResult(NamedTuple):
@@ -84,7 +91,12 @@ class SimulationResult(NamedTuple):
     ``series`` (with ``settings.record``): arrays over the samples, leading axis ``steps``:
     ``t``, ``pose``, ``pose_d``, ``error``, ``error_feedback``, ``measured``, ``estimate``,
     ``kalman_gain``, ``twist``, ``wheel_speed``, ``wheel_speed_d``, ``wheel_error``, ``torque``,
-    ``network_term``, ``uncertainty``, ``alive``, ``healthy``.
+    ``network_term``, ``uncertainty``, ``alive``, ``healthy``. ``torque``, ``twist`` and
+    ``wheel_speed_d`` are the actuation the plant receives: the command after the limits, or
+    with an actuator (``params.actuator``) what it applies, and then ``command_torque``,
+    ``command_twist`` and ``command_wheel_speed_d`` are the command the controller computed
+    (``wheel_error`` is always against the computed omega_d). ``peak_torque`` is over the
+    applied torque, what acts on the wheels.
     """
 
     metrics: dict
@@ -196,6 +208,8 @@ def initial_state(params: Params) -> LoopState:
         measured_velocity=jnp.zeros(3, dtype),
         wheel_speed_d_prev=jnp.zeros(4, dtype),
         status=jnp.asarray(metrics.STATUS_OK, jnp.int32),
+        actuator=None if params.actuator is None else params.actuator.init(dtype),
+        sensor=params.sensor.init(p0, dtype),
     )
 
 
@@ -213,7 +227,7 @@ def _step(params: Params, derived: _Derived, settings: Settings, state: LoopStat
     # World velocity from the wheel speeds: twist (2) -> world frame with the estimated heading.
     sin_est, cos_est = sincos_at(state.estimate[2], k)
     velocity = rotate_to_world(sin_est, cos_est, matvec(derived.Jf, state.wheel_speed))
-    measured, measured_velocity = params.sensor.measure(state.pose, velocity, k, context)
+    measured, measured_velocity, sensor = params.sensor.observe(state.sensor, state.pose, velocity, k, context)
     if params.estimator is not None:
         # **Choice**: the prediction over [t_{k-1}, t_k] uses the mean of the velocities measured
         # at both ends (trapezoid, exact for the wheel-speed ramp under a held torque). A
@@ -252,6 +266,13 @@ def _step(params: Params, derived: _Derived, settings: Settings, state: LoopStat
                                              derived.inertia, params.robot.damping), context)
     torque = saturate(torque, lim.torque, settings.saturation)
     torque = materialise(torque, k)
+    # The actuator: what the plant receives over the sample (a computation delay: the command
+    # of the last sample). omega_d' and e_w above stay those of the computed omega_d.
+    command = Actuation(torque, twist, wheel_speed_d)
+    if params.actuator is None:
+        applied, actuator = command, None
+    else:
+        applied, actuator = params.actuator.apply(state.actuator, command, context)
 
     # 5. Plant over the sample, inputs held (the plant component: (4) by RK4, or kinematic).
     # The heading's sine and cosine at t_k serve both the first RK4 stage and the recorded
@@ -260,12 +281,13 @@ def _step(params: Params, derived: _Derived, settings: Settings, state: LoopStat
     sincos_now = sincos_at(state.pose[2], k)
     pose, wheel_speed = params.plant.advance(
         state.pose, state.wheel_speed,
-        PlantInputs(torque, twist, wheel_speed_d, t, sincos_now, params.robot, derived.Jf, derived.inertia_inv, load),
+        PlantInputs(applied.torque, applied.twist, applied.wheel_speed_d, t, sincos_now, params.robot, derived.Jf,
+                    derived.inertia_inv, load),
         context)
 
     # 6. Divergence: flag and freeze.
     candidate = LoopState(pose, wheel_speed, compensator, estimate, estimator, measured_velocity,
-                          wheel_speed_d, state.status)
+                          wheel_speed_d, state.status, actuator=actuator, sensor=sensor)
     finite = jnp.all(jnp.stack([jnp.all(jnp.isfinite(x)) for x in jax.tree_util.tree_leaves(candidate)]))
     pose_d_next, _ = reference(t + dt)
     beyond = (max_abs(pose[:2] - pose_d_next[:2]) > settings.divergence_position) | (
@@ -289,16 +311,18 @@ def _step(params: Params, derived: _Derived, settings: Settings, state: LoopStat
         "measured": measured,
         "estimate": estimate,
         "kalman_gain": gain,
-        "twist": twist,
+        "twist": applied.twist,
         "wheel_speed": state.wheel_speed,
-        "wheel_speed_d": wheel_speed_d,
+        "wheel_speed_d": applied.wheel_speed_d,
         "wheel_error": wheel_error,
-        "torque": torque,
+        "torque": applied.torque,
         "network_term": network_term,
         "uncertainty": load(state.wheel_speed, t),
         "alive": alive,
         "healthy": healthy,
     }
+    if params.actuator is not None:
+        sample.update(command_torque=torque, command_twist=twist, command_wheel_speed_d=wheel_speed_d)
     return new_state, sample
 
 
@@ -337,9 +361,22 @@ def check_components(params: Params, settings: Settings, dtype) -> None:
         if getattr(params, kind) is None:
             raise TypeError(f"params.{kind} is None: allowed {what} (build params with load_config, or "
                             f"give a component: fmomr_jax.model.components)")
-    calls.append(("sensor", params.sensor, "measure(pose, velocity, k, context)",
-                  lambda part, p, v: _pair(part.measure(p, v, jnp.zeros((), jnp.int32), context), dtype,
-                                           "measured pose, measured velocity"), (v3, v3), (2, 3)))
+    k0 = jnp.zeros((), jnp.int32)
+    if type(params.sensor).observe is Sensor.observe:  # a stateless sensor: its measure
+        calls.append(("sensor", params.sensor, "measure(pose, velocity, k, context)",
+                      lambda part, p, v: _pair(part.measure(p, v, k0, context), dtype,
+                                               "measured pose, measured velocity"), (v3, v3), (2, 3)))
+    else:
+        def observe(part, p, v):
+            state = part.init(p, dtype)
+            out = part.observe(state, p, v, k0, context._replace(k=k0))
+            if not (isinstance(out, tuple) and len(out) == 3):
+                raise ValueError(f"it returned {_shapes(out)}: expected (measured pose, measured velocity, "
+                                 f"next state)")
+            _same_state(state, out[2], "init(pose, dtype)")
+            return _pair(out[:2], dtype, "measured pose, measured velocity")
+        calls.append(("sensor", params.sensor, "observe(state, pose, velocity, k, context)", observe, (v3, v3),
+                      (2, 3)))
     if not callable(settings.reference):
         calls.append(("reference", params.reference, "at(t)",
                       lambda part, t: _pair(part.at(t), dtype, "pose_d, pose_d_dot"), (scalar,), (2, 3)))
@@ -382,6 +419,22 @@ def check_components(params: Params, settings: Settings, dtype) -> None:
     if params.disturbance is not None:
         calls.append(("disturbance", params.disturbance, "torque(wheel_speed, t)",
                       lambda d, w, t: d.torque(w, t), (v4, scalar), (4,)))
+    if params.actuator is not None:
+        def apply(part, tau, v, wd):
+            state = part.init(dtype)
+            out = part.apply(state, Actuation(tau, v, wd), context._replace(k=k0))
+            if not (isinstance(out, tuple) and len(out) == 2):
+                raise ValueError(f"it returned {_shapes(out)}: expected (applied Actuation, next state)")
+            applied, new = out
+            _same_state(state, new, "init(dtype)")
+            fields = tuple(applied) if isinstance(applied, tuple) else (applied,)
+            d = jnp.dtype(dtype)
+            if not (len(fields) == 3 and [jnp.shape(a) for a in fields] == [(4,), (3,), (4,)]
+                    and all(jnp.result_type(a) == d for a in fields)):
+                raise ValueError(f"the applied actuation is ({_shapes(fields)}): expected Actuation(torque, twist, "
+                                 f"wheel_speed_d), {d}[4], {d}[3] and {d}[4]")
+            return jnp.concatenate(fields)
+        calls.append(("actuator", params.actuator, "apply(state, command, context)", apply, (v4, v3, v4), (11,)))
     if params.predefined_time is not None:
         for what, fn in (("loop(0).g(r)", lambda f, r: f.loop(0).g(r)),
                          ("loop(0).g_inverse(y)", lambda f, r: f.loop(0).g_inverse(r))):

@@ -114,7 +114,7 @@ def constants(params, settings) -> LoopConstants:
     """
     paper = {"outer": ("PaperOuter", "ProportionalOuter"), "inner": ("PaperInner", "SlidingModeInner"),
              "compensator": ("T1FNN",), "estimator": ("KalmanFilter",), "sensor": ("GaussianNoise",),
-             "disturbance": ()}
+             "disturbance": (), "actuator": ()}
     for kind, allowed in paper.items():
         part = getattr(params, kind, None)
         if part is not None and type(part).__name__ not in allowed:

@@ -20,13 +20,15 @@ The kinds a user can replace (:data:`~fmomr_jax.registry.KINDS`), each a base cl
   inner law's torque, in place of the T1FNN (16)-(19);
 - :class:`Reference` (``reference``): the trajectory to track, in place of the circle (37);
 - :class:`Sensor` (``sensor``): the measured pose and velocity, in place of the paper's
-  Gaussian measurement noise;
+  Gaussian measurement noise; it may carry a state (a buffer of past samples: a latency);
 - :class:`Estimator` (``estimator``): the pose fed back to the outer law, from the measured
   pose and velocity, in place of the Kalman filter (21)-(25);
 - :class:`Plant` (``plant``): the robot over one sample, in place of the wheel dynamics (4)
   integrated by RK4 (or the kinematic plant);
 - :class:`Disturbance` (``disturbance``): an extra torque d(omega, t) on the wheels, added to
   the uncertainty F of (4);
+- :class:`Actuator` (``actuator``): the path from the controller's command (after the limits)
+  to the plant, with a state of its own (a computation delay, a motor's lag); none by default;
 - :class:`~fmomr_jax.model.predefined_time.PredefinedTimeFunction` (``predefined_time``): the g of
   both predefined-time laws in place of the paper's h.
 """
@@ -336,9 +338,47 @@ class Reference(Component):
 
 class Sensor(Component):
     """The measurement: in place of the paper's Gaussian noise on the measured pose and world
-    velocity (docs/model.md §8.1). Called once per sample, before the estimator."""
+    velocity (docs/model.md §8.1). Called once per sample, before the estimator.
+
+    A sensor defines :meth:`measure`. One with a memory (a latency: the pose of some samples
+    ago, docs/model.md §9.1) also defines :meth:`init`, its state at t = 0, and
+    :meth:`observe`, which the loop calls: by default it calls :meth:`measure` and keeps the
+    state (None: a stateless sensor adds nothing to the loop's carry)."""
 
     kind: ClassVar[str] = "sensor"
+
+    def init(self, pose, dtype):
+        """The state at t = 0, from the start pose: None (no state) by default.
+
+        Args:
+          pose: the start pose (X, Y, theta), ``Float[Array, "3"]``.
+          dtype: the loop's float dtype.
+
+        Returns:
+          A pytree of arrays of ``dtype`` (the delayed sensor: a ring buffer of past samples),
+          or None.
+        """
+        del pose, dtype
+        return None
+
+    def observe(self, state, pose, velocity, k, context):
+        """The measurement at t_k and the state after it; by default :meth:`measure`, the state
+        unchanged.
+
+        Args:
+          state: the state after t_{k-1} (:meth:`init`'s at k = 0).
+          pose: the true world pose (X, Y, theta) at t_k, ``Float[Array, "3"]``, m and rad.
+          velocity: the world velocity from the wheel speeds (2), turned with the estimated
+            heading, ``Float[Array, "3"]``, m/s and rad/s.
+          k: the sample index, an int32 scalar.
+          context: the :class:`~fmomr_jax.model.controllers.LoopContext`.
+
+        Returns:
+          ``(measured pose, measured velocity, next state)``: two ``Float[Array, "3"]`` and a
+          state of :meth:`init`'s shapes.
+        """
+        measured, measured_velocity = self.measure(pose, velocity, k, context)
+        return measured, measured_velocity, state
 
     def measure(self, pose, velocity, k, context):
         """The measurement at t_k.
@@ -414,17 +454,71 @@ class Disturbance(Component):
         raise NotImplementedError(f"{describe(type(self))} must define torque(wheel_speed, t)")
 
 
-class PlantInputs(NamedTuple):
-    """What the loop gives a :class:`Plant` for one sample: the actuation, held over it, and the
-    robot's constants (computed once per run, outside the scan)."""
+class Actuation(NamedTuple):
+    """The actuation of one sample: the controller's command after the twist, wheel-speed and
+    torque limits (what an :class:`Actuator` receives), or what the actuator applies to the
+    plant (what it returns)."""
 
     torque: Any
-    """tau, ``Float[Array, "4"]``, N m, after the torque limit."""
+    """tau, ``Float[Array, "4"]``, N m."""
     twist: Any
-    """The commanded body twist (v_x, v_y, w_z), ``Float[Array, "3"]``, m/s and rad/s, after the
-    twist limit."""
+    """The body twist (v_x, v_y, w_z), ``Float[Array, "3"]``, m/s and rad/s."""
     wheel_speed_d: Any
-    """omega_d = J twist (1), ``Float[Array, "4"]``, rad/s, after the wheel-speed limit."""
+    """omega_d = J twist (1), ``Float[Array, "4"]``, rad/s."""
+
+
+class Actuator(Component):
+    """The path from the controller's command to the plant: the loop passes the command of t_k
+    (after the limits) to :meth:`apply` and the plant receives what it returns, held over the
+    sample (docs/model.md §9.1). It may carry a state, started by :meth:`init` (a delay line, a
+    motor's lag). Without an actuator (``params.actuator`` None, the paper's loop) the plant
+    receives the command itself. The inner law's omega_d' (the backward difference) and e_w
+    stay those of the computed omega_d."""
+
+    kind: ClassVar[str] = "actuator"
+
+    def init(self, dtype):
+        """The state at t = 0: None (no state) by default.
+
+        Args:
+          dtype: the loop's float dtype.
+
+        Returns:
+          A pytree of arrays of ``dtype`` (:class:`~fmomr_jax.model.actuator.OneSampleDelay`:
+          an :class:`Actuation` of zeros), or None.
+        """
+        del dtype
+        return None
+
+    def apply(self, state, command: Actuation, context):
+        """What the plant receives over [t_k, t_{k+1}), and the state after the sample.
+
+        Args:
+          state: the state after t_{k-1} (:meth:`init`'s at k = 0).
+          command: the :class:`Actuation` the controller computed at t_k, after the limits.
+          context: the :class:`~fmomr_jax.model.controllers.LoopContext` (``context.k``,
+            ``context.t``, ``context.dt``).
+
+        Returns:
+          ``(applied, next state)``: the :class:`Actuation` the plant receives (each field of
+          the command's shape and dtype), and a state of :meth:`init`'s shapes.
+        """
+        raise NotImplementedError(f"{describe(type(self))} must define apply(state, command, context)")
+
+
+class PlantInputs(NamedTuple):
+    """What the loop gives a :class:`Plant` for one sample: the actuation, held over it, and the
+    robot's constants (computed once per run, outside the scan). The actuation is the command
+    after the limits, or, with an :class:`Actuator`, what the actuator applies."""
+
+    torque: Any
+    """tau, ``Float[Array, "4"]``, N m, after the torque limit (and the actuator)."""
+    twist: Any
+    """The body twist (v_x, v_y, w_z), ``Float[Array, "3"]``, m/s and rad/s, after the twist
+    limit (and the actuator)."""
+    wheel_speed_d: Any
+    """omega_d = J twist (1), ``Float[Array, "4"]``, rad/s, after the wheel-speed limit (and the
+    actuator)."""
     t: Any
     """t_k, the start of the sample, s."""
     heading: Any
@@ -482,6 +576,6 @@ class Plant(Component):
         raise NotImplementedError(f"{describe(type(self))} must define advance(pose, wheel_speed, inputs, context)")
 
 
-__all__ = ["Compensator", "Component", "Disturbance", "Estimator", "InnerInputs", "InnerLaw", "OuterLaw", "Plant",
-           "PlantInputs", "Reference", "Sensor", "component", "describe", "param", "section_schema", "static",
+__all__ = ["Actuation", "Actuator", "Compensator", "Component", "Disturbance", "Estimator", "InnerInputs", "InnerLaw",
+           "OuterLaw", "Plant", "PlantInputs", "Reference", "Sensor", "component", "describe", "param", "section_schema", "static",
            "static_fields"]

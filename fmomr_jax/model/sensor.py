@@ -11,6 +11,10 @@ inverse error function into every fusion that reads the noise and computes them 
 run, although every run has the same draw; materialised, the explorer's batch runs markedly
 faster (docs/performance.md). Where each run has its own seed (a sweep) the draw is per run
 anyway, and materialising it was slower, so it is left as it is.
+
+:class:`DelayedGaussianNoise` (``"delayed_gaussian"``) is the same noise on a measurement
+``latency`` samples old (docs/model.md §9.1): it keeps the last samples' true pose and velocity
+in a ring buffer, its state in the loop's carry.
 """
 
 from __future__ import annotations
@@ -20,8 +24,10 @@ from typing import Any
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from ..engine.fastmath import materialise
+from ..errors import ConfigError
 from ..registry import register
 from .components import Sensor, component, param, static
 
@@ -58,3 +64,78 @@ class GaussianNoise(Sensor):
     @classmethod
     def from_section(cls, values: dict):
         return dataclasses.replace(super().from_section(values), enabled=bool(values.get("enabled", True)))
+
+
+MAX_LATENCY = 32
+"""The longest latency, in samples, of the default ring buffer (``DelayedGaussianNoise.max_latency``):
+32 ms at the paper's Ts = 1 ms, beyond the latency of a motion-capture or camera pipeline
+(a few to some 30 ms), for a buffer of 33 x 6 numbers per run in the loop's carry. A longer
+latency takes a longer buffer, from Python: ``DelayedGaussianNoise(..., max_latency=n)``."""
+
+
+@register("sensor", "delayed_gaussian")
+@component
+class DelayedGaussianNoise(GaussianNoise):
+    """The paper's Gaussian noise on a measurement ``latency`` samples old (docs/model.md §9.1;
+    ``components.sensor = "delayed_gaussian"``, the ``[noise]`` section with ``latency``).
+
+    At sample k it reports the true pose and velocity of sample k - L (L = ``latency``) with the
+    noise drawn at k (the stream of :class:`GaussianNoise`, the same seed the same draw at k);
+    for k < L, before any sample that old, the start pose and zero velocity. L = 0 is
+    :class:`GaussianNoise`, bit for bit. L is traced: a sweep varies it and a new value never
+    recompiles; the buffer's length ``max_latency + 1`` is static.
+    """
+
+    latency: Any = param(0, low=0, high=MAX_LATENCY, low_open=False, high_open=False, integer=True, unit="samples",
+                         doc="the measurement's age L, in samples")
+    max_latency: int = static(MAX_LATENCY, doc="the longest latency the ring buffer holds, in samples")
+
+    def __post_init__(self):
+        # A concrete value out of the buffer's range is refused where it is made (a config's
+        # range is the default buffer's, checked before this); a traced one is clipped in observe.
+        if isinstance(self.latency, jax.core.Tracer):
+            return
+        value = np.asarray(self.latency)
+        if value.size and (np.any(value < 0) or np.any(value > self.max_latency)):
+            shown = value.tolist()
+            raise ConfigError(f"noise.latency = {shown} is out of range: allowed 0 <= latency <= max_latency = "
+                              f"{self.max_latency} (samples)")
+
+    def init(self, pose, dtype):
+        """The ring buffer at t = 0: every slot the start pose and zero velocity.
+
+        Args:
+          pose: the start pose (X, Y, theta), ``Float[Array, "3"]``.
+          dtype: the loop's float dtype.
+
+        Returns:
+          The buffer, ``Float[Array, "max_latency+1 6"]``: row j holds the true pose and
+          velocity of the last sample k with k mod (max_latency + 1) = j.
+        """
+        row = jnp.concatenate([jnp.asarray(pose, dtype), jnp.zeros(3, dtype)])
+        return jnp.tile(row, (self.max_latency + 1, 1))
+
+    def observe(self, state, pose, velocity, k, context):
+        """The noisy measurement of sample k - L, and the buffer with sample k written in.
+
+        Args:
+          state: the ring buffer after t_{k-1}.
+          pose: the true world pose at t_k, ``Float[Array, "3"]``.
+          velocity: the world velocity at t_k, ``Float[Array, "3"]``.
+          k: the sample index, an int32 scalar (the noise is drawn at k).
+          context: the :class:`~fmomr_jax.model.controllers.LoopContext`.
+
+        Returns:
+          ``(measured pose, measured velocity, next buffer)``.
+        """
+        slots = self.max_latency + 1
+        latency = jnp.clip(self.latency, 0, self.max_latency)
+        buffer = state.at[jnp.mod(k, slots)].set(jnp.concatenate([pose, velocity]))
+        # For k < L the slot (k - L) mod slots has not been written since t = 0 (L < slots): it
+        # still holds the start pose and zero velocity.
+        past = buffer[jnp.mod(k - latency, slots)]
+        measured, measured_velocity = self.measure(past[:3], past[3:], k, context)
+        return measured, measured_velocity, buffer
+
+
+__all__ = ["DelayedGaussianNoise", "GaussianNoise", "MAX_LATENCY"]
