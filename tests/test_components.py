@@ -247,7 +247,9 @@ def test_register_names_a_component_for_configs():
         registered("disturbance").pop("push")
     with pytest.raises(TypeError, match="allowed a subclass of OuterLaw"):
         fm.register("outer", "bad", Push)
-    with pytest.raises(fm.ConfigError, match="component kind 'actuator' is unknown"):
+    with pytest.raises(fm.ConfigError, match="component kind 'motor' is unknown"):
+        fm.register("motor", "x", Push)
+    with pytest.raises(TypeError, match="allowed a subclass of Actuator"):
         fm.register("actuator", "x", Push)
 
 
