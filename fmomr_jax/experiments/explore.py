@@ -170,7 +170,7 @@ class Explorer:
         schema = schema_for(self.data)
         controls = {}
         sections = dict(_SLIDERS)
-        for kind in ("outer", "inner", "compensator", "predefined_time", "disturbance"):
+        for kind in ("outer", "inner", "compensator", "predefined_time", "disturbance", "actuator"):
             if kind in self.data:
                 sections[kind] = tuple(self.data[kind])
         cfg = Config(self.data)
