@@ -63,13 +63,6 @@ def test_the_delayed_kinematic_plant_follows_the_last_samples_command_by_hand():
     assert np.abs(np.diff(s["pose"][:, 2])).max() > 0  # the heading does move
 
 
-def test_without_an_actuator_the_loop_carries_nothing_more_and_records_no_command():
-    cfg = fm.load_config("nominal", sets=SHORT)
-    result = fm.simulate(cfg.params, cfg.settings)
-    assert cfg.params.actuator is None and result.final_state.actuator is None and result.final_state.sensor is None
-    assert not {"command_torque", "command_twist", "command_wheel_speed_d"} & set(result.series)
-
-
 def test_latency_reports_the_truth_of_l_samples_ago_and_the_start_before():
     latency = 5
     cfg = _delayed(latency)
@@ -83,12 +76,15 @@ def test_latency_reports_the_truth_of_l_samples_ago_and_the_start_before():
 
 
 @pytest.mark.parametrize("preset", ["paper", "nominal"])
-def test_latency_zero_is_the_gaussian_sensor_bit_for_bit(preset):
+def test_latency_zero_is_the_gaussian_sensor_bit_for_bit_and_the_paper_loop_carries_nothing_more(preset):
     """The paper preset (noise, Kalman filter, dynamic plant) and the noise-free nominal one."""
     gaussian = fm.load_config(preset, sets=SHORT)
     delayed = fm.load_config(preset, sets=[*SHORT, "components.sensor=delayed_gaussian", "noise.latency=0"])
     assert type(delayed.params.sensor) is DelayedGaussianNoise and type(gaussian.params.sensor) is GaussianNoise
     a, b = fm.simulate(gaussian.params, gaussian.settings), fm.simulate(delayed.params, delayed.settings)
+    # The paper's loop: no actuator and a stateless sensor carry nothing more, record no command.
+    assert gaussian.params.actuator is None and a.final_state.actuator is None and a.final_state.sensor is None
+    assert not {"command_torque", "command_twist", "command_wheel_speed_d"} & set(a.series)
     for part in ("metrics", "series"):
         x, y = getattr(a, part), getattr(b, part)
         assert x.keys() == y.keys()
