@@ -325,3 +325,18 @@ def test_falsify_sampling_chunks_as_dask_tasks_give_the_local_report(executor, t
                      "--connect-timeout", "1"]) == 1
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and err[0].startswith("fmomr falsify: error: cannot reach the Dask scheduler"), err
+
+
+@pytest.mark.extended
+def test_verify_on_the_cluster_reaches_the_local_outcome_and_looks(executor, tmp_path):
+    """fmomr verify with chunks as Dask tasks (two at once): the same looks, outcome and run count
+    as in this process; the runs are the same lanes, so the same numbers."""
+    from fmomr_jax.experiments.verify import load_verify, verify
+
+    data = spec_dict(runs=24)
+    spec = load_verify(data, epsilon=0.2, chunk=6, max_runs=24)
+    local = verify(spec, progress=False)
+    remote = verify(spec, out=tmp_path / "v", progress=False, executor=executor)
+    assert (remote.outcome, remote.runs, remote.violations) == (local.outcome, local.runs, local.violations)
+    assert remote.report["looks"] == local.report["looks"]
+    assert_tables_identical(remote.table, local.table)
