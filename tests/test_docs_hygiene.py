@@ -230,26 +230,17 @@ def slugs(page: Path) -> set[str]:
 
 def site_files(root: Path = REPO) -> dict[Path, Path]:
     """The files the docs site adds from outside docs/ (the notebooks, the changelog), as
-    docs/ path -> repository file: docs/hooks/site.py's ``site_files()``, or where mkdocs is not
-    installed (the test extra alone) the same rule."""
-    docs = root / "docs"
-    hook = docs / "hooks" / "site.py"
-    found: dict[str, Path] | None = None
-    if hook.is_file() and root == REPO:
-        import importlib.util
+    docs/ path -> repository file: docs/hooks/site.py's ``site_files()``, which imports without
+    mkdocs (the test extra alone), for ``root``'s notebooks."""
+    import importlib.util
 
-        spec = importlib.util.spec_from_file_location("fmomr_docs_site_hook", hook)
-        try:
-            assert spec is not None and spec.loader is not None
-            module = importlib.util.module_from_spec(spec)
-            spec.loader.exec_module(module)
-            found = module.site_files()
-        except ImportError:  # mkdocs is the docs extra's
-            found = None
-    if found is None:
-        found = {f"notebooks/{nb.name}": nb for nb in sorted((root / "notebooks").glob("*.ipynb"))}
-        found["changelog.md"] = root / "CHANGELOG.md"
-    return {(docs / uri).resolve(): Path(path) for uri, path in found.items()}
+    docs = root / "docs"
+    spec = importlib.util.spec_from_file_location("fmomr_docs_site_hook", REPO / "docs" / "hooks" / "site.py")
+    assert spec is not None and spec.loader is not None
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    module.NOTEBOOKS, module.CHANGELOG = root / "notebooks", root / "CHANGELOG.md"  # a test's own tree
+    return {(docs / uri).resolve(): Path(path) for uri, path in module.site_files().items()}
 
 
 def top_dirs(root: Path) -> list[str]:

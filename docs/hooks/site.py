@@ -15,8 +15,12 @@ import argparse
 import os
 from pathlib import Path
 
-from mkdocs.plugins import event_priority
-from mkdocs.structure.files import File, Files
+try:
+    from mkdocs.plugins import event_priority
+except ImportError:  # the docs extra is not installed: site_files() still serves the link checker
+
+    def event_priority(priority):
+        return lambda hook: hook
 
 ROOT = Path(__file__).resolve().parents[2]
 NOTEBOOKS = ROOT / "notebooks"
@@ -35,8 +39,10 @@ def site_files() -> dict[str, Path]:
 
 
 @event_priority(100)  # before mkdocs-jupyter's on_files, which wraps the notebooks
-def on_files(files: Files, config) -> Files:
+def on_files(files, config):
     """Add the notebooks as ``notebooks/NAME.ipynb`` and the changelog as ``changelog.md``."""
+    from mkdocs.structure.files import File
+
     for uri, path in site_files().items():
         if path.suffix == ".ipynb":
             # A file of the repository root's tree, not a generated one: mkdocs-jupyter reads
