@@ -1,6 +1,7 @@
 """The sequential test of ``fmomr verify`` on Bernoulli streams of known violation probability p.
 
 For each p, ``--streams`` independent streams are fed to :func:`fmomr_jax.experiments.verify.decide`
+(:func:`~fmomr_jax.experiments.verify.operating_characteristic`)
 in looks of ``--chunk`` draws, up to ``--max-runs``: the share of each outcome and the median runs
 a decided stream used, against the fixed-sample count ln(1/(1 - C)) / epsilon. At p = epsilon
 both a certificate and a refutation are wrong, and each must stay below 1 - C; far from epsilon
@@ -14,30 +15,8 @@ from __future__ import annotations
 import argparse
 import time
 
-import numpy as np
-
 from fmomr_jax.experiments import confidence as C
-from fmomr_jax.experiments.verify import decide
-
-
-def run(p, epsilon, confidence, chunk, max_runs, streams, seed):
-    rng = np.random.default_rng(seed)
-    outcomes, used = [], []
-    for _ in range(streams):
-        k = n = 0
-        outcome = None
-        for look in range(1, max_runs // chunk + 1):
-            k += int(rng.binomial(chunk, p))
-            n += chunk
-            outcome = decide(k, n, look, epsilon, confidence)["outcome"]
-            if outcome:
-                break
-        outcomes.append(outcome or "undecided")
-        used.append(n)
-    outcomes, used = np.array(outcomes), np.array(used)
-    share = {o: float(np.mean(outcomes == o)) for o in ("certified", "refuted", "undecided")}
-    decided = outcomes != "undecided"
-    return share, (float(np.median(used[decided])) if decided.any() else None)
+from fmomr_jax.experiments.verify import operating_characteristic
 
 
 def main():
@@ -56,7 +35,8 @@ def main():
     print("|---|---|---|---|---|")
     t0 = time.perf_counter()
     for factor in (0.0, 0.25, 0.5, 1.0, 2.0, 4.0):
-        share, runs = run(factor * eps, eps, conf, args.chunk, args.max_runs, args.streams, args.seed)
+        share, runs = operating_characteristic(factor * eps, eps, conf, chunk=args.chunk, max_runs=args.max_runs,
+                                               streams=args.streams, seed=args.seed)
         runs_text = f"{runs:,.0f}" if runs is not None else "-"
         print(f"| {factor:g} epsilon | {share['certified']:.4f} | {share['refuted']:.4f} | {share['undecided']:.4f} | "
               f"{runs_text} |")

@@ -177,6 +177,9 @@ def test_g_is_finite_and_differentiable_away_from_zero_and_finite_in_float32(nam
     ("exponential", "predefined_time.p=1.5", r"^predefined_time.p = 1.5 is out of range: .*0.0 < p <= 1.0$"),
     ("fixed_time", "predefined_time.q=0.9", r"^predefined_time.q = 0.9 is out of range: .*1.0 < q$"),
     ("fixed_time_sup", "predefined_time.p=0", r"^predefined_time.p = 0 is out of range: .*0.0 < p < 1.0$"),
+    ("prescribed_time", "predefined_time.mu_max=0.5", r"^predefined_time.mu_max = 0.5 is out of range: .*1.0 <= mu_max$"),
+    ("prescribed_time", "predefined_time.k=0", r"^predefined_time.k = 0 is out of range: .*0.0 < k$"),
+    ("finite_time", "predefined_time.alpha=1", r"^predefined_time.alpha = 1 is out of range: .*0.0 <= alpha < 1.0$"),
 ])
 def test_a_bad_parameter_is_one_line_naming_the_field_value_and_range(name, setting, message):
     with pytest.raises(fm.ConfigError, match=message) as err:

@@ -209,14 +209,3 @@ def test_in_the_robot_loop_the_finite_time_law_settles_at_its_closed_form_time()
     assert e0 > 0.5 and predicted < 1.2
     np.testing.assert_allclose(float(m["predicted"][1]), predicted, rtol=1e-12)
     assert -1e-9 <= float(m["settling_time"][1]) - predicted <= 2 * dt
-
-
-@pytest.mark.parametrize(("name", "setting", "message"), [
-    ("prescribed_time", "predefined_time.mu_max=0.5", r"^predefined_time.mu_max = 0.5 is out of range: .*1.0 <= mu_max$"),
-    ("prescribed_time", "predefined_time.k=0", r"^predefined_time.k = 0 is out of range: .*0.0 < k$"),
-    ("finite_time", "predefined_time.alpha=1", r"^predefined_time.alpha = 1 is out of range: .*0.0 <= alpha < 1.0$"),
-])
-def test_a_bad_parameter_of_the_two_laws_is_one_line(name, setting, message):
-    with pytest.raises(fm.ConfigError, match=message) as err:
-        fm.load_config("nominal", {"components": {"predefined_time": name}}, sets=[setting])
-    assert "\n" not in str(err.value)

@@ -155,27 +155,10 @@ def test_a_violation_the_falsifier_finds_overrides_a_certificate(monkeypatch):
     assert "worst case found: margin -0.5 at initial.pose = [0.1, 0.2, 0.3]" in result.line
 
 
-def bernoulli_outcomes(p, epsilon, confidence, chunk, max_runs, streams, seed):
-    """The sequential test on ``streams`` Bernoulli(p) streams: the share of each outcome."""
-    rng = np.random.default_rng(seed)
-    counts = {"certified": 0, "refuted": 0, "undecided": 0}
-    for _ in range(streams):
-        k = n = 0
-        outcome = None
-        for look in range(1, max_runs // chunk + 1):
-            k += int(rng.binomial(chunk, p))
-            n += chunk
-            outcome = V.decide(k, n, look, epsilon, confidence)["outcome"]
-            if outcome:
-                break
-        counts[outcome or "undecided"] += 1
-    return {key: value / streams for key, value in counts.items()}
-
-
 @pytest.mark.parametrize(("p", "wrong"), [(0.05, "certified"), (0.05, "refuted")])
 def test_the_sequential_error_at_the_boundary_stays_below_one_minus_c(p, wrong):
     """p = epsilon, the hardest case for both errors: certifying (p is not below epsilon) and
     refuting (p is not above) are both wrong, each at most 1 - C = 5 % (here, with 1,500
     streams, within 3 standard errors of that)."""
-    shares = bernoulli_outcomes(p, 0.05, 0.95, chunk=50, max_runs=2000, streams=1500, seed=1)
+    shares, _ = V.operating_characteristic(p, 0.05, 0.95, chunk=50, max_runs=2000, streams=1500, seed=1)
     assert shares[wrong] <= 0.05 + 3 * (0.05 * 0.95 / 1500) ** 0.5, shares

@@ -171,6 +171,44 @@ def decide(violations: int, runs: int, look: int, epsilon: float, confidence: fl
             "outcome": outcome}
 
 
+def operating_characteristic(p: float, epsilon: float, confidence: float, *, chunk: int, max_runs: int,
+                              streams: int, seed: int = 0) -> tuple[dict, float | None]:
+    """The test on ``streams`` Bernoulli(p) streams of known violation probability p, in looks of
+    ``chunk`` draws up to ``max_runs``: how often it certifies, refutes or stays undecided
+    (benchmarks/sequential_error.py, docs/sweeps.md).
+
+    Args:
+      p: the streams' violation probability.
+      epsilon: the probability to certify below.
+      confidence: C.
+      chunk: draws per look.
+      max_runs: draws at most per stream.
+      streams: independent streams.
+      seed: the seed of ``numpy.random.default_rng``.
+
+    Returns:
+      ``({"certified": share, "refuted": share, "undecided": share}, median runs of the decided
+      streams or None)``.
+    """
+    rng = np.random.default_rng(seed)
+    outcomes, used = [], []
+    for _ in range(streams):
+        k = n = 0
+        outcome = None
+        for look in range(1, max_runs // chunk + 1):
+            k += int(rng.binomial(chunk, p))
+            n += chunk
+            outcome = decide(k, n, look, epsilon, confidence)["outcome"]
+            if outcome:
+                break
+        outcomes.append(outcome or "undecided")
+        used.append(n)
+    names, runs = np.array(outcomes), np.array(used)
+    decided = names != "undecided"
+    share = {o: float(np.mean(names == o)) for o in OUTCOMES}
+    return share, (float(np.median(runs[decided])) if decided.any() else None)
+
+
 @dataclass
 class VerifyResult:
     """What :func:`verify` returns."""
@@ -413,4 +451,4 @@ def outcome_line(report: dict, out: Path | None = None) -> str:
 
 
 __all__ = ["OUTCOMES", "VerifyResult", "VerifySpec", "counterexample", "decide", "load_verify", "look_alpha",
-           "outcome_line", "verify"]
+           "operating_characteristic", "outcome_line", "verify"]
