@@ -209,3 +209,19 @@ def test_in_the_robot_loop_the_finite_time_law_settles_at_its_closed_form_time()
     assert e0 > 0.5 and predicted < 1.2
     np.testing.assert_allclose(float(m["predicted"][1]), predicted, rtol=1e-12)
     assert -1e-9 <= float(m["settling_time"][1]) - predicted <= 2 * dt
+
+
+def test_both_laws_stay_finite_in_float32():
+    e = jnp.array([-1e30, -50.0, -1.0, 0.0, 1e-30, 1e-3, 3.0, 1e4, 3e38], jnp.float32)
+    f32 = lambda x: jnp.asarray(x, jnp.float32)  # noqa: E731
+    finite = laws.FiniteTimeFunction(f32(ALPHA), f32(A))
+    step = finite.exact_step(e, f32(T), f32(1e-3))
+    assert step.dtype == jnp.float32 and bool(jnp.all(jnp.isfinite(step))) and bool(jnp.all(jnp.abs(step) <= jnp.abs(e)))
+    pt = laws.PrescribedTimeFunction(f32(2.0), f32(100.0))
+    e = e[jnp.abs(e) <= 1e30]  # a rate is at most |e| / Ts: finite below the largest float times Ts
+    for t in (0.0, 0.3, T * (1 - 1 / 100), 0.7, 50.0):
+        for discretization in ("exact", "explicit"):
+            rate = pt.rate(e, f32(T), context(f32(t), discretization=discretization))
+            assert rate.dtype == jnp.float32 and bool(jnp.all(jnp.isfinite(rate))), (t, rate)
+        moved = e - f32(1e-3) * pt.rate(e, f32(T), context(f32(t)))
+        assert bool(jnp.all(jnp.abs(moved) <= jnp.abs(e) * (1 + 1e-6)))  # the exact sample never overshoots
