@@ -12,14 +12,16 @@ EXIT = """exit status: 0 certified (the violation probability is below --epsilon
 
 def register(sub):
     import argparse
+    import textwrap
 
     p = sub.add_parser(
         "verify", help="certify or refute the bound: sample until the violation probability is settled",
-        description="Draw runs of the sweep file's distribution chunk after chunk (its [sweep.vary] and seed) "
+        description=textwrap.fill(
+                    "Draw runs of the sweep file's distribution chunk after chunk (its [sweep.vary] and seed) "
                     "and stop as soon as the violation probability is settled at the confidence asked: certified "
                     "below --epsilon, refuted above it, or undecided after --max-runs. The test is sequential: its "
                     "error stays below 1 - confidence however many chunks it looks at (alpha spending over the "
-                    "looks, Clopper-Pearson bounds).",
+                    "looks, Clopper-Pearson bounds).", 78, break_on_hyphens=False),
         epilog=EXIT, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("file", metavar="FILE.toml", help="sweep file: a config plus a [sweep] table whose [sweep.vary] "
                                                      "draws at random")
