@@ -18,8 +18,9 @@ What it runs (over ``--t-final`` seconds, default 2, to keep it to a minute or t
 - each preset (paper, nominal) under each controller, one run each, metrics and final pose;
 - the first ``--runs`` runs (default 256) of every shipped sweep file, every metric column;
 - the tuning file's config, one run.
-Exit status of ``compare``: 0 when every key is bitwise equal, 1 otherwise (the report says
-by how much).
+Exit status of ``compare``: 0 when every key of the first file is in the second and bitwise
+equal, 1 otherwise (the report says by how much). A key only in the second (a new metric) is
+listed as added and does not fail the comparison; a key missing from the second does.
 """
 
 from __future__ import annotations
@@ -64,11 +65,15 @@ def fingerprint(t_final: float, runs: int) -> dict[str, np.ndarray]:
 
 
 def compare(a: dict, b: dict) -> tuple[bool, list[str]]:
+    """(every key of ``a`` bitwise equal in ``b``, the report's lines); keys only in ``b`` are added."""
     lines, same = [], True
     for key in sorted(set(a) | set(b)):
-        if key not in a or key not in b:
-            lines.append(f"{key}: only in {'the first' if key in a else 'the second'}")
+        if key not in b:
+            lines.append(f"{key}: only in the first")
             same = False
+            continue
+        if key not in a:
+            lines.append(f"{key}: added (only in the second)")
             continue
         x, y = np.atleast_1d(a[key]), np.atleast_1d(b[key])
         if x.shape != y.shape:
@@ -110,7 +115,11 @@ def main(argv=None) -> int:
         return 0
     a, b = dict(np.load(args.first)), dict(np.load(args.second))
     same, lines = compare(a, b)
-    print("\n".join(lines) if lines else f"all {len(a)} arrays bitwise equal")
+    added = sum(1 for line in lines if line.endswith("added (only in the second)"))
+    differing = [line for line in lines if not line.endswith("added (only in the second)")]
+    print("\n".join(lines))
+    print(f"all {len(a)} arrays of the first bitwise equal" + (f"; {added} added" if added else "")
+          if same else f"{len(differing)} of {len(a)} arrays of the first differ or are missing")
     return 0 if same else 1
 
 

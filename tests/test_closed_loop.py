@@ -169,7 +169,11 @@ def test_metrics_from_the_series():
     np.testing.assert_allclose(m["iae"], np.abs(e).sum(0) * dt, rtol=1e-10)
     np.testing.assert_allclose(m["ise"], (e**2).sum(0) * dt, rtol=1e-10)
     np.testing.assert_allclose(m["itae"], (t[:, None] * np.abs(e)).sum(0) * dt, rtol=1e-10)
-    np.testing.assert_allclose(m["peak_torque"], np.abs(np.asarray(r.series["torque"])).max())
+    tau = np.asarray(r.series["torque"])
+    np.testing.assert_allclose(m["peak_torque"], np.abs(tau).max())
+    np.testing.assert_allclose(m["mean_torque"], np.abs(tau).mean(), rtol=1e-10)
+    total_variation = np.abs(np.diff(tau, axis=0)).sum(0).mean()  # per wheel, averaged over the wheels
+    np.testing.assert_allclose(m["torque_variation"], total_variation / ((len(t) - 1) * dt), rtol=1e-10)
     for i in range(3):
         outside = np.nonzero(np.abs(e[:, i]) > cfg.settings.band)[0]
         expected = 0.0 if outside.size == 0 else (outside[-1] + 1) * dt

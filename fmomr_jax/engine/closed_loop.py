@@ -79,6 +79,8 @@ class SimulationResult(NamedTuple):
     - ``floor_rms``, ``floor_peak``: rms and peak of |e| over the last second;
     - ``soft_outside``: the smooth time spent outside the band, s (the tuner's);
     - ``peak_torque`` (N m), ``peak_wheel_speed`` (rad/s): scalars over the four wheels;
+    - ``mean_torque`` (N m): the mean over samples of the wheels' mean |tau|; ``torque_variation``
+      (N m/s): the torque's total variation per second (its chattering), averaged over the wheels;
     - ``status``: the :class:`~fmomr_jax.Status` code, an int32 scalar.
 
     ``series`` (with ``settings.record``): arrays over the samples, leading axis ``steps``:

@@ -9,7 +9,10 @@ sample times t_k = k Ts, k = 0..N-1, in the signal's unit (m, m, rad):
   signed extreme);
 - IAE = sum |e| Ts, ISE = sum e^2 Ts, ITAE = sum t |e| Ts (rectangle rule);
 - the noise floor: rms and peak of |e| over the last second (the whole run if shorter);
-- peak |tau| and peak |omega| over all wheels.
+- peak |tau| and peak |omega| over all wheels;
+- the mean torque: the mean over samples of the wheels' mean |tau_i| (N m), and the torque's
+  total variation per second: sum_k mean_i |tau_i(t_k) - tau_i(t_{k-1})| / ((N - 1) Ts)
+  (N m/s), the command's chattering.
 
 The carry costs O(1) memory per run, so a sweep keeps no time series.
 """
@@ -64,6 +67,10 @@ def init(e0, dtype):
         "peak_torque": jnp.zeros((), dtype),
         "peak_wheel_speed": jnp.zeros((), dtype),
         "soft_outside": z3,
+        "torque_abs_sum": jnp.zeros((), dtype),
+        "torque_variation_sum": jnp.zeros((), dtype),
+        "torque_prev": jnp.zeros(4, dtype),
+        "torque_count": jnp.zeros((), dtype),
     }
 
 
@@ -101,8 +108,18 @@ def accumulate(carry, *, k, t, error, torque, wheel_speed, alive, healthy, setti
         "peak_torque": jnp.maximum(carry["peak_torque"], max_abs(torque)),
         "peak_wheel_speed": jnp.maximum(carry["peak_wheel_speed"], max_abs(wheel_speed)),
         "soft_outside": carry["soft_outside"] + dt / (1.0 + jnp.exp(-(a - settings.band) / kappa)),
+        # Mean |tau| and its variation per wheel; the first sample has no predecessor.
+        "torque_abs_sum": carry["torque_abs_sum"] + jnp.mean(jnp.abs(torque)),
+        "torque_variation_sum": carry["torque_variation_sum"]
+        + jnp.where(k > 0, jnp.mean(jnp.abs(torque - carry["torque_prev"])), 0.0),
+        "torque_prev": torque,
+        "torque_count": carry["torque_count"] + 1.0,
     }
-    gate = {"peak_torque": alive & healthy, "peak_wheel_speed": alive & healthy}
+    # The torque's metrics count only healthy steps (a failed step's torque may be inf or NaN);
+    # they are a prefix of the samples, so consecutive counted samples are consecutive in time.
+    torque_gate = alive & healthy
+    gate = {"peak_torque": torque_gate, "peak_wheel_speed": torque_gate, "torque_abs_sum": torque_gate,
+            "torque_variation_sum": torque_gate, "torque_prev": torque_gate, "torque_count": torque_gate}
     return {key: jnp.where(gate.get(key, alive), new[key], carry[key]) for key in carry}
 
 
@@ -160,5 +177,7 @@ def finalize(carry, *, status, bound, settings, predicted):
         "soft_outside": carry["soft_outside"],
         "peak_torque": carry["peak_torque"],
         "peak_wheel_speed": carry["peak_wheel_speed"],
+        "mean_torque": carry["torque_abs_sum"] / jnp.maximum(carry["torque_count"], 1.0),
+        "torque_variation": carry["torque_variation_sum"] / (jnp.maximum(carry["torque_count"] - 1.0, 1.0) * settings.dt),
         "status": status,
     }

@@ -389,7 +389,8 @@ def _simulate_batched(k: LoopConstants, poses, n_steps, wheel_speeds, noise):
     acc = {"last_outside": np.full((3, B), -1, np.int64), "e_max": e0.copy(), "e_min": e0.copy(),
            "iae": np.zeros((3, B)), "ise": np.zeros((3, B)), "itae": np.zeros((3, B)), "floor_sq": np.zeros((3, B)),
            "floor_peak": np.zeros((3, B)), "floor_count": np.zeros(B), "peak_torque": np.zeros(B),
-           "peak_wheel_speed": np.zeros(B), "soft_outside": np.zeros((3, B))}
+           "peak_wheel_speed": np.zeros(B), "soft_outside": np.zeros((3, B)), "torque_abs_sum": np.zeros(B),
+           "torque_variation_sum": np.zeros(B), "torque_prev": np.zeros((4, B)), "torque_count": np.zeros(B)}
     floor_start = max(k.t_final - 1.0, 0.0)
     kappa = 0.1 * k.band
 
@@ -484,6 +485,13 @@ def _simulate_batched(k: LoopConstants, poses, n_steps, wheel_speeds, noise):
                                                                  np.max(np.abs(omega), axis=0)), acc["peak_wheel_speed"])
         acc["soft_outside"] = np.where(gate, acc["soft_outside"] + dt / (1.0 + np.exp(-(a - k.band) / kappa)),
                                        acc["soft_outside"])
+        variation = np.mean(np.abs(torque - acc["torque_prev"]), axis=0) if step > 0 else np.zeros(B)
+        acc["torque_abs_sum"] = np.where(gate_peak, acc["torque_abs_sum"] + np.mean(np.abs(torque), axis=0),
+                                         acc["torque_abs_sum"])
+        acc["torque_variation_sum"] = np.where(gate_peak, acc["torque_variation_sum"] + variation,
+                                               acc["torque_variation_sum"])
+        acc["torque_prev"] = np.where(gate_peak, torque, acc["torque_prev"])
+        acc["torque_count"] = np.where(gate_peak, acc["torque_count"] + 1.0, acc["torque_count"])
 
         pose = np.where(healthy, new_pose, pose)
         omega = np.where(healthy, new_omega, omega)
@@ -527,7 +535,10 @@ def _finalize(acc, e0, status, k: LoopConstants, n):
                 "within_bound": within, "overshoot": overshoot, "iae": acc["iae"], "ise": acc["ise"], "itae": acc["itae"],
                 "floor_rms": np.sqrt(acc["floor_sq"] / count), "floor_peak": acc["floor_peak"],
                 "soft_outside": acc["soft_outside"], "peak_torque": acc["peak_torque"],
-                "peak_wheel_speed": acc["peak_wheel_speed"], "status": status}
+                "peak_wheel_speed": acc["peak_wheel_speed"],
+                "mean_torque": acc["torque_abs_sum"] / np.maximum(acc["torque_count"], 1.0),
+                "torque_variation": acc["torque_variation_sum"] / (np.maximum(acc["torque_count"] - 1.0, 1.0) * k.dt),
+                "status": status}
 
 
 # ---------------------------------------------------------------------------------------------
@@ -590,6 +601,8 @@ def _run_scalar(k: LoopConstants, pose0, n):
     last_outside, e_max, e_min = [-1] * 3, list(e0), list(e0)
     iae, ise, itae, floor_sq, floor_peak, soft = ([0.0] * 3 for _ in range(6))
     floor_count = peak_torque = peak_w = 0.0
+    torque_abs_sum = torque_variation_sum = torque_count = 0.0
+    tau_prev = [0.0] * 4
     floor_start, kappa = max(k.t_final - 1.0, 0.0), 0.1 * k.band
 
     for step in range(n):
@@ -660,12 +673,18 @@ def _run_scalar(k: LoopConstants, pose0, n):
             if healthy:
                 peak_torque = max(peak_torque, max(abs(x) for x in tau))
                 peak_w = max(peak_w, max(abs(x) for x in omega))
+                torque_abs_sum += sum(abs(x) for x in tau) / 4.0
+                if step > 0:
+                    torque_variation_sum += sum(abs(x - y) for x, y in zip(tau, tau_prev)) / 4.0
+                tau_prev = tau
+                torque_count += 1.0
         if healthy:
             pose, omega, weights, estimate, cov, mv_prev, wd_prev = npose, nomega, nweights, est, ncov, mv, wd
         status = new_status
     acc = {"last_outside": last_outside, "e_max": e_max, "e_min": e_min, "iae": iae, "ise": ise, "itae": itae,
                "floor_sq": floor_sq, "floor_peak": floor_peak, "floor_count": floor_count, "peak_torque": peak_torque,
-               "peak_wheel_speed": peak_w, "soft_outside": soft}
+               "peak_wheel_speed": peak_w, "soft_outside": soft, "torque_abs_sum": torque_abs_sum,
+               "torque_variation_sum": torque_variation_sum, "torque_prev": tau_prev, "torque_count": torque_count}
     state = {"pose": pose, "wheel_speed": omega, "compensator": weights if k.controller in NETWORK else None,
              "estimate": estimate, "estimator": cov if k.filter else None, "status": status}
     return e0, acc, state
