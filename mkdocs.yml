@@ -110,6 +110,7 @@ nav:
       - Monte Carlo sweeps: sweeps.md
       - Gradient tuning: tuning.md
       - Falsification: falsification.md
+      - Comparing laws: compare.md
       - On a Dask cluster: distributed.md
       - The explorer: exploration.md
       - Writing a component: components.md

@@ -22,6 +22,7 @@ from .engine.batch import simulate_batch, simulate_initial_conditions  # noqa: E
 from .engine.closed_loop import LoopState, SimulationResult, System, make_system, simulate, step, tracking_error  # noqa: E402
 from .engine.metrics import AXES, STATUS_NAMES, Status  # noqa: E402
 from .engine.programs import release as release_compiled  # noqa: E402
+from .experiments.compare import compare  # noqa: E402
 from .experiments.falsification import falsify  # noqa: E402
 from .experiments.sweep import sweep  # noqa: E402
 from .experiments.tuning import tune  # noqa: E402
@@ -97,6 +98,7 @@ __all__ = [
     "System",
     "T1FNN",
     "batch_axes",
+    "compare",
     "component",
     "falsify",
     "get_field",

@@ -11,7 +11,7 @@ import importlib
 import sys
 
 # Subcommand modules, in --help order.
-COMMANDS = ["simulate", "sweep", "tune", "falsify", "figures", "bench"]
+COMMANDS = ["simulate", "sweep", "tune", "falsify", "compare", "figures", "bench"]
 
 
 def _command_module(name):
@@ -23,7 +23,7 @@ def _command_module(name):
         raise
 
 
-DESCRIPTION = ("Simulate, sweep, tune, falsify and benchmark the closed loop of Qin et al. (2023): a Mecanum-wheeled "
+DESCRIPTION = ("Simulate, sweep, tune, falsify, compare and benchmark the closed loop of Qin et al. (2023): a Mecanum-wheeled "
                "robot under predefined-time fuzzy neural network control.")
 EPILOG = """exit status: 0 done (a verdict that the bound did not hold is a result, not a failure);
 1 the job could not finish (an output that cannot be written, a Dask scheduler that cannot be

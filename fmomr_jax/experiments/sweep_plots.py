@@ -53,7 +53,16 @@ def analytic_curves(spec, e0_max: dict, points: int = 200) -> dict:
     return out
 
 
-def _png(fig) -> bytes:
+def figure_png(fig) -> bytes:
+    """A matplotlib figure as PNG bytes (110 dpi), the figure closed (the sweep's and the
+    comparison's figures are written through it).
+
+    Args:
+      fig: a ``matplotlib.figure.Figure``.
+
+    Returns:
+      The PNG file's bytes.
+    """
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=110)
     plt.close(fig)
@@ -86,7 +95,7 @@ def settling_vs_e0(table, spec) -> bytes:
         ax.set_title(f"{axis} (band {spec.config.data['settings']['band']:g})")
         ax.legend(fontsize=7, loc="upper left")
     fig.tight_layout()
-    return _png(fig)
+    return figure_png(fig)
 
 
 def settling_hist(table, spec) -> bytes:
@@ -104,7 +113,7 @@ def settling_hist(table, spec) -> bytes:
         ax.set_title(f"{axis}: {never} never settled" if never else axis)
         ax.legend(fontsize=7)
     fig.tight_layout()
-    return _png(fig)
+    return figure_png(fig)
 
 
 def map_coordinate(table, dist) -> tuple[np.ndarray, str, str]:
@@ -161,7 +170,7 @@ def violation_map(table, spec) -> bytes:
     ax.set_ylabel(l2)
     ax.set_title(f"where the bound holds ({int(counts.sum()):,} runs)")
     fig.tight_layout()
-    return _png(fig)
+    return figure_png(fig)
 
 
 def all_plots(table, spec) -> dict[str, bytes]:

@@ -24,7 +24,7 @@ import jax.numpy as jnp
 
 from ..engine.fastmath import matvec, sincos_at
 from ..registry import register
-from .components import Plant, PlantInputs, component, static
+from .components import Disturbance, Plant, PlantInputs, component, param, static
 from .dynamics import resolve_uncertainty, wheel_acceleration
 from .kinematics import rotate_to_world
 
@@ -115,3 +115,31 @@ PLANT_CLASSES = {"dynamic": DynamicPlant, "kinematic": KinematicPlant}
 """The paper's plants, by the name ``components.plant`` gives."""
 
 __all__ = ["PLANT_CLASSES", "DynamicPlant", "KinematicPlant", "rk4"]
+
+
+@register("disturbance", "wheel_sinusoid")
+@component
+class WheelSinusoid(Disturbance):
+    """A sinusoidal torque on each wheel, d_i(t) = amplitude_i sin(2 pi frequency_i t + phase_i)
+    (``components.disturbance = "wheel_sinusoid"``): a periodic load the controller does not
+    model, added to the uncertainty F of (4). Every field is a 4-vector, one entry per wheel,
+    and traced (a sweep may draw it; a new value never recompiles). The defaults are a 2e4 N m,
+    2 Hz load with the wheels a quarter period apart."""
+
+    amplitude: Any = param((2e4, 2e4, 2e4, 2e4), low=0.0, low_open=False, size=4, unit="N m",
+                           doc="the peak torque per wheel")
+    frequency: Any = param((2.0, 2.0, 2.0, 2.0), low=0.0, low_open=False, size=4, unit="Hz")
+    phase: Any = param((0.0, 1.5707963267948966, 3.141592653589793, 4.71238898038469), size=4, unit="rad")
+
+    def torque(self, wheel_speed, t):
+        """d(t) = amplitude sin(2 pi frequency t + phase), ``Float[Array, "4"]``, N m.
+
+        Args:
+          wheel_speed: omega, ``Float[Array, "4"]``, rad/s (unused: the load depends on time only).
+          t: the time, s.
+
+        Returns:
+          d, ``Float[Array, "4"]``, N m.
+        """
+        del wheel_speed
+        return self.amplitude * jnp.sin(2.0 * jnp.pi * self.frequency * t + self.phase)
