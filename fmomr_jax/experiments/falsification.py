@@ -48,6 +48,7 @@ One compiled forward function (width ``block``) and one compiled gradient functi
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import sys
 import time
@@ -453,15 +454,35 @@ def cmaes_fitness(margin, z, projected) -> np.ndarray:
     return np.asarray(margin) + np.sum((np.asarray(z) - np.asarray(projected)) ** 2, axis=1)
 
 
-def _cmaes(spec, evaluator, log, progress):
+@functools.lru_cache(maxsize=16)
+def cmaes_strategy(population: int, dim: int):
+    """evosax's ``CMA_ES`` for ``population`` x ``dim``, one instance per shape and process.
+
+    Its ``ask`` and ``tell`` are jitted with the instance static: a new instance per search
+    compiled them again (3.5 s a search on 2 cores, measured), one per shape compiles them
+    once. The instance holds no search state (that is the ``state`` it returns), so sharing it
+    changes no number.
+
+    Args:
+      population: CMA-ES's population size.
+      dim: the dimension of the searched set's coordinates.
+
+    Returns:
+      The ``evosax.algorithms.CMA_ES`` instance.
+    """
     from evosax.algorithms import CMA_ES
 
+    with jax.numpy_dtype_promotion("standard"):  # evosax mixes bools and floats
+        return CMA_ES(population_size=population, solution=jnp.zeros(dim))
+
+
+def _cmaes(spec, evaluator, log, progress):
     space, lam = spec.space, spec.cmaes_population
     generations = spec.budget // lam
     rest = spec.budget - generations * lam
     key = jax.random.key(_key(spec, "cmaes"))
     with jax.numpy_dtype_promotion("standard"):  # evosax mixes bools and floats
-        es = CMA_ES(population_size=lam, solution=jnp.zeros(space.dim))
+        es = cmaes_strategy(lam, space.dim)
         params = es.default_params.replace(std_init=spec.cmaes_sigma)
         key, k0 = jax.random.split(key)
         state = es.init(k0, jnp.asarray(space.centre()), params)
