@@ -470,7 +470,8 @@ def compare(source, *, runs=None, seed=None, chunk=None, sets=(), out=None, resu
     finally:
         bar.close()
     timing["wall_s"] = time.perf_counter() - t0
-    return R.finish(spec, cells, tables, tuned, timing, out, plots)
+    summary, line, md = R.finish(spec, cells, tables, tuned, timing, out, plots)
+    return CompareResult(cells, summary, line, md, out)
 
 
 __all__ = ["COMPARE_TABLE", "CompareResult", "CompareSpec", "TUNE_DEFAULTS", "compare", "load_compare"]

@@ -318,9 +318,8 @@ def finish(spec, cells: dict, tables: dict, tuned: dict, timing: dict, out: Path
       plots: write the PNG figures.
 
     Returns:
-      The :class:`~fmomr_jax.experiments.compare.CompareResult`.
+      ``(summary, verdict, table_md)``: ``compare.json``'s content, the last line, ``table.md``'s text.
     """
-    from .compare import CompareResult
     from .sweep_store import atomic_write
 
     line = verdict(spec, cells)
@@ -343,7 +342,7 @@ def finish(spec, cells: dict, tables: dict, tuned: dict, timing: dict, out: Path
             for law in spec.laws:
                 atomic_write(out / "settling_vs_e0" / f"{law}.png", settling_plot(spec, law, tables))
         atomic_write(out / "compare.json", (json.dumps(jsonable(summary), indent=1) + "\n").encode())
-    return CompareResult(cells, summary, line, md, out)
+    return summary, line, md
 
 
 __all__ = ["COLUMNS", "cell_metrics", "finish", "from_json", "heatmap", "holds_by_law", "jsonable", "needed_columns",
