@@ -301,3 +301,34 @@ def test_tuned_mode(tmp_path):
     lines: list[str] = []
     C.compare(data, out=tmp_path / "t", resume=True, progress=False, log=lines.append)
     assert any("tuned values reused" in line for line in lines)
+
+
+def test_the_wheel_disturbance_of_the_shipped_scenario():
+    """d_i(t) = amplitude_i sin(2 pi frequency_i t + phase_i), the wheels a quarter period apart."""
+    import jax.numpy as jnp
+
+    from fmomr_jax.model.plant import WheelSinusoid
+    from fmomr_jax.registry import registered
+
+    assert registered("disturbance")["wheel_sinusoid"] is WheelSinusoid
+    d = WheelSinusoid(amplitude=jnp.full(4, 2e3), frequency=jnp.full(4, 2.0),
+                      phase=jnp.array([0.0, np.pi / 2, np.pi, 3 * np.pi / 2]))
+    t = 0.1
+    expected = 2e3 * np.sin(2 * np.pi * 2.0 * t + np.array([0.0, np.pi / 2, np.pi, 3 * np.pi / 2]))
+    np.testing.assert_allclose(np.asarray(d.torque(jnp.zeros(4), t)), expected, rtol=1e-14)
+
+
+@pytest.mark.extended
+def test_dask_executor_gives_the_same_table(tiny_out, tmp_path):
+    """--executor dask: each cell's sweep chunks and random-search chunks as Dask tasks; the same
+    table as in this process (about 40 s on 2 cores: two worker processes compile their own)."""
+    pytest.importorskip("distributed")
+    import tomli_w
+
+    from fmomr_jax.cli.main import main
+
+    path = tmp_path / "tiny.toml"
+    path.write_text(tomli_w.dumps(tiny()))
+    assert main(["compare", str(path), "--out", str(tmp_path / "d"), "--no-progress", "--no-plots",
+                 "--executor", "dask", "--workers", "2"]) == 0
+    assert (tmp_path / "d" / "table.csv").read_bytes() == (tiny_out[0] / "table.csv").read_bytes()

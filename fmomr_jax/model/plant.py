@@ -123,10 +123,10 @@ class WheelSinusoid(Disturbance):
     """A sinusoidal torque on each wheel, d_i(t) = amplitude_i sin(2 pi frequency_i t + phase_i)
     (``components.disturbance = "wheel_sinusoid"``): a periodic load the controller does not
     model, added to the uncertainty F of (4). Every field is a 4-vector, one entry per wheel,
-    and traced (a sweep may draw it; a new value never recompiles). The defaults are a 2e4 N m,
+    and traced (a sweep may draw it; a new value never recompiles). The defaults are a 2e3 N m,
     2 Hz load with the wheels a quarter period apart."""
 
-    amplitude: Any = param((2e4, 2e4, 2e4, 2e4), low=0.0, low_open=False, size=4, unit="N m",
+    amplitude: Any = param((2e3, 2e3, 2e3, 2e3), low=0.0, low_open=False, size=4, unit="N m",
                            doc="the peak torque per wheel")
     frequency: Any = param((2.0, 2.0, 2.0, 2.0), low=0.0, low_open=False, size=4, unit="Hz")
     phase: Any = param((0.0, 1.5707963267948966, 3.141592653589793, 4.71238898038469), size=4, unit="rad")
