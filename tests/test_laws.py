@@ -15,7 +15,12 @@ from scipy.integrate import quad, solve_ivp
 
 import fmomr_jax as fm
 from fmomr_jax.model import laws
-from fmomr_jax.model.predefined_time import PREDEFINED_TIME_FUNCTIONS, ArctanFunction, PaperPredefinedTime
+from fmomr_jax.model.predefined_time import (
+    PREDEFINED_TIME_FUNCTIONS,
+    ArctanFunction,
+    PaperPredefinedTime,
+    numeric_inverse,
+)
 
 T = 0.5
 ALPHA, BETA, P, Q = 0.5, 0.5, 0.5, 2.0
@@ -154,6 +159,56 @@ def test_the_incomplete_beta_closed_form_is_the_integral_by_quadrature(params):
         closed = float(laws.fixed_time_integral(jnp.asarray(r), *params))
         np.testing.assert_allclose(closed, polyakov_t(r, *params), rtol=1e-9, err_msg=f"r = {r}")
     assert float(laws.fixed_time_integral(jnp.asarray(0.0), *params)) == 0.0
+
+
+@pytest.mark.parametrize("a", [0.01, 1 / 3, 0.5, 0.99])
+def test_the_incomplete_beta_series_is_scipys_betainc_to_rounding(a):
+    from scipy.special import betainc
+
+    x = np.linspace(-36.0, 36.0, 721)
+    v, w = 1 / (1 + np.exp(-x)), 1 / (1 + np.exp(x))  # V and 1 - V, each to full precision
+    reference = np.where(x <= 0, betainc(a, 1 - a, v), 1 - betainc(1 - a, a, w))
+    complement = np.where(x >= 0, betainc(1 - a, a, w), 1 - betainc(a, 1 - a, v))
+    value = jax.jit(laws._incomplete_beta_of_log_odds)(jnp.asarray(x), a, 1 - a)
+    np.testing.assert_allclose(value, reference, rtol=5e-13)
+    np.testing.assert_allclose(laws._incomplete_beta_of_log_odds(jnp.asarray(-x), 1 - a, a), complement, rtol=5e-13)
+    # d/dx I = V^a (1 - V)^(1-a) / B(a, 1 - a), and a derivative in a (p, q) by finite differences
+    slope = jax.vmap(jax.grad(laws._incomplete_beta_of_log_odds), in_axes=(0, None, None))(jnp.asarray(x), a, 1 - a)
+    np.testing.assert_allclose(slope, v**a * w ** (1 - a) * math.sin(math.pi * a) / math.pi, rtol=1e-12)
+    da = jax.grad(lambda c: laws._incomplete_beta_of_log_odds(0.3, c, 1 - c))(a)
+    eps = 1e-6 * a
+    fd = (betainc(a + eps, 1 - a - eps, 1 / (1 + math.exp(-0.3))) - betainc(a - eps, 1 - a + eps, 1 / (1 + math.exp(-0.3)))) / (2 * eps)
+    np.testing.assert_allclose(float(da), fd, rtol=1e-6)
+
+
+@pytest.mark.parametrize("params", [(ALPHA, BETA, P, Q), (1.0, 1.0, 0.3, 1.5), (2.0, 0.1, 0.1, 5.0),
+                                    (0.5, 0.5, 0.9, 1.1), (1.0, 1.0, 0.5, 50.0), (10.0, 0.01, 0.05, 3.0)])
+def test_the_fixed_time_newton_inverse_solves_g_to_rounding_and_agrees_with_bisection(params):
+    # Backward error relative to the nearer end, min(y, 1 - y): what the floats allow.
+    y = jnp.concatenate([jnp.logspace(-15, -0.31, 120), 1 - jnp.logspace(-10, -0.31, 120)])
+    r = jax.jit(laws.fixed_time_inverse)(y, *params)  # as the loop runs it: compiled
+    g = laws._fixed_time_fraction(r, *params)
+    assert float(jnp.max(jnp.abs(g - y) / jnp.minimum(y, 1 - y))) < 1e-12
+    bisected = numeric_inverse(lambda a: laws._fixed_time_fraction(a, *params), y)
+    # Nearer 1 the float y holds few digits of 1 - y (1e-6 relative at 1 - 1e-10), and the
+    # bisection's r is any point of the plateau where g rounds to y: compared where 1 - y > 1e-6.
+    held = np.asarray(1 - y > 1e-6)
+    np.testing.assert_allclose(np.asarray(r)[held], np.asarray(bisected)[held], rtol=1e-8)
+
+
+def test_the_fixed_time_inverse_has_the_implicit_gradient_and_no_nan_beyond_the_floats():
+    def inverse(x, y):
+        return laws.fixed_time_inverse(y, x[0], x[1], P, Q)
+    x, y, eps = jnp.array([0.5, 0.7]), 0.3, 1e-6
+    grad = jax.grad(inverse, argnums=(0, 1))(x, y)
+    fd = [(inverse(x.at[i].add(eps), y) - inverse(x.at[i].add(-eps), y)) / (2 * eps) for i in range(2)]
+    np.testing.assert_allclose(grad[0], fd, rtol=1e-7)
+    np.testing.assert_allclose(grad[1], (inverse(x, y + eps) - inverse(x, y - eps)) / (2 * eps), rtol=1e-7)
+    # q - p = 0.02: r for y near 0 or 1 is beyond float64 (e^(36/0.02)); clipped, gradient finite.
+    far = jnp.array([1e-12, 0.5, 1 - 1e-12])
+    r = laws.fixed_time_inverse(far, 0.01, 10.0, 0.99, 1.01)
+    assert float(r[0]) == 0.0 and float(r[2]) == float(jnp.finfo(jnp.float64).max)
+    assert bool(jnp.all(jnp.isfinite(jax.grad(lambda v: laws.fixed_time_inverse(v, 0.01, 10.0, 0.99, 1.01).sum())(far))))
 
 
 @pytest.mark.parametrize("name", NAMES)

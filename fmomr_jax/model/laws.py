@@ -41,10 +41,10 @@ from typing import Any, ClassVar
 
 import jax
 import jax.numpy as jnp
-from jax.scipy.special import betainc, betaln
+from jax.scipy.special import betaln
 
 from .components import component, param
-from .predefined_time import PredefinedTimeFunction, safe_positive
+from .predefined_time import PredefinedTimeFunction, derivative, safe_positive
 
 
 @jax.custom_jvp
@@ -169,28 +169,35 @@ class ExponentialFunction(PredefinedTimeFunction):
 # Fixed time: Polyakov 2012 and its least upper bound (Aldana-Lopez et al. 2019)
 # ---------------------------------------------------------------------------------------------
 
-_TAIL = 36.0
-"""|log-odds| beyond which I_V is its leading tail term (relative error below 1e-15)."""
+_SERIES_TERMS = 60
+"""Terms of the series of :func:`_incomplete_beta_of_log_odds`: at V <= 1/2 the remainder after
+60 is below 2 (1/2)^60 = 1.7e-18 of the sum."""
 
 
 def _incomplete_beta_of_log_odds(x, a, b):
-    """I_V(a, b) at V = 1/(1 + exp(-x)), for every finite x, finite and differentiable in x.
+    """I_V(a, b) at V = 1/(1 + exp(-x)), for a + b = 1 (the fixed-time laws' m_p + m_q) and every
+    finite x, finite and differentiable in x, a and b.
 
-    |x| <= 36: JAX's betainc on the smaller of V and 1 - V (the complement
-    I_V(a, b) = 1 - I_(1-V)(b, a) keeps the digits near 1). Beyond: the tails'
-    leading terms I_V ~ V^a / (a B(a, b)) and 1 - I_V ~ (1 - V)^b / (b B(a, b)),
-    relative error about V (resp. 1 - V) < 2.4e-16, which keep the value and its gradient in x
-    finite where V or 1 - V underflows (float32 below about 1e-38).
+    On the smaller of V and 1 - V, s <= 1/2 (the complement I_V(a, b) = 1 - I_(1-V)(b, a) keeps
+    the digits near 1), the hypergeometric series of DLMF 8.17.8 with a + b = 1,
+
+        I_s(a, b) = s^a (1 - s)^b / (a B(a, b)) sum_n n! / (a + 1)_n s^n,
+
+    whose terms fall at least as fast as s^n: :data:`_SERIES_TERMS` terms in Horner form, one
+    fused expression with no data-dependent loop (JAX's betainc is a continued fraction in a
+    while loop of up to 600 steps that every lane of a batch waits on). The prefactor is
+    taken in logs (``log_sigmoid``), so the value and its gradient stay finite where V or
+    1 - V underflows (float32 below about 1e-38).
     """
-    ln_beta = betaln(a, b)
-    low_tail = jnp.exp(a * jax.nn.log_sigmoid(x) - jnp.log(a) - ln_beta)
-    high_tail = -jnp.expm1(b * jax.nn.log_sigmoid(-x) - jnp.log(b) - ln_beta)
-    xc = jnp.clip(x, -_TAIL, _TAIL)
-    left = xc <= 0
-    s = jax.nn.sigmoid(jnp.where(left, xc, -xc))  # <= 1/2
-    inner = betainc(jnp.where(left, a, b), jnp.where(left, b, a), s)
-    mid = jnp.where(left, inner, 1.0 - inner)
-    return jnp.where(x < -_TAIL, low_tail, jnp.where(x > _TAIL, high_tail, mid))
+    left = x <= 0
+    xs = jnp.where(left, x, -x)  # the log-odds of s = min(V, 1 - V)
+    aa, bb = jnp.where(left, a, b), jnp.where(left, b, a)
+    s = jax.nn.sigmoid(xs)
+    total = jnp.ones_like(s)
+    for n in range(_SERIES_TERMS, 0, -1):
+        total = 1.0 + s * (n / (n + aa)) * total
+    inner = jnp.exp(aa * jax.nn.log_sigmoid(xs) + bb * jax.nn.log_sigmoid(-xs) - jnp.log(aa) - betaln(aa, bb)) * total
+    return jnp.where(left, inner, 1.0 - inner)
 
 
 def _fixed_time_exponents(p, q):
@@ -255,8 +262,7 @@ def fixed_time_integral(r, alpha, beta, p, q):
     x' = -(alpha |x|^p + beta |x|^q) sign x from |x0| = r, and rises to
     gamma = :func:`fixed_time_least_upper_bound` as r -> inf.
 
-    Derivatives in r, alpha and beta are available; JAX's betainc has none in its a and b,
-    so none in p and q.
+    Differentiable in r, alpha, beta, p and q (:func:`_incomplete_beta_of_log_odds`).
 
     Args:
       r: magnitudes r >= 0, any shape.
@@ -269,6 +275,79 @@ def fixed_time_integral(r, alpha, beta, p, q):
       t(r), s, the shape of ``r``.
     """
     return fixed_time_least_upper_bound(alpha, beta, p, q) * _fixed_time_fraction(r, alpha, beta, p, q)
+
+
+_NEWTON_STEPS = 6
+"""Safeguarded Newton steps of :func:`fixed_time_inverse`: 4 reach 1e-14 for moderate exponents,
+6 for q - p up to about 50 (tests/test_laws.py checks it against the bisection inverse)."""
+
+
+def fixed_time_inverse(fraction, alpha, beta, p, q):
+    """r with t(r) / gamma = fraction, fraction in (0, 1): the inverse of :class:`FixedTimeSupFunction`'s g.
+
+    In the log-odds x = ln U of :func:`fixed_time_integral`, g = I_V(m_p, m_q) is solved by
+    Newton's method on ln I - ln y (y <= 1/2) or on ln(1 - I) - ln(1 - y), nearly linear in x
+    in each tail, from the tails' leading terms inverted, and kept inside the bracket
+    r_lo <= r <= r_hi that the integrand's two terms give (t <= r^(1-p) / (alpha (1-p)) and
+    gamma - t <= r^(1-q) / (beta (q-1))): a step that would leave it bisects instead.
+    :data:`_NEWTON_STEPS` steps, each one evaluation of I, against the 64 of the bisection over the
+    floats (:func:`~fmomr_jax.model.predefined_time.numeric_inverse`). The gradient is that
+    of the implicit function, dr = (dy - dg) / g'(r), from one Newton correction at the result.
+
+    Args:
+      fraction: y = t(r) / gamma in (0, 1), any shape.
+      alpha: alpha > 0.
+      beta: beta > 0.
+      p: the exponent near 0, 0 < p < 1.
+      q: the exponent far out, q > 1.
+
+    Returns:
+      r, the shape of ``fraction``.
+    """
+    y = jnp.asarray(fraction)
+    m_p, m_q = _fixed_time_exponents(p, q)
+    y_c = jax.lax.stop_gradient(y)
+    a, b = jax.lax.stop_gradient((m_p, m_q))
+    alpha_c, beta_c, p_c, q_c = jax.lax.stop_gradient((alpha, beta, p, q))
+    gamma = fixed_time_least_upper_bound(alpha_c, beta_c, p_c, q_c)
+    shift = jnp.log(beta_c / alpha_c)  # x = shift + (q - p) ln r
+    lo = shift + (q_c - p_c) * jnp.log(alpha_c * (1.0 - p_c) * gamma * y_c) / (1.0 - p_c)
+    hi = shift - (q_c - p_c) * jnp.log(beta_c * (q_c - 1.0) * gamma * (1.0 - y_c)) / (q_c - 1.0)
+    ln_beta = betaln(a, b)
+    low = y_c <= 0.5
+    # The start: I ~ V^a / (a B) and 1 - I ~ (1 - V)^b / (b B) inverted, inside the bracket.
+    ln_v = jnp.minimum((jnp.log(y_c) + jnp.log(a) + ln_beta) / a, -1e-12)
+    ln_w = jnp.minimum((jnp.log1p(-y_c) + jnp.log(b) + ln_beta) / b, -1e-12)
+    start = jnp.where(low, ln_v - jnp.log(-jnp.expm1(ln_v)), jnp.log(-jnp.expm1(ln_w)) - ln_w)
+    target = jnp.where(low, jnp.log(y_c), jnp.log1p(-y_c))
+
+    def newton(_, state):
+        x, lo, hi = state
+        # I near 0, its complement I_(1-V)(b, a) = 1 - I near 1: one evaluation either way.
+        value = _incomplete_beta_of_log_odds(jnp.where(low, x, -x), jnp.where(low, a, b), jnp.where(low, b, a))
+        h = jnp.log(value) - target  # increasing in x for I, decreasing for its complement
+        beyond = jnp.where(low, h > 0, h < 0)
+        lo, hi = jnp.where(beyond, lo, x), jnp.where(beyond, x, hi)
+        density = jnp.exp(a * jax.nn.log_sigmoid(x) + b * jax.nn.log_sigmoid(-x) - ln_beta)  # dI/dx
+        step = x - h * value / jnp.where(low, density, -density)
+        # The bracket's ends carry rounding too (the start's end can be the root to 1e-10): a
+        # step within 1e-12 of the bracket is kept, not traded for a bisection.
+        slack = 1e-12 * (1.0 + jnp.abs(x))
+        inside = (step >= lo - slack) & (step <= hi + slack)
+        return jnp.where(inside, step, 0.5 * (lo + hi)), lo, hi
+
+    x, _, _ = jax.lax.fori_loop(0, _NEWTON_STEPS, newton, (jnp.clip(start, lo, hi), lo, hi))
+    # Where q - p is small, r for y near 0 or 1 lies beyond the floats: clipped, as the
+    # bisection's result would be, and given no gradient there.
+    r = jax.lax.stop_gradient(jnp.clip(jnp.exp((x - shift) / (q_c - p_c)), 0.0, jnp.finfo(y.dtype).max))
+
+    def g(radius):
+        return _fixed_time_fraction(radius, alpha, beta, p, q)
+
+    slope = derivative(g, jnp.where(r > 0, r, jnp.ones_like(r)))
+    solved = (r > 0) & jnp.isfinite(slope) & (slope > 0)
+    correction = jnp.where(solved, (y - g(r)) / jnp.where(solved, slope, jnp.ones_like(slope)), jnp.zeros_like(r))
+    return r + (correction - jax.lax.stop_gradient(correction))
 
 
 _FIXED_TIME_FIELDS = dict(
@@ -289,7 +368,8 @@ class FixedTimeSupFunction(PredefinedTimeFunction):
     m_q = (q - 1)/(q - p) (k = 1); g is the regularised incomplete beta function at
     V = U/(1 + U), U = (beta/alpha) r^(q-p).
 
-    T(x0) = T I_V(m_p, m_q) < T, and sup T(x0) = T (strongly predefined). g^-1 is numeric.
+    T(x0) = T I_V(m_p, m_q) < T, and sup T(x0) = T (strongly predefined). g^-1 is
+    :func:`fixed_time_inverse` (safeguarded Newton).
 
     Reference: R. Aldana-Lopez, D. Gomez-Gutierrez, E. Jimenez-Rodriguez, J. D. Sanchez-Torres,
     M. Defoort, "Enhancing the settling time estimation of a class of fixed-time stable systems",
@@ -312,6 +392,11 @@ class FixedTimeSupFunction(PredefinedTimeFunction):
     def g(self, r):
         return _fixed_time_fraction(r, self.alpha, self.beta, self.p, self.q)
 
+    def g_inverse(self, y):
+        mask, y_safe = safe_positive(y)
+        value = fixed_time_inverse(y_safe, self.alpha, self.beta, self.p, self.q)
+        return jnp.where(mask, value, jnp.zeros_like(value))
+
 
 @component
 class FixedTimeFunction(FixedTimeSupFunction):
@@ -325,7 +410,8 @@ class FixedTimeFunction(FixedTimeSupFunction):
 
     T(x0) = T t(|x0|) / B, and sup T(x0) = T gamma / B < T (gamma:
     :func:`fixed_time_least_upper_bound`): not strongly predefined, the bound is conservative
-    (gamma / B = 0.806 at alpha = beta = 1/2, p = 1/2, q = 2). g^-1 is numeric.
+    (gamma / B = 0.806 at alpha = beta = 1/2, p = 1/2, q = 2). g^-1 is :func:`fixed_time_inverse`
+    of g B / gamma.
 
     Reference: A. Polyakov, "Nonlinear feedback design for fixed-time stabilization of linear
     control systems", IEEE TAC 57(8), 2012.
@@ -340,6 +426,11 @@ class FixedTimeFunction(FixedTimeSupFunction):
         scale = (fixed_time_least_upper_bound(self.alpha, self.beta, self.p, self.q)
                  / fixed_time_classical_bound(self.alpha, self.beta, self.p, self.q))
         return scale * super().g(r)
+
+    def g_inverse(self, y):
+        scale = (fixed_time_least_upper_bound(self.alpha, self.beta, self.p, self.q)
+                 / fixed_time_classical_bound(self.alpha, self.beta, self.p, self.q))
+        return super().g_inverse(y / scale)
 
 
 # ---------------------------------------------------------------------------------------------
