@@ -78,6 +78,15 @@ def test_every_output_and_its_numbers(tiny_out):
     assert cell["chattering"] == pytest.approx(np.median(table.column("torque_variation").to_numpy()[ok]))
     assert cell["mean_torque"] == pytest.approx(np.median(table.column("mean_torque").to_numpy()[ok]))
     assert cell["noise_floor_y"] == pytest.approx(np.median(table.column("floor_rms.y").to_numpy()[ok]))
+    # The bound on the violation probability: Clopper-Pearson by scipy's beta quantile, every cell.
+    from scipy.stats import beta
+
+    for law, scenario in (("paper", "limits"), ("short", "ideal")):
+        c = result.cells[law][scenario]
+        held = pq.read_table(out / "cells" / law / scenario / "sweep" / "results.parquet").column("within_bound.all")
+        k = 16 - int(np.sum(held.to_numpy()))
+        assert c["violations"] == k and c["confidence_level"] == 0.95
+        assert c["violation_upper"] == pytest.approx(1.0 if k == 16 else beta.ppf(0.95, k + 1, 16 - k), rel=1e-10)
     search = json.loads((out / "cells" / "paper" / "limits" / "falsify" / "report.json").read_text())
     assert cell["falsify_worst_margin"] == search["worst"]["margin"]
     assert cell["falsify_violation"] == (search["worst"]["margin"] < 0)
@@ -87,6 +96,8 @@ def test_every_output_and_its_numbers(tiny_out):
         assert table.column(column).equals(other.column(column))
     md = (out / "table.md").read_text()
     assert "## ideal" in md and "## limits" in md and md.rstrip().splitlines()[-1] == result.verdict
+    assert "at 95 % confidence (Clopper-Pearson" in md
+    assert "| paper | 1 | 0.17 |" in md  # 16 of 16 held: the bound 1 - 0.05^(1/16)
 
 
 def test_the_last_line_names_the_law_that_holds(tiny_out):
@@ -257,26 +268,30 @@ def test_the_shipped_file_parses_into_its_cells():
     data = tomllib.loads((REPO / "compare" / "laws.toml").read_text())
     table = data["compare"]
     assert list(table["laws"]) == ["paper", "arctan", "kappa_exp", "kappa_rational", "exponential", "fixed_time",
-                                   "fixed_time_sup"]
-    assert list(table["scenarios"]) == ["ideal", "limits", "noise", "coarse", "disturbance"]
+                                   "fixed_time_sup", "prescribed_time", "finite_time"]
+    assert list(table["scenarios"]) == ["ideal", "limits", "noise", "coarse", "disturbance", "delay", "latency"]
     spec = C.CompareSpec(base={k: v for k, v in data.items() if k != "compare"},
                          laws={n: C._overrides(n, t, ("tune",)) for n, t in table["laws"].items()},
                          tune_fields={n: tuple(t.get("tune", ())) for n, t in table["laws"].items()},
                          scenarios={n: C._overrides(n, t) for n, t in table["scenarios"].items()},
-                         runs=1024, seed=0, chunk=1024, block=256, tuned=False, falsify_budget=64,
+                         runs=1024, seed=0, chunk=1024, block=256, tuned=False, confidence=0.95, falsify_budget=64,
                          falsify_methods=("random", "cmaes"), vary=table["vary"], tune={}, tune_scenario="ideal")
     for law, scenario in spec.cells():
         cfg = resolve(None, spec.config_data(law, scenario))
         assert cfg["outer"]["T_x"] == 1.0 and cfg["inner"]["T_w"] == 0.2
     assert resolve(None, spec.config_data("kappa_exp", "disturbance"))["components"]["disturbance"] == "wheel_sinusoid"
+    assert resolve(None, spec.config_data("finite_time", "delay"))["components"]["actuator"] == "one_sample_delay"
+    late = resolve(None, spec.config_data("prescribed_time", "latency"))
+    assert late["components"]["sensor"] == "delayed_gaussian" and late["noise"]["latency"] == 5
+    assert late["components"]["predefined_time"] == "prescribed_time"
 
 
 @pytest.mark.extended
 def test_the_shipped_file_validates():
     """Every cell's sweep and search, and every law's tuning file: load_compare traces each loop
-    structure once for the read check (about 30 s on 2 cores), compiles nothing."""
+    structure once for the read check (about 80 s on 2 cores), compiles nothing."""
     spec = C.load_compare(REPO / "compare" / "laws.toml")
-    assert len(spec.cells()) == 35
+    assert len(spec.cells()) == 63
     data = tomllib.loads((REPO / "compare" / "laws.toml").read_text())
     data["compare"]["tuned"] = True
     C.load_compare(data)

@@ -58,6 +58,8 @@ COMPARE_TABLE = {
     "chunk": Field("int", low=1, low_open=False, default=1024, doc="runs per chunk file"),
     "block": Field("int", low=1, low_open=False, default=256, doc="lanes per device per compiled call"),
     "tuned": Field("bool", default=False, doc="tune each law with a tune list before comparing"),
+    "confidence": Field("float", low=0.0, high=1.0, default=0.95,
+                        doc="the confidence of each cell's bound on the violation probability (Clopper-Pearson)"),
     "falsify_budget": Field("int", low=0, low_open=False, default=64,
                             doc="simulations per falsifier method per cell (0: no search)"),
     "falsify_methods": Field("list", item=Field("choice", choices=METHODS), min_size=1, distinct=True,
@@ -130,6 +132,8 @@ class CompareSpec:
     """Lanes per device per compiled call."""
     tuned: bool
     """Whether the laws with a tune list are tuned first."""
+    confidence: float
+    """The confidence of each cell's upper bound on the violation probability."""
     falsify_budget: int
     """Simulations per falsifier method per cell; 0: no search."""
     falsify_methods: tuple
@@ -178,7 +182,8 @@ class CompareSpec:
     def sweep_file(self, law: str, scenario: str | None, tuned: dict | None = None) -> dict:
         """The cell's sweep file content (the sweep's ``[sweep]`` table from the shared sizes)."""
         table = {"runs": self.runs, "seed": self.seed, "chunk": self.chunk, "block": self.block,
-                 "vary": copy.deepcopy(self.vary), "description": f"compare: {law} in {scenario}"}
+                 "confidence": self.confidence, "vary": copy.deepcopy(self.vary),
+                 "description": f"compare: {law} in {scenario}"}
         return {**self.config_data(law, scenario, tuned), "sweep": table}
 
     def falsify_file(self, law: str, scenario: str, tuned: dict | None = None) -> dict:
@@ -196,6 +201,7 @@ class CompareSpec:
         """What a resumed comparison must share with the interrupted one."""
         return {"base": self.base, "laws": self.laws, "tune_fields": self.tune_fields, "scenarios": self.scenarios,
                 "runs": self.runs, "seed": self.seed, "chunk": self.chunk, "block": self.block, "tuned": self.tuned,
+                "confidence": self.confidence,
                 "falsify_budget": self.falsify_budget, "falsify_methods": list(self.falsify_methods),
                 "vary": self.vary, "tune": self.tune, "tune_scenario": self.tune_scenario, "sets": list(self.sets)}
 
@@ -269,6 +275,7 @@ def load_compare(source, sets=(), runs=None, seed=None, chunk=None) -> CompareSp
     spec = CompareSpec(
         base=base, laws=laws, tune_fields=tune_fields, scenarios=scenarios, runs=checked["runs"],
         seed=checked["seed"], chunk=checked["chunk"], block=checked["block"], tuned=checked["tuned"],
+        confidence=checked["confidence"],
         falsify_budget=checked["falsify_budget"], falsify_methods=tuple(checked["falsify_methods"]),
         vary=checked["vary"], tune={**TUNE_DEFAULTS, **tune_table}, tune_scenario=tune_scenario,
         sets=tuple(sets), base_dir=str(Path(source).parent) if isinstance(source, (str, Path)) else None,
@@ -387,7 +394,7 @@ def _run_cell(spec: CompareSpec, law: str, scenario: str, tuned: dict | None, ce
         timing["falsify_wall_s"] = found.search.get("wall_s")
         timing["compile_s"] += found.search["compile_s"]
         timing["compilations"] += found.search["compilations"]
-    metrics = R.cell_metrics(table, report, spec.falsify_budget, spec.falsify_methods)
+    metrics = R.cell_metrics(table, report, spec.falsify_budget, spec.falsify_methods, summary["confidence"])
     return metrics, table, timing
 
 

@@ -4,6 +4,10 @@ Per cell (law x scenario), from its sweep's table and its falsifier report (docs
 
 - ``within_bound_share``: the share of the ok runs (not diverged, not non-finite) settled by T on
   all three axes; ``failed``: the runs that diverged or became non-finite;
+- ``violations``: the runs that did not hold the bound (failed runs included), and
+  ``violation_upper``: the exact one-sided upper bound on the violation probability at
+  ``[compare] confidence`` (Clopper-Pearson, the cell's sweep summary's ``confidence``; None
+  where the runs are not i.i.d. draws, e.g. a grid in ``[compare.vary]``);
 - ``settling_over_T_median``, ``settling_over_T_worst``: median and largest over the ok runs of
   max over the axes of settling_time_i / T_i (a run that never settles counts as infinite);
 - ``falsify_worst_margin``: the falsifier's lowest margin rho (< 0: a violation found), and
@@ -28,13 +32,15 @@ from pathlib import Path
 import numpy as np
 
 from ..engine.metrics import AXES
+from .confidence import format_probability
 
-COLUMNS = ("law", "scenario", "runs", "ok", "failed", "within_bound_share", "never_settled",
+COLUMNS = ("law", "scenario", "runs", "ok", "failed", "within_bound_share", "violations", "violation_upper",
+           "never_settled",
            "settling_over_T_median", "settling_over_T_worst", "falsify_worst_margin", "falsify_violation",
            "peak_torque", "mean_torque", "chattering", "noise_floor_x", "noise_floor_y", "noise_floor_theta", "holds")
 """The columns of ``table.csv``, one row per cell."""
 
-_HEADS = {"within_bound_share": "within bound", "failed": "failed", "settling_over_T_median": "settle/T median",
+_HEADS = {"within_bound_share": "within bound", "violation_upper": "P(violation) <", "failed": "failed", "settling_over_T_median": "settle/T median",
           "settling_over_T_worst": "settle/T worst", "falsify_worst_margin": "falsifier margin",
           "peak_torque": "peak torque [N m]", "mean_torque": "mean torque [N m]", "chattering": "TV/s [N m/s]",
           "noise_floor_x": "floor x [m]", "noise_floor_y": "floor y [m]", "noise_floor_theta": "floor theta [rad]",
@@ -64,7 +70,7 @@ def _median(x) -> float | None:
     return float(np.median(x)) if len(x) else None
 
 
-def cell_metrics(table, report: dict | None, budget: int, methods) -> dict:
+def cell_metrics(table, report: dict | None, budget: int, methods, confidence: dict | None = None) -> dict:
     """One cell's metrics (the module docstring defines each) from its sweep table and search report.
 
     Args:
@@ -72,6 +78,7 @@ def cell_metrics(table, report: dict | None, budget: int, methods) -> dict:
       report: the falsifier's ``report.json`` content, or None when the cell was not searched.
       budget: the falsifier's budget per method.
       methods: the falsifier's methods.
+      confidence: the cell's sweep summary's ``confidence`` entry (None: no bound).
 
     Returns:
       ``{name: value}``, plain Python numbers (None where no ok run defines it), with ``holds``.
@@ -88,6 +95,9 @@ def cell_metrics(table, report: dict | None, budget: int, methods) -> dict:
         "runs": int(status.size), "ok": n_ok, "failed": int(status.size - n_ok),
         "diverged": int(np.sum(status == 1)), "non_finite": int(np.sum(status == 2)),
         "within_bound_share": float(within.mean()) if n_ok else None,
+        "violations": int(status.size - within.sum()),
+        "violation_upper": (confidence or {}).get("violation_upper"),
+        "confidence_level": (confidence or {}).get("level"),
         "never_settled": int(np.sum(np.isinf(ratio))),
         "settling_over_T_median": _median(ratio), "settling_over_T_worst": float(ratio.max()) if n_ok else None,
         "falsify_worst_margin": margin, "falsify_violation": violation,
@@ -182,7 +192,7 @@ def table_csv(spec, cells: dict) -> str:
     writer.writerow(COLUMNS)
     for law, scenario in spec.cells():
         m = cells[law][scenario]
-        writer.writerow([law, scenario] + [_cell(m[c]) for c in COLUMNS[2:]])
+        writer.writerow([law, scenario] + [_cell(m.get(c)) for c in COLUMNS[2:]])
     return buf.getvalue()
 
 
@@ -196,12 +206,19 @@ def _short(value) -> str:
     return str(value)
 
 
+def _bound(value) -> str:
+    return "-" if value is None else format_probability(value)
+
+
 def table_md(spec, cells: dict, tuned: dict, line: str) -> str:
     """``table.md``: per scenario, a table of laws x metrics; the tuned values; the verdict last."""
     lines = ["# Comparison of laws", ""]
     if spec.source:
         lines += [f"From `{spec.source}`: {spec.runs} runs per cell, seed {spec.seed} in every cell, falsifier "
                   f"{' + '.join(spec.falsify_methods)} at {spec.falsify_budget} simulations each per cell.", ""]
+    lines += [f"P(violation) <: the exact one-sided upper bound on the probability that a start drawn from the "
+              f"set misses the bound, at {100 * spec.confidence:g} % confidence (Clopper-Pearson, failed runs "
+              f"counted as violations; - where the runs are not i.i.d. draws).", ""]
     heads = list(_HEADS)
     for scenario in spec.scenarios:
         overrides = ", ".join(f"`{k} = {v!r}`" for k, v in spec.scenarios[scenario].items()) or "the base config"
@@ -210,7 +227,8 @@ def table_md(spec, cells: dict, tuned: dict, line: str) -> str:
                   "|---|" + "---|" * len(heads)]
         for law in spec.laws:
             m = cells[law][scenario]
-            lines.append(f"| {law} | " + " | ".join(_short(m[h]) for h in heads) + " |")
+            lines.append(f"| {law} | " + " | ".join(_bound(m.get(h)) if h == "violation_upper" else _short(m.get(h))
+                                                    for h in heads) + " |")
         lines.append("")
     if tuned:
         lines += ["## Tuned values", "", f"Tuned in `{spec.tune_scenario}` with the gradient tuner "
