@@ -183,8 +183,8 @@ def _incomplete_beta_of_log_odds(x, a, b):
 
         I_s(a, b) = s^a (1 - s)^b / (a B(a, b)) sum_n n! / (a + 1)_n s^n,
 
-    whose terms fall at least as fast as s^n: :data:`_SERIES_TERMS` terms in Horner form, one
-    fused expression with no data-dependent loop (JAX's betainc is a continued fraction in a
+    whose terms fall at least as fast as s^n: :data:`_SERIES_TERMS` terms in Horner form, a
+    loop of fixed length with no data-dependent exit (JAX's betainc is a continued fraction in a
     while loop of up to 600 steps that every lane of a batch waits on). The prefactor is
     taken in logs (``log_sigmoid``), so the value and its gradient stay finite where V or
     1 - V underflows (float32 below about 1e-38).
@@ -193,9 +193,14 @@ def _incomplete_beta_of_log_odds(x, a, b):
     xs = jnp.where(left, x, -x)  # the log-odds of s = min(V, 1 - V)
     aa, bb = jnp.where(left, a, b), jnp.where(left, b, a)
     s = jax.nn.sigmoid(xs)
-    total = jnp.ones_like(s)
-    for n in range(_SERIES_TERMS, 0, -1):
-        total = 1.0 + s * (n / (n + aa)) * total
+
+    def horner(i, total):
+        n = (_SERIES_TERMS - i).astype(s.dtype)
+        return 1.0 + s * (n / (n + aa)) * total
+
+    # A loop of 10 bodies of 6 terms: the fully unrolled 60 compile in twice the time and run
+    # slower (benchmarks/law_cost.py).
+    total = jax.lax.fori_loop(0, _SERIES_TERMS, horner, jnp.ones_like(s * aa), unroll=6)
     inner = jnp.exp(aa * jax.nn.log_sigmoid(xs) + bb * jax.nn.log_sigmoid(-xs) - jnp.log(aa) - betaln(aa, bb)) * total
     return jnp.where(left, inner, 1.0 - inner)
 
