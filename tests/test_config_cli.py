@@ -125,7 +125,7 @@ def test_cli_simulate_writes_its_files(tmp_path, capsys):
     assert set(summary["axes"]) == {"x", "y", "theta"}
     for axis in summary["axes"].values():
         assert {"e0", "settling_time", "bound", "predicted", "within_bound", "overshoot", "iae", "ise", "itae"} <= set(axis)
-    assert {"peak_torque", "peak_wheel_speed"} <= set(summary)
+    assert {"peak_torque", "peak_wheel_speed", "mean_torque", "torque_variation"} <= set(summary)
     np.testing.assert_allclose(summary["axes"]["y"]["e0"], 0.7 * np.cos(0.4) + 0.5 * np.sin(0.4), rtol=1e-12)
     rollout = np.load(out / "rollout.npz")
     assert rollout["error"].shape == (300, 3)

@@ -27,7 +27,7 @@ def metrics_to_dict(metrics: dict) -> dict:
     Returns:
       ``{"status": name, "axes": {axis: {"e0", "settling_time", "bound", "predicted",
       "within_bound", "overshoot", "iae", "ise", "itae", "floor_rms", "floor_peak"}},
-      "peak_torque", "peak_wheel_speed"}``.
+      "peak_torque", "peak_wheel_speed", "mean_torque", "torque_variation"}``.
     """
     m = {k: np.asarray(v) for k, v in metrics.items()}
     axes = {}
@@ -50,6 +50,8 @@ def metrics_to_dict(metrics: dict) -> dict:
         "axes": axes,
         "peak_torque": _float(m["peak_torque"]),
         "peak_wheel_speed": _float(m["peak_wheel_speed"]),
+        "mean_torque": _float(m["mean_torque"]),
+        "torque_variation": _float(m["torque_variation"]),
     }
 
 
