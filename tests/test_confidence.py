@@ -71,6 +71,7 @@ def tiny(vary, runs=6, t_final=0.05, noise=False):
             "sweep": {"runs": runs, "seed": 0, "chunk": runs, "block": runs, "vary": vary}}
 
 
+@pytest.mark.extended  # 19 s on 2 cores: two sweeps compiled
 def test_a_sweep_of_random_draws_states_the_bound_and_a_grid_only_per_cell():
     drawn = sweep(tiny({"initial.pose": {"disk": 0.5}}), progress=False, plots=False)
     conf = drawn.summary["confidence"]

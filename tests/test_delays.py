@@ -75,7 +75,8 @@ def test_latency_reports_the_truth_of_l_samples_ago_and_the_start_before():
     assert result.final_state.sensor.shape == (DelayedGaussianNoise.max_latency + 1, 6)
 
 
-@pytest.mark.parametrize("preset", ["paper", "nominal"])
+# paper behind the extended marker (9 s on 2 cores); nominal in the default suite.
+@pytest.mark.parametrize("preset", [pytest.param("paper", marks=pytest.mark.extended), "nominal"])
 def test_latency_zero_is_the_gaussian_sensor_bit_for_bit_and_the_paper_loop_carries_nothing_more(preset):
     """The paper preset (noise, Kalman filter, dynamic plant) and the noise-free nominal one."""
     gaussian = fm.load_config(preset, sets=SHORT)
@@ -223,6 +224,7 @@ def test_the_delay_and_the_latency_in_float32_stay_finite():
     assert isinstance(result.final_state.actuator, fm.Actuation)
 
 
+@pytest.mark.extended  # 8 s on 2 cores
 def test_the_predefined_time_laws_sampled_exactly_do_not_tolerate_two_samples_of_latency():
     """docs/model.md §9.1's table, over the first 0.15 s: on the kinematic plant a latency of one
     sample holds, two diverge at sample 36; on the dynamic plant the computation delay diverges

@@ -196,6 +196,7 @@ def test_the_fixed_time_newton_inverse_solves_g_to_rounding_and_agrees_with_bise
     np.testing.assert_allclose(np.asarray(r)[held], np.asarray(bisected)[held], rtol=1e-8)
 
 
+@pytest.mark.extended  # 11 s on 2 cores
 def test_the_fixed_time_inverse_has_the_implicit_gradient_and_no_nan_beyond_the_floats():
     def inverse(x, y):
         return laws.fixed_time_inverse(y, x[0], x[1], P, Q)
@@ -246,7 +247,7 @@ def test_a_bad_parameter_is_one_line_naming_the_field_value_and_range(name, sett
 def test_in_the_robot_loop_the_outer_error_settles_at_the_laws_time(name):
     """Kinematic plant, no filter, no noise: e_y from 1 m enters the band at T_y (g(1) - g(b)).
     Polyakov's g is Aldana-Lopez et al.'s times a constant (the same code): one of the two runs,
-    as each compiles its numeric inverse of betainc for about 10 s."""
+    as each compiles for about 25 s (the incomplete beta series is unrolled in every loop)."""
     sets = ["settings.plant=kinematic", "settings.filter=false", "settings.t_final=0.35", "noise.enabled=false",
             *(f"predefined_time.{k}={v}" for k, v in HAND[name]["params"].items())]
     cfg = fm.load_config("nominal", {"components": {"predefined_time": name}}, sets=sets)

@@ -41,6 +41,7 @@ def test_the_main_jobs_distribution_is_certified_at_a_few_hundred_runs_worth_of_
                                 "(a fixed-sample test needs 59 clean runs), 0 violations")
 
 
+@pytest.mark.extended  # 13 s on 2 cores
 def test_limits_is_refuted_with_a_counterexample_that_replays(tmp_path, capsys):
     out = tmp_path / "v"
     code = cli.main(["verify", LIMITS, "--epsilon", "0.1", "--chunk", "32", "--max-runs", "256", "--out", str(out),
