@@ -134,6 +134,7 @@ nav:
       - notebooks/02_settling_bound_monte_carlo.ipynb
       - notebooks/03_gradient_tuning.ipynb
       - notebooks/04_falsification.ipynb
+      - notebooks/05_laws.ipynb
   - Development:
       - Architecture: architecture.md
       - Testing: testing.md

@@ -12,7 +12,8 @@ NOTEBOOKS = sorted((Path(__file__).parent.parent / "notebooks").glob("*.ipynb"))
 SLOW = {"04_falsification.ipynb"}
 # Behind the extended marker (CI runs them after the default suite): 18 to 90 s each on 2 cores.
 # tests/test_explore.py checks the explorer itself in the default suite.
-EXTENDED = {"00_explore.ipynb", "01_paper_walkthrough.ipynb", "02_settling_bound_monte_carlo.ipynb", "03_gradient_tuning.ipynb"}
+EXTENDED = {"00_explore.ipynb", "01_paper_walkthrough.ipynb", "02_settling_bound_monte_carlo.ipynb", "03_gradient_tuning.ipynb",
+            "05_laws.ipynb"}
 MARKS = {**{name: pytest.mark.slow for name in SLOW}, **{name: pytest.mark.extended for name in EXTENDED}}
 PARAMS = [pytest.param(p, id=p.name, marks=MARKS[p.name]) if p.name in MARKS else pytest.param(p, id=p.name)
           for p in NOTEBOOKS]
@@ -32,4 +33,4 @@ def test_notebook_runs(path, monkeypatch):
 def test_notebooks_exist():
     names = {p.name for p in NOTEBOOKS}
     assert names >= {"00_explore.ipynb", "01_paper_walkthrough.ipynb", "02_settling_bound_monte_carlo.ipynb",
-                     "03_gradient_tuning.ipynb", "04_falsification.ipynb"}
+                     "03_gradient_tuning.ipynb", "04_falsification.ipynb", "05_laws.ipynb"}

@@ -2,8 +2,9 @@
 
 Runs ``both_loops.toml`` as written (g in both loops) and again with the paper's h (the file
 without its [components] and [predefined_time] tables); the sweep's seed fixes the starts, so
-run k starts from the same pose in both. Prints, per function, how often the bound held and
-the settling times per axis, and the largest gap between the prediction and the settling.
+run k starts from the same pose in both. Prints, per function, how often the bound held (with
+the Clopper-Pearson bound on the violation probability) and the settling times per axis.
+``fmomr compare`` (docs/compare.md) runs every law of the library this way, over scenarios.
 
     python examples/arctan/compare.py [--runs N]
 """
@@ -14,6 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
+from fmomr_jax.experiments import confidence
 from fmomr_jax.experiments.sweep import sweep
 
 HERE = Path(__file__).resolve().parent
@@ -32,7 +34,9 @@ def main(argv=None):
         rows[name] = cols
         ok = cols["status"] == 0
         held = int(np.sum(cols["within_bound.all"] & ok))
-        print(f"{name:9s}: bound held in {held} of {ok.size} runs; settling median / max [s]: "
+        upper = confidence.violation_upper_bound(ok.size - held, ok.size)
+        print(f"{name:9s}: bound held in {held} of {ok.size} runs (violation probability below "
+              f"{confidence.format_probability(upper)} at 95 %); settling median / max [s]: "
               + ", ".join(f"{a} {np.nanmedian(cols[f'settling_time.{a}']):.3f} / {np.nanmax(cols[f'settling_time.{a}']):.3f}"
                           for a in ("x", "y", "theta")))
     same = all(np.array_equal(rows["paper h"][f"initial.pose.{c}"], rows["arctan g"][f"initial.pose.{c}"])
