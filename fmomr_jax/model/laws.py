@@ -44,7 +44,7 @@ import jax.numpy as jnp
 from jax.scipy.special import betaln
 
 from .components import component, param
-from .predefined_time import PredefinedTimeFunction, derivative, safe_positive
+from .predefined_time import PredefinedTimeFunction, safe_positive, with_implicit_gradient
 
 
 @jax.custom_jvp
@@ -297,7 +297,8 @@ def fixed_time_inverse(fraction, alpha, beta, p, q):
     gamma - t <= r^(1-q) / (beta (q-1))): a step that would leave it bisects instead.
     :data:`_NEWTON_STEPS` steps, each one evaluation of I, against the 64 of the bisection over the
     floats (:func:`~fmomr_jax.model.predefined_time.numeric_inverse`). The gradient is that
-    of the implicit function, dr = (dy - dg) / g'(r), from one Newton correction at the result.
+    of the implicit function
+    (:func:`~fmomr_jax.model.predefined_time.with_implicit_gradient`, as the bisection's).
 
     Args:
       fraction: y = t(r) / gamma in (0, 1), any shape.
@@ -344,15 +345,8 @@ def fixed_time_inverse(fraction, alpha, beta, p, q):
     x, _, _ = jax.lax.fori_loop(0, _NEWTON_STEPS, newton, (jnp.clip(start, lo, hi), lo, hi))
     # Where q - p is small, r for y near 0 or 1 lies beyond the floats: clipped, as the
     # bisection's result would be, and given no gradient there.
-    r = jax.lax.stop_gradient(jnp.clip(jnp.exp((x - shift) / (q_c - p_c)), 0.0, jnp.finfo(y.dtype).max))
-
-    def g(radius):
-        return _fixed_time_fraction(radius, alpha, beta, p, q)
-
-    slope = derivative(g, jnp.where(r > 0, r, jnp.ones_like(r)))
-    solved = (r > 0) & jnp.isfinite(slope) & (slope > 0)
-    correction = jnp.where(solved, (y - g(r)) / jnp.where(solved, slope, jnp.ones_like(slope)), jnp.zeros_like(r))
-    return r + (correction - jax.lax.stop_gradient(correction))
+    r = jnp.clip(jnp.exp((x - shift) / (q_c - p_c)), 0.0, jnp.finfo(y.dtype).max)
+    return with_implicit_gradient(lambda radius: _fixed_time_fraction(radius, alpha, beta, p, q), y, r)
 
 
 _FIXED_TIME_FIELDS = dict(
@@ -427,15 +421,16 @@ class FixedTimeFunction(FixedTimeSupFunction):
     strongly_predefined: ClassVar[bool] = False
 
     # The fields are :class:`FixedTimeSupFunction`'s; g is its g scaled by gamma / B.
+    def _scale(self):
+        """gamma / B: Polyakov's g is Aldana-Lopez et al.'s times it."""
+        return (fixed_time_least_upper_bound(self.alpha, self.beta, self.p, self.q)
+                / fixed_time_classical_bound(self.alpha, self.beta, self.p, self.q))
+
     def g(self, r):
-        scale = (fixed_time_least_upper_bound(self.alpha, self.beta, self.p, self.q)
-                 / fixed_time_classical_bound(self.alpha, self.beta, self.p, self.q))
-        return scale * super().g(r)
+        return self._scale() * super().g(r)
 
     def g_inverse(self, y):
-        scale = (fixed_time_least_upper_bound(self.alpha, self.beta, self.p, self.q)
-                 / fixed_time_classical_bound(self.alpha, self.beta, self.p, self.q))
-        return super().g_inverse(y / scale)
+        return super().g_inverse(y / self._scale())
 
 
 # ---------------------------------------------------------------------------------------------

@@ -319,9 +319,28 @@ def numeric_inverse(g, y):
     lo = jnp.zeros(y.shape, int_t)
     hi = jnp.full(y.shape, top, int_t)
     _, hi = jax.lax.fori_loop(0, 8 * jnp.dtype(float_t).itemsize, halve, (lo, hi))
-    r = jax.lax.stop_gradient(jax.lax.bitcast_convert_type(hi, float_t))
+    r = jax.lax.bitcast_convert_type(hi, float_t)
+    return with_implicit_gradient(g, y, r)
+
+
+def with_implicit_gradient(g, y, r):
+    """``r``, a solution of g(r) = y found without gradients, with the gradient of the implicit
+    function: one Newton step from r with r held constant, dr = (dy - dg) / g'(r), exact at the
+    solution and zero in value. Where r = 0 or g'(r) is not positive and finite the gradient is
+    zero (and the division is guarded, so no NaN reaches it).
+
+    Args:
+      g: an increasing function, elementwise; the parameters it closes over get gradients.
+      y: the targets, any shape.
+      r: the solutions, the shape of ``y``.
+
+    Returns:
+      r, differentiable in y and in g's parameters.
+    """
+    r = jax.lax.stop_gradient(r)
     slope = derivative(g, jnp.where(r > 0, r, jnp.ones_like(r)))
-    correction = jnp.where((r > 0) & jnp.isfinite(slope) & (slope > 0), (y - g(r)) / slope, jnp.zeros_like(r))
+    solved = (r > 0) & jnp.isfinite(slope) & (slope > 0)
+    correction = jnp.where(solved, (y - g(r)) / jnp.where(solved, slope, jnp.ones_like(slope)), jnp.zeros_like(r))
     return r + (correction - jax.lax.stop_gradient(correction))
 
 
