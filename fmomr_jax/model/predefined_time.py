@@ -35,6 +35,7 @@ registered by name in :data:`PREDEFINED_TIME_FUNCTIONS`.
 
 from __future__ import annotations
 
+import functools
 import math
 from typing import Any, ClassVar
 
@@ -293,9 +294,8 @@ def numeric_inverse(g, y):
     The non-negative floats are ordered as their bit patterns are, so 64 (float64; 32 for
     float32) halvings of [0, largest float] give the smallest float r with g(r) >= y, within one
     ulp of the true inverse, whatever the scale of g: no bracket to guess, no step to tune,
-    and no failure mode but a g that is not increasing. The gradient comes from one Newton step
-    from the result with the result held constant (the implicit function theorem):
-    dr = (dy - dg) / g'(r), exact at the solution.
+    and no failure mode but a g that is not increasing. The gradient is the implicit
+    function's, dr = (dy - dg) / g'(r) (:func:`with_implicit_gradient`), exact at the solution.
 
     Args:
       g: an increasing function, elementwise on magnitudes.
@@ -325,9 +325,13 @@ def numeric_inverse(g, y):
 
 def with_implicit_gradient(g, y, r):
     """``r``, a solution of g(r) = y found without gradients, with the gradient of the implicit
-    function: one Newton step from r with r held constant, dr = (dy - dg) / g'(r), exact at the
-    solution and zero in value. Where r = 0 or g'(r) is not positive and finite the gradient is
-    zero (and the division is guarded, so no NaN reaches it).
+    function: dr = (dy - dg) / g'(r), where dg is g's change through its parameters at fixed r
+    (the implicit function theorem, exact at the solution). Where r = 0 or g'(r) is not positive
+    and finite the gradient is zero (and the division is guarded, so no NaN reaches it).
+
+    A custom JVP (``jax.custom_jvp``, g's parameters hoisted by ``jax.closure_convert``): the
+    forward pass returns r as it is and computes nothing more; g'(r) and dg are computed only
+    under differentiation.
 
     Args:
       g: an increasing function, elementwise; the parameters it closes over get gradients.
@@ -338,10 +342,29 @@ def with_implicit_gradient(g, y, r):
       r, differentiable in y and in g's parameters.
     """
     r = jax.lax.stop_gradient(r)
-    slope = derivative(g, jnp.where(r > 0, r, jnp.ones_like(r)))
+    g_of, parameters = jax.closure_convert(g, r)
+    return _implicit_solution(g_of, y, r, *parameters)
+
+
+@functools.partial(jax.custom_jvp, nondiff_argnums=(0,))
+def _implicit_solution(g_of, y, r, *parameters):
+    del g_of, y, parameters
+    return r
+
+
+@_implicit_solution.defjvp
+def _implicit_solution_jvp(g_of, primals, tangents):
+    y, r, *parameters = primals
+    dy, _, *dparameters = tangents
+    # r again through this rule, so that a second derivative sees r move with y and the
+    # parameters (the slope and dg below are then differentiated along the implicit function).
+    r = _implicit_solution(g_of, y, r, *parameters)
+    # dg: g's change through its parameters with r held; g'(r): its slope in r.
+    _, dg = jax.jvp(lambda *ps: g_of(r, *ps), tuple(parameters), tuple(dparameters))
+    slope = derivative(lambda radius: g_of(radius, *parameters), jnp.where(r > 0, r, jnp.ones_like(r)))
     solved = (r > 0) & jnp.isfinite(slope) & (slope > 0)
-    correction = jnp.where(solved, (y - g(r)) / jnp.where(solved, slope, jnp.ones_like(slope)), jnp.zeros_like(r))
-    return r + (correction - jax.lax.stop_gradient(correction))
+    dr = jnp.where(solved, (dy - dg) / jnp.where(solved, slope, jnp.ones_like(slope)), jnp.zeros_like(r))
+    return r, dr
 
 
 LOOPS = ("x", "y", "theta", "w")
