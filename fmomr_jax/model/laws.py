@@ -37,11 +37,11 @@ module stays the paper's; the classes here use only its public base class.
 
 from __future__ import annotations
 
+import math
 from typing import Any, ClassVar
 
 import jax
 import jax.numpy as jnp
-from jax.scipy.special import betaln
 
 from .components import component, param
 from .predefined_time import PredefinedTimeFunction, safe_positive, with_implicit_gradient
@@ -174,6 +174,14 @@ _SERIES_TERMS = 60
 60 is below 2 (1/2)^60 = 1.7e-18 of the sum."""
 
 
+def _log_beta_of_complements(a, b):
+    """ln B(a, b) for a + b = 1: ln(pi / sin(pi min(a, b))), by Euler's reflection formula
+    Gamma(a) Gamma(1 - a) = pi / sin(pi a) (DLMF 5.5.3) and Gamma(1) = 1. One sine and one log
+    where JAX's betaln costs three log-gammas (six times the whole series here, measured); the
+    smaller argument keeps pi a away from pi, where the sine would lose digits."""
+    return math.log(math.pi) - jnp.log(jnp.sin(math.pi * jnp.minimum(a, b)))
+
+
 def _incomplete_beta_of_log_odds(x, a, b):
     """I_V(a, b) at V = 1/(1 + exp(-x)), for a + b = 1 (the fixed-time laws' m_p + m_q) and every
     finite x, finite and differentiable in x, a and b.
@@ -201,7 +209,7 @@ def _incomplete_beta_of_log_odds(x, a, b):
     # A loop of 10 bodies of 6 terms: the fully unrolled 60 compile in twice the time and run
     # slower (benchmarks/law_cost.py).
     total = jax.lax.fori_loop(0, _SERIES_TERMS, horner, jnp.ones_like(s * aa), unroll=6)
-    inner = jnp.exp(aa * jax.nn.log_sigmoid(xs) + bb * jax.nn.log_sigmoid(-xs) - jnp.log(aa) - betaln(aa, bb)) * total
+    inner = jnp.exp(aa * jax.nn.log_sigmoid(xs) + bb * jax.nn.log_sigmoid(-xs) - jnp.log(aa) - _log_beta_of_complements(a, b)) * total
     return jnp.where(left, inner, 1.0 - inner)
 
 
@@ -229,7 +237,7 @@ def fixed_time_least_upper_bound(alpha, beta, p, q):
     """
     m_p, m_q = _fixed_time_exponents(p, q)
     # Gamma(m_p) Gamma(m_q) = B(m_p, m_q) Gamma(m_p + m_q) = B(m_p, m_q), as m_p + m_q = 1
-    return jnp.exp(betaln(m_p, m_q) + m_p * jnp.log(alpha / beta)) / (alpha * (q - p))
+    return jnp.exp(_log_beta_of_complements(m_p, m_q) + m_p * jnp.log(alpha / beta)) / (alpha * (q - p))
 
 
 def fixed_time_classical_bound(alpha, beta, p, q):
@@ -319,7 +327,7 @@ def fixed_time_inverse(fraction, alpha, beta, p, q):
     shift = jnp.log(beta_c / alpha_c)  # x = shift + (q - p) ln r
     lo = shift + (q_c - p_c) * jnp.log(alpha_c * (1.0 - p_c) * gamma * y_c) / (1.0 - p_c)
     hi = shift - (q_c - p_c) * jnp.log(beta_c * (q_c - 1.0) * gamma * (1.0 - y_c)) / (q_c - 1.0)
-    ln_beta = betaln(a, b)
+    ln_beta = _log_beta_of_complements(a, b)
     low = y_c <= 0.5
     # The start: I ~ V^a / (a B) and 1 - I ~ (1 - V)^b / (b B) inverted, inside the bracket.
     ln_v = jnp.minimum((jnp.log(y_c) + jnp.log(a) + ln_beta) / a, -1e-12)
