@@ -38,7 +38,7 @@ tiny = tiny_sweep
     "change, message",
     [
         (lambda d: d["sweep"].update(runz=10), "sweep.runz is not a known key: allowed ['block', 'chunk', "
-                                              "'confidence', 'description', 'runs', 'seed', 'vary'] (did you mean 'runs'?)"),
+                                              "'confidence', 'description', 'margin', 'runs', 'seed', 'vary'] (did you mean 'runs'?)"),
         (lambda d: d["sweep"].update(runs=0), "sweep.runs = 0 is out of range"),
         (lambda d: d["sweep"]["vary"]["limits"].update(torque={"log_uniform": [1e5, 1e2]}),
          "sweep.vary.limits.torque: log_uniform = [100000.0, 100.0] has low >= high: allowed low < high"),

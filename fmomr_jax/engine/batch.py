@@ -42,17 +42,26 @@ def axes_key(params: Params) -> AxesKey:
     return AxesKey.of(batch_axes(params))
 
 
-@functools.partial(jax.jit, static_argnames=("settings", "axes_key", "devices"))
-def simulate_batch_keyed(params, settings, axes_key, devices=None):
+@functools.partial(jax.jit, static_argnames=("settings", "axes_key", "devices", "margin"))
+def simulate_batch_keyed(params, settings, axes_key, devices=None, margin=None):
     """The jitted batch loop behind :func:`simulate_batch`, for ahead-of-time use:
     ``simulate_batch_keyed.lower(params, settings, axes_key(params), devices).compile()``.
 
-    With ``devices`` (a tuple of two or more) the batch is split over them.
+    With ``devices`` (a tuple of two or more) the batch is split over them. With ``margin`` (the
+    smooth margin's temperature, e.g. :data:`~fmomr_jax.engine.margin.DEFAULT_TEMPERATURE`) the
+    metrics also hold each run's robustness margins (:func:`~fmomr_jax.engine.margin.simulate_with_margin`):
+    one program serves a sweep and a falsifier search of the same structure.
     """
+    from .margin import simulate_with_margin
+
     axes = axes_key.tree()
     varying = varying_fields(params, axes)
-    return map_over_devices(jax.vmap(lambda p: simulate_unjitted(for_batch(p, varying), settings), in_axes=(axes,)),
-                            params, axes, devices)
+
+    def lane(p):
+        p = for_batch(p, varying)
+        return simulate_unjitted(p, settings) if margin is None else simulate_with_margin(p, settings, margin)
+
+    return map_over_devices(jax.vmap(lane, in_axes=(axes,)), params, axes, devices)
 
 
 def _varying(params: Params, varies) -> dict[str, frozenset]:

@@ -112,6 +112,26 @@ def extra(settings, temperature: float = DEFAULT_TEMPERATURE):
     return init, fold_sample
 
 
+def simulate_with_margin(params, settings, temperature: float = DEFAULT_TEMPERATURE):
+    """:func:`~fmomr_jax.engine.closed_loop.simulate_unjitted` with the run's margins among its
+    metrics (``margin``, ``margin_axes``, ``smooth_margin``, ``time_margin``: :func:`finalize`), for
+    a batch program that a sweep and a falsifier search share (not jitted).
+
+    Args:
+      params: :class:`~fmomr_jax.Params`, unbatched.
+      settings: :class:`~fmomr_jax.Settings`.
+      temperature: tau of the smooth margin, in normalised units.
+
+    Returns:
+      :class:`~fmomr_jax.SimulationResult`.
+    """
+    from .closed_loop import SimulationResult, run_loop
+
+    metrics, acc, series, state = run_loop(params, settings, extra=extra(settings, temperature))
+    return SimulationResult(metrics={**metrics, **finalize(acc, metrics, settings, temperature)}, series=series,
+                            final_state=state)
+
+
 def run_margin(params, settings, temperature: float = DEFAULT_TEMPERATURE):
     """One closed loop with its robustness margins (the module's docstring; not jitted: trace it
     inside your own ``jit``, ``vmap`` or ``grad``).
@@ -133,4 +153,5 @@ def run_margin(params, settings, temperature: float = DEFAULT_TEMPERATURE):
     return metrics, finalize(acc, metrics, settings, temperature)
 
 
-__all__ = ["DEFAULT_TEMPERATURE", "extra", "failed_margin", "finalize", "fold", "init", "run_margin"]
+__all__ = ["DEFAULT_TEMPERATURE", "extra", "failed_margin", "finalize", "fold", "init", "run_margin",
+           "simulate_with_margin"]

@@ -43,6 +43,9 @@ is where a parallel executor (Dask's) plugs in: the chunks are independent.
 
 One compiled forward function (width ``block``) and one compiled gradient function (width
 ``starts``) serve a whole search: values never recompile (:attr:`Evaluator.compilations`).
+Given a sweep's :class:`~fmomr_jax.experiments.sweep.BlockRunner` (``falsify(..., runner=)``),
+the forward points run through the sweep's program with margins instead, so a sweep and a
+search of one config compile one program (:func:`~fmomr_jax.compare` runs each cell so).
 """
 
 from __future__ import annotations
@@ -242,13 +245,19 @@ class Evaluator:
     """The compiled functions of one search: ``forward(z)`` over a block of points and
     ``value_and_grad(z)`` over the gradient starts. Each is compiled once per process (ahead of
     time, so a wrong shape raises instead of compiling again); :attr:`compilations` counts the
-    compilations this evaluator caused."""
+    compilations this evaluator caused.
 
-    def __init__(self, spec: FalsifySpec, settings=None, devices=None):
+    With ``runner`` (a sweep's :class:`~fmomr_jax.experiments.sweep.BlockRunner`) the forward
+    blocks run through the sweep's program with margins (``[sweep] margin = true``), in blocks
+    of its width: after a sweep of the same structure in this process the search compiles
+    nothing for them (:func:`~fmomr_jax.compare` runs each cell so)."""
+
+    def __init__(self, spec: FalsifySpec, settings=None, devices=None, runner=None):
         from ..engine.devices import local_devices
         from .objectives import default_segments
 
         self.spec = spec
+        self.runner = runner
         self.space = spec.space
         self.settings = (settings or spec.config.settings).replace(record=False)
         self.base = spec.config.params
@@ -298,12 +307,36 @@ class Evaluator:
     def _dtype(self, settings):
         return jnp.dtype(settings.dtype)
 
+    @property
+    def width(self) -> int:
+        """The points of one compiled forward call: ``spec.block``, or the runner's lanes."""
+        return self.runner.lanes if self.runner is not None else self.spec.block
+
+    def _forward_by_runner(self, z: np.ndarray) -> dict:
+        """:meth:`forward` through the sweep's program: the points' fields and a noise seed per
+        point (the base's, as the search's own block shares it) batched as a sweep batches them."""
+        from ..params import get_field, replace
+
+        runner = self.runner
+        assert runner is not None
+        n = z.shape[0]
+        values = {path: np.asarray(v) for path, v in self.space.values(jnp.asarray(z, jnp.float64)).items()}
+        seed = np.full(n, np.asarray(get_field(self.base, "noise.seed")), np.int32)
+        params = replace(self.base, **values, **{"noise.seed": jnp.asarray(seed)})
+        compilations, compile_s = runner.compilations, runner.compile_s
+        metrics = runner(params, n, self.settings, margin=self.spec.temperature)
+        self.compilations += runner.compilations - compilations
+        self.compile_s += runner.compile_s - compile_s
+        return {k: np.asarray(v) for k, v in _outputs(metrics, metrics).items()}
+
     def forward(self, z) -> dict:
-        """Outputs for points ``Float[ndarray, "n dim"]``, run in blocks of ``spec.block`` lanes
+        """Outputs for points ``Float[ndarray, "n dim"]``, run in blocks of :attr:`width` lanes
         (the last padded with copies of its last point, dropped): ``{name: ndarray (n, ...)}``."""
         from ..engine.devices import map_over_devices
 
         z = np.asarray(z, np.float64)
+        if self.runner is not None:
+            return self._forward_by_runner(z)
         width = self.spec.block
         if self._forward is None:
             one = self._run(self.settings)
@@ -441,8 +474,8 @@ def _sample_method(spec, evaluator, method, log, progress, map_fn):
         with warnings.catch_warnings():  # Sobol's balance wants a power of 2; the budget decides n
             warnings.simplefilter("ignore", UserWarning)
             z = spec.space.from_unit(engine.random(n))
-    for i, (chunk, out) in enumerate(zip(_chunks(z, spec.block),
-                                         evaluate_chunks(evaluator.forward, _chunks(z, spec.block), map_fn))):
+    width = evaluator.width
+    for i, (chunk, out) in enumerate(zip(_chunks(z, width), evaluate_chunks(evaluator.forward, _chunks(z, width), map_fn))):
         log.add(chunk, out, 1.0, i)
         progress(chunk.shape[0])
 
@@ -592,7 +625,7 @@ def verify(spec: FalsifySpec, z) -> dict:
 
 
 def falsify(source, *, budget=None, methods=None, seed=None, sets=(), out=None, resume=False, progress=True,
-            executor=None, log=None, plots=True) -> FalsifyResult:
+            executor=None, log=None, plots=True, runner=None) -> FalsifyResult:
     """Search the set of a search file for the worst case of the predefined settling bound.
 
     Args:
@@ -612,6 +645,12 @@ def falsify(source, *, budget=None, methods=None, seed=None, sets=(), out=None, 
         and descent steps depend on the step before and stay in this process.
       log: a function taking one line of text (default: print to stderr).
       plots: write the PNG figures with ``out``.
+      runner: run the forward blocks (and the check of the reported candidates) through this
+        :class:`~fmomr_jax.experiments.sweep.BlockRunner`'s program with margins, in blocks of its
+        width (:class:`Evaluator`): a search after a sweep of the same config and set with
+        ``[sweep] margin = true``, in this process, compiles nothing for them. Local points only
+        (a remote ``executor``'s workers run their own blocks); the gradient method keeps its
+        own compiled call.
 
     Returns:
       :class:`FalsifyResult`.
@@ -631,7 +670,9 @@ def falsify(source, *, budget=None, methods=None, seed=None, sets=(), out=None, 
     if executor is not None and getattr(executor, "name", "local") != "local":
         map_fn = executor_map(executor, spec)
     store = R.Store(out, spec.identity(), resume) if out is not None else None
-    evaluator = Evaluator(spec)
+    if map_fn is not map:
+        runner = None  # the workers evaluate the points with their own blocks
+    evaluator = Evaluator(spec, runner=runner)
     t0 = time.perf_counter()
     logs: dict[str, MethodLog] = {}
     timings: dict[str, float] = {}
@@ -671,7 +712,7 @@ def falsify(source, *, budget=None, methods=None, seed=None, sets=(), out=None, 
     wall = time.perf_counter() - t0
     # The reported candidates in float64 with the hard limits: the search's own compiled block
     # when that is already the file's model, else one more compilation.
-    checker = Evaluator(spec, settings=exact_settings(spec))
+    checker = Evaluator(spec, settings=exact_settings(spec), runner=runner)
     result = R.assemble(spec, logs, checker.forward, gradient_cost, measured, evaluator, timings, wall)
     result.search["compilations"] += checker.compilations
     result.search["compile_s"] += checker.compile_s

@@ -72,6 +72,8 @@ SWEEP_TABLE = {
     "description": Field("text", default="", doc="free text"),
     "confidence": Field("float", low=0.0, high=1.0, default=0.95,
                         doc="the confidence of the bound on the violation probability (Clopper-Pearson)"),
+    "margin": Field("bool", default=False,
+                    doc="add each run's robustness margin to the results (margin, margin_axes.*, time_margin.*)"),
 }
 """The ``[sweep]`` table: each key's range and default (:func:`fmomr_jax.fields.check_table`)."""
 SIZES = ("runs", "seed", "chunk", "block")
@@ -97,6 +99,8 @@ class SweepSpec:
     """The ``[sweep]`` table as written (after overrides)."""
     source: str = ""
     """The sweep file's path, when it came from one."""
+    margin: bool = False
+    """Whether each run's robustness margins join its metrics (:mod:`fmomr_jax.engine.margin`)."""
 
     @property
     def static(self):
@@ -110,8 +114,9 @@ class SweepSpec:
 
     def identity(self) -> dict:
         """What a resumed sweep must share with the interrupted one."""
-        return {"config": self.config.data, "vary": {d.path: d.spec for d in self.distributions},
-                "runs": self.runs, "seed": self.seed, "chunk": self.chunk, "block": self.block}
+        identity = {"config": self.config.data, "vary": {d.path: d.spec for d in self.distributions},
+                    "runs": self.runs, "seed": self.seed, "chunk": self.chunk, "block": self.block}
+        return {**identity, "margin": True} if self.margin else identity
 
 
 def load_sweep(sweep_file, sets=(), runs=None, chunk=None, seed=None, preset=None) -> SweepSpec:
@@ -146,7 +151,8 @@ def load_sweep(sweep_file, sets=(), runs=None, chunk=None, seed=None, preset=Non
     config = Config(resolved)
     dists = tuple(D.parse_vary(checked["vary"], config.data))
     spec = SweepSpec(config, dists, checked["runs"], checked["seed"], checked["chunk"], checked["block"],
-                     {k: v for k, v in table.items()}, str(sweep_file) if isinstance(sweep_file, (str, Path)) else "")
+                     {k: v for k, v in table.items()}, str(sweep_file) if isinstance(sweep_file, (str, Path)) else "",
+                     margin=checked["margin"])
     _check_corners(spec, sets)
     return spec
 
@@ -303,15 +309,18 @@ class BlockRunner:
 
         return jax.tree_util.tree_map(put, params, axes, is_leaf=lambda x: x is None)
 
-    def _compile(self, simulate_batch_keyed, placed, settings, key):
+    def _compile(self, simulate_batch_keyed, placed, settings, key, margin):
         """One block's program, timed and counted (a second sweep of the same structure reuses it)."""
         t0 = time.perf_counter()
-        program = simulate_batch_keyed.lower(placed, settings, key, tuple(self.devices)).compile()
+        program = simulate_batch_keyed.lower(placed, settings, key, tuple(self.devices), margin).compile()
         self.compile_s += time.perf_counter() - t0
         self.compilations += 1
         return program
 
-    def __call__(self, params, n: int, settings, on_block=None) -> dict[str, np.ndarray]:
+    def __call__(self, params, n: int, settings, on_block=None, margin=None) -> dict[str, np.ndarray]:
+        """Metrics of the ``n`` runs of batched ``params`` (padded to whole blocks with the last
+        run; the padding dropped); ``margin``: the smooth margin's temperature, to add each run's
+        robustness margins (:func:`~fmomr_jax.engine.batch.simulate_batch_keyed`); None: none."""
         import jax
 
         from ..engine.batch import AxesKey, batch_axes, simulate_batch_keyed
@@ -322,8 +331,8 @@ class BlockRunner:
         for start in range(0, n, self.lanes):
             index = np.minimum(np.arange(start, start + self.lanes), n - 1)  # pad with the last real run
             placed = self._place(params, axes, index)
-            cache_key = (settings, key, self.lanes, tuple(self.devices))
-            compile_block = functools.partial(self._compile, simulate_batch_keyed, placed, settings, key)
+            cache_key = (settings, key, self.lanes, tuple(self.devices), margin)
+            compile_block = functools.partial(self._compile, simulate_batch_keyed, placed, settings, key, margin)
             result = _COMPILED.get(cache_key, compile_block)(placed)
             metrics = jax.tree_util.tree_map(np.asarray, result.metrics)
             valid = min(self.lanes, n - start)
@@ -352,7 +361,7 @@ def run_chunk(spec: SweepSpec, chunk: Chunk, settings, runner: BlockRunner, on_b
     for path, value in group.items():  # the compiled settings are the ones the rows will name
         if not all(v == value for v in samples[path]):
             raise AssertionError(f"chunk {chunk.index}: {path} differs from its group's {value}")
-    metrics = runner(params, ids.size, settings, on_block)
+    metrics = runner(params, ids.size, settings, on_block, margin=sweep_margin(spec))
     cols = {"run_id": ids, "noise_seed": seeds}
     for name, values in D.columns(samples).items():
         values = np.asarray(values)
@@ -361,6 +370,14 @@ def run_chunk(spec: SweepSpec, chunk: Chunk, settings, runner: BlockRunner, on_b
         cols[name] = values
     cols.update(metric_columns(metrics))
     return pa.table({k: pa.array(v) for k, v in cols.items()})
+
+
+def sweep_margin(spec: SweepSpec):
+    """The margin argument of :class:`BlockRunner` for ``spec``'s runs: the default temperature
+    with ``[sweep] margin = true``, else None."""
+    from ..engine.margin import DEFAULT_TEMPERATURE
+
+    return DEFAULT_TEMPERATURE if spec.margin else None
 
 
 _RUNNERS: dict = {}  # block -> BlockRunner over this process's devices: a Dask worker's, kept between tasks
@@ -709,4 +726,5 @@ def jsonable(x):
 
 
 __all__ = ["BlockRunner", "Chunk", "Counts", "SweepResult", "SweepSpec", "chunk_task", "finish", "load_sweep",
-           "jsonable", "pending_chunks", "plan", "process_runner", "run_chunk", "run_local", "run_remote", "sweep"]
+           "jsonable", "pending_chunks", "plan", "process_runner", "run_chunk", "run_local", "run_remote", "sweep",
+           "sweep_margin"]
