@@ -2,8 +2,8 @@
 
 The tiny comparison: the paper's law and a law whose T (5 ms) no run can meet, noise-free and
 under limits, 16 runs of 0.3 s per cell, 8 random searches. Both laws and both scenarios share
-one loop structure (T and the limits are traced), so the module compiles one sweep block and one
-search block, reused by every cell and every run of the comparison.
+one loop structure (T and the limits are traced), so the module compiles one block (the sweep's,
+with margins), which every cell's sweep and search and every run of the comparison reuse.
 """
 
 from __future__ import annotations
@@ -61,6 +61,7 @@ def test_every_output_and_its_numbers(tiny_out):
     summary = json.loads((out / "compare.json").read_text())
     assert summary["verdict"] == result.verdict
     assert summary["timing"]["cells_computed"] == 4
+    assert summary["timing"]["compilations"] <= 1  # one structure: the searches run the sweep's program
     # Each cell's numbers are its sweep's table's, by the definitions of docs/compare.md.
     import pyarrow.parquet as pq
 
@@ -274,7 +275,7 @@ def test_the_shipped_file_parses_into_its_cells():
                          laws={n: C._overrides(n, t, ("tune",)) for n, t in table["laws"].items()},
                          tune_fields={n: tuple(t.get("tune", ())) for n, t in table["laws"].items()},
                          scenarios={n: C._overrides(n, t) for n, t in table["scenarios"].items()},
-                         runs=1024, seed=0, chunk=1024, block=256, tuned=False, confidence=0.95, falsify_budget=64,
+                         runs=1024, seed=0, chunk=1024, block=64, tuned=False, confidence=0.95, falsify_budget=64,
                          falsify_methods=("random", "cmaes"), vary=table["vary"], tune={}, tune_scenario="ideal")
     for law, scenario in spec.cells():
         cfg = resolve(None, spec.config_data(law, scenario))

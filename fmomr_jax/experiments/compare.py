@@ -56,7 +56,9 @@ COMPARE_TABLE = {
     "runs": Field("int", low=1, low_open=False, high=2**32, default=1024, doc="runs per cell"),
     "seed": Field("int", low=0, low_open=False, high=2**31, default=0, doc="the seed of every cell's draws"),
     "chunk": Field("int", low=1, low_open=False, default=1024, doc="runs per chunk file"),
-    "block": Field("int", low=1, low_open=False, default=256, doc="lanes per device per compiled call"),
+    # 64, not the sweep's 256: a cell's search runs through its sweep's program, and a search
+    # block of 64 points (random draws, a CMA-ES generation of 32) pads less (docs/compare.md#cost).
+    "block": Field("int", low=1, low_open=False, default=64, doc="lanes per device per compiled call"),
     "tuned": Field("bool", default=False, doc="tune each law with a tune list before comparing"),
     "confidence": Field("float", low=0.0, high=1.0, default=0.95,
                         doc="the confidence of each cell's bound on the violation probability (Clopper-Pearson)"),
@@ -181,8 +183,9 @@ class CompareSpec:
 
     def sweep_file(self, law: str, scenario: str | None, tuned: dict | None = None) -> dict:
         """The cell's sweep file content (the sweep's ``[sweep]`` table from the shared sizes)."""
+        # With margins: the cell's search then runs through the sweep's program (_run_cell).
         table = {"runs": self.runs, "seed": self.seed, "chunk": self.chunk, "block": self.block,
-                 "confidence": self.confidence, "vary": copy.deepcopy(self.vary),
+                 "confidence": self.confidence, "margin": True, "vary": copy.deepcopy(self.vary),
                  "description": f"compare: {law} in {scenario}"}
         return {**self.config_data(law, scenario, tuned), "sweep": table}
 
@@ -372,10 +375,11 @@ def _tune_law(spec: CompareSpec, law: str, out: Path | None, resume: bool, execu
 
 def _run_cell(spec: CompareSpec, law: str, scenario: str, tuned: dict | None, cell_dir: Path | None, resume: bool,
               executor, log) -> tuple[dict, Any, dict]:
-    """One cell: its sweep and its search -> (metrics, the sweep's table, timing)."""
+    """One cell: its sweep and its search -> (metrics, the sweep's table, timing). The search's
+    blocks run through the sweep's compiled program (with margins): one compilation a cell."""
     from . import compare_report as R
     from .falsification import falsify, load_falsify
-    from .sweep import load_sweep, sweep
+    from .sweep import BlockRunner, load_sweep, sweep
 
     quiet = (lambda line: None)
     sweep_spec = load_sweep(spec.sweep_file(law, scenario, tuned), spec.sets)
@@ -389,7 +393,8 @@ def _run_cell(spec: CompareSpec, law: str, scenario: str, tuned: dict | None, ce
     if spec.falsify_budget > 0:
         search_spec = load_falsify(spec.falsify_file(law, scenario, tuned), spec.sets)
         found = falsify(search_spec, out=None if cell_dir is None else cell_dir / "falsify", resume=resume,
-                        progress=False, plots=False, executor=executor, log=log if resume else quiet)
+                        progress=False, plots=False, executor=executor, log=log if resume else quiet,
+                        runner=BlockRunner(sweep_spec.block))
         report = found.report
         timing["falsify_wall_s"] = found.search.get("wall_s")
         timing["compile_s"] += found.search["compile_s"]
