@@ -53,7 +53,8 @@ def paper_gains(p):
 
 
 @pytest.mark.parametrize("sets", [[], ["settings.discretization=explicit", "settings.t_final=0.05"],
-                                  ["settings.controller=ptc_no_fnn", "settings.coupling=true"]])
+                                  pytest.param(["settings.controller=ptc_no_fnn", "settings.coupling=true"],
+                                               marks=pytest.mark.extended)])
 def test_the_paper_loop_from_components_gives_the_same_numbers_bitwise(sets):
     cfg = load_config("nominal", sets=[*SHORT, *sets])
     p = fm.replace(cfg.params, **{"initial.pose": jnp.array([[0.0, 0.0, 0.0], [0.4, 0.5, 1.0]])})

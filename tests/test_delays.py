@@ -156,6 +156,7 @@ def test_the_gaussian_sensor_has_no_latency_to_set():
         fm.load_config("nominal", sets=["noise.latency=3"])
 
 
+@pytest.mark.extended
 def test_a_sweep_varies_the_latency_per_run():
     data = {"preset": "nominal",
             "components": {"sensor": "delayed_gaussian", "plant": "kinematic", "controller": "smc"},

@@ -77,6 +77,7 @@ def _devices_in_fresh_process(code, **env):
     return out.stdout.strip(), out.stderr
 
 
+@pytest.mark.extended
 def test_the_users_device_count_is_kept():
     code = "import fmomr_jax, jax; print(len(jax.devices('cpu')))"
     assert _devices_in_fresh_process(code, JAX_NUM_CPU_DEVICES="1")[0] == "1"

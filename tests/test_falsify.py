@@ -132,6 +132,7 @@ def test_projection_keeps_every_candidate_in_the_set(spec, first):
     assert np.all((torque >= 1e3 * (1 - 1e-12)) & (torque <= 1e6 * (1 + 1e-12)))
 
 
+@pytest.mark.extended
 def test_search_report_budget_and_reproducibility(spec, first):
     report = first.report
     assert set(report) == {"methods", "worst"}
@@ -171,6 +172,7 @@ def test_search_report_budget_and_reproducibility(spec, first):
     assert other.report != report
 
 
+@pytest.mark.extended
 def test_a_line_search_tries_each_fraction_and_goes_on_from_the_lowest_margin(spec, evaluator, first):
     import dataclasses
 

@@ -33,6 +33,7 @@ def test_every_figure_and_table_is_written(out):
     assert not (out / "sensitivity.md").exists()
 
 
+@pytest.mark.extended
 def test_table4_equals_the_metrics_of_a_direct_rollout(out):
     with (out / "table4.csv").open() as fh:
         rows = list(csv.DictReader(fh))
@@ -52,6 +53,7 @@ def test_table4_equals_the_metrics_of_a_direct_rollout(out):
             assert (float(row["overshoot_paper"]), float(row["settling_time_paper"])) == paper.TABLE4[controller][axis]
 
 
+@pytest.mark.extended
 def test_claims_file_carries_the_verdicts_judged_from_the_runs(out):
     text = (out / "claims.md").read_text()
     runs = figures.run_reproduction(T_FINAL)  # compiled already by the fixture: cached
@@ -120,6 +122,7 @@ def test_filter_and_bound_claims_flip():
     assert not paper.claim_predefined_bound([0.1, math.nan, 0.0], bound).held
 
 
+@pytest.mark.extended
 def test_judge_uses_the_measured_numbers():
     """Swap the proposed controller's and FPFNNSMC's numbers in real inputs: the table4 verdicts swap."""
     runs = figures.run_reproduction(T_FINAL, noisy=False)

@@ -25,6 +25,7 @@ def test_normalised_firing_finite_and_sums_to_one_far_out(dtype):
     assert float(jnp.sum(f)) == 0.0
 
 
+@pytest.mark.extended
 def test_written_out_softmax_equals_jax_nn_softmax_values_and_gradient():
     """normalised_firing writes the max and sum out for a few rules (performance)."""
     import jax

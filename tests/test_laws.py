@@ -212,7 +212,9 @@ def test_the_fixed_time_inverse_has_the_implicit_gradient_and_no_nan_beyond_the_
     assert bool(jnp.all(jnp.isfinite(jax.grad(lambda v: laws.fixed_time_inverse(v, 0.01, 10.0, 0.99, 1.01).sum())(far))))
 
 
-@pytest.mark.parametrize("name", NAMES)
+# fixed_time's case (8 s on 2 cores) is an extended check; fixed_time_sup, the same g up to a
+# constant factor, stays in the default suite.
+@pytest.mark.parametrize("name", [pytest.param(n, marks=[pytest.mark.extended] if n == "fixed_time" else []) for n in NAMES])
 def test_g_is_finite_and_differentiable_away_from_zero_and_finite_in_float32(name):
     fn = law(name)
     r = jnp.logspace(-6, 1.5, 60)

@@ -63,6 +63,7 @@ def test_terms_equal_a_numpy_recomputation_from_the_recorded_series(case):
     assert float(terms["saturation"]) > 0.01 and np.all(np.asarray(terms["late"])[:2] > 0)
 
 
+@pytest.mark.extended
 def test_gradients_match_central_differences(case):
     """d(term)/d(T_y, m_y, sigma_y, k_d) by reverse mode against central differences, float64."""
     f = _terms_vector(case, case.settings)

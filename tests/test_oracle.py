@@ -104,7 +104,13 @@ def both_loops(sets, t_final=0.2):
     return cfg, ours, metrics, state
 
 
-@pytest.mark.parametrize("name", list(CASES))
+# The four slowest cases (7-12 s each on 2 cores) are extended checks; the rest cover the same
+# controllers, discretizations and noise in the default suite.
+EXTENDED = {"ptc-smooth-noise-filter", "ptc_no_fnn-kinematic-smooth-line-noise", "fpfnnsmc-coupling-substeps3-noise-none",
+            "ptc-explicit-coupling-substeps2-paper_alt"}
+
+
+@pytest.mark.parametrize("name", [pytest.param(n, marks=[pytest.mark.extended] if n in EXTENDED else []) for n in CASES])
 def test_jax_loop_equals_the_numpy_loop(name):
     sets, shows = CASES[name]
     cfg, ours, metrics, state = both_loops(sets)

@@ -24,6 +24,7 @@ LIMITS = str(ROOT / "sweeps" / "limits.toml")
 SHORT = ["--set", "settings.t_final=1.2", "--no-progress"]
 
 
+@pytest.mark.extended
 def test_the_main_jobs_distribution_is_certified_at_a_few_hundred_runs_worth_of_epsilon(tmp_path, capsys):
     """epsilon = 0.05 at 95 %: the fixed-sample test needs 59 clean runs; the sequential one
     certifies at its second look of 64 (its bound at look 1, 0.053, is above epsilon)."""
