@@ -408,31 +408,36 @@ def evaluate_chunks(evaluate: Callable, chunks: list, map_fn: Callable = map) ->
 _PROCESS_EVALUATORS: dict = {}  # search structure -> this process's Evaluator (a Dask worker's, kept)
 
 
-def forward_chunk(spec: FalsifySpec, piece: tuple):
+def forward_chunk(spec: FalsifySpec, piece: tuple, block: int | None = None):
     """One executor task: ``piece = (index, z)`` -> ``(index, Evaluator.forward(z))``, in the
     process that runs it. A worker keeps one :class:`Evaluator` per search, so it compiles the
-    forward block once whatever the number of chunks it is given."""
+    forward block once whatever the number of chunks it is given. ``block``: evaluate through
+    the worker's sweep program of that block (:func:`~fmomr_jax.experiments.sweep.process_runner`,
+    with margins), as the search's own process does with ``falsify(..., runner=)``."""
     import hashlib
     import pickle
 
-    key = hashlib.sha256(pickle.dumps((spec.config.data, spec.space, spec.temperature, spec.block))).hexdigest()
+    from .sweep import process_runner
+
+    key = hashlib.sha256(pickle.dumps((spec.config.data, spec.space, spec.temperature, spec.block, block))).hexdigest()
     if key not in _PROCESS_EVALUATORS:
-        _PROCESS_EVALUATORS[key] = Evaluator(spec)
+        _PROCESS_EVALUATORS[key] = Evaluator(spec, runner=process_runner(block) if block is not None else None)
     index, z = piece
     return index, _PROCESS_EVALUATORS[key].forward(z)
 
 
-def executor_map(executor, spec: FalsifySpec) -> Callable:
+def executor_map(executor, spec: FalsifySpec, block: int | None = None) -> Callable:
     """The ``map_fn`` :func:`falsify` uses with a remote ``executor``: it runs each chunk of points as one
     :func:`forward_chunk` task of ``executor`` (:mod:`fmomr_jax.experiments.executor`), results in chunk
     order: the random screen and the random, Sobol and Latin-hypercube draws. CMA-ES
-    generations and descent steps depend on the step before and stay in this process."""
+    generations and descent steps depend on the step before and stay in this process.
+    ``block``: the workers evaluate through their sweep program of that block (:func:`forward_chunk`)."""
     import functools
 
     def map_fn(evaluate, chunks):
         del evaluate  # the worker's own Evaluator of the same search computes it
         pieces = list(enumerate(chunks))
-        task = functools.partial(forward_chunk, spec)
+        task = functools.partial(forward_chunk, spec, block=block)
         results = dict(out for _, out in executor.map_unordered(task, pieces, label="falsify_points"))
         return [results[i] for i in range(len(pieces))]
 
@@ -648,9 +653,9 @@ def falsify(source, *, budget=None, methods=None, seed=None, sets=(), out=None, 
       runner: run the forward blocks (and the check of the reported candidates) through this
         :class:`~fmomr_jax.experiments.sweep.BlockRunner`'s program with margins, in blocks of its
         width (:class:`Evaluator`): a search after a sweep of the same config and set with
-        ``[sweep] margin = true``, in this process, compiles nothing for them. Local points only
-        (a remote ``executor``'s workers run their own blocks); the gradient method keeps its
-        own compiled call.
+        ``[sweep] margin = true``, in this process, compiles nothing for them. A remote
+        ``executor``'s workers run their points through their own sweep program of the same
+        block; the gradient method keeps its own compiled call.
 
     Returns:
       :class:`FalsifyResult`.
@@ -668,10 +673,8 @@ def falsify(source, *, budget=None, methods=None, seed=None, sets=(), out=None, 
                                    methods=parse_methods(methods) if methods is not None else spec.methods,
                                    seed=spec.seed if seed is None else seed)
     if executor is not None and getattr(executor, "name", "local") != "local":
-        map_fn = executor_map(executor, spec)
+        map_fn = executor_map(executor, spec, block=runner.block if runner is not None else None)
     store = R.Store(out, spec.identity(), resume) if out is not None else None
-    if map_fn is not map:
-        runner = None  # the workers evaluate the points with their own blocks
     evaluator = Evaluator(spec, runner=runner)
     t0 = time.perf_counter()
     logs: dict[str, MethodLog] = {}
