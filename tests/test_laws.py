@@ -249,7 +249,7 @@ def test_a_bad_parameter_is_one_line_naming_the_field_value_and_range(name, sett
 def test_in_the_robot_loop_the_outer_error_settles_at_the_laws_time(name):
     """Kinematic plant, no filter, no noise: e_y from 1 m enters the band at T_y (g(1) - g(b)).
     Polyakov's g is Aldana-Lopez et al.'s times a constant (the same code): one of the two runs,
-    as each compiles for about 25 s (the incomplete beta series is unrolled in every loop)."""
+    as each compiles for about 7 s (the incomplete beta series and the Newton inverse in every loop)."""
     sets = ["settings.plant=kinematic", "settings.filter=false", "settings.t_final=0.35", "noise.enabled=false",
             *(f"predefined_time.{k}={v}" for k, v in HAND[name]["params"].items())]
     cfg = fm.load_config("nominal", {"components": {"predefined_time": name}}, sets=sets)

@@ -83,3 +83,29 @@ def test_a_search_through_the_sweeps_program_compiles_nothing_and_finds_the_same
     assert shared.report["worst"]["margin"] == pytest.approx(own.report["worst"]["margin"], abs=1e-12)
     np.testing.assert_allclose(shared.report["worst"]["inputs"]["initial.pose"],
                                own.report["worst"]["inputs"]["initial.pose"], rtol=0, atol=1e-12)
+
+
+def test_the_gradient_cost_is_timed_per_point_of_the_runners_block(monkeypatch):
+    """With a runner one forward call is a block of the runner's lanes: the cost of a gradient
+    start is measured against the time per point of such a block, not of ``falsify.block``."""
+    import time
+
+    spec = load_falsify(search_file())
+    evaluator = Evaluator(spec, runner=BlockRunner(32))  # 32 lanes a device; the file's block is 16
+    assert evaluator.width == 32 * len(evaluator.runner.devices) != spec.block
+    clock = {"t": 0.0}
+    seen = []
+
+    def forward(z):  # one second per forward call, whatever its points
+        seen.append(len(z))
+        clock["t"] += 1.0
+
+    def value_and_grad(z):  # one second per gradient call of the starts
+        clock["t"] += 1.0
+
+    monkeypatch.setattr(evaluator, "forward", forward)
+    monkeypatch.setattr(evaluator, "value_and_grad", value_and_grad)
+    monkeypatch.setattr(time, "perf_counter", lambda: clock["t"])
+    cost = evaluator.measure_gradient_cost(repeats=2)
+    assert set(seen) == {evaluator.width}
+    assert cost == pytest.approx(evaluator.width / spec.starts)

@@ -384,7 +384,7 @@ class Evaluator:
         its compiled batch: after compiling, ``repeats`` timed calls of each, interleaved (so
         that other work on the machine slows both alike), the fastest of each kept."""
         rng = np.random.default_rng(0)
-        zf = self.space.from_unit(rng.random((self.spec.block, self.space.dim)))
+        zf = self.space.from_unit(rng.random((self.width, self.space.dim)))  # one compiled forward call
         zg = self.space.from_unit(rng.random((self.spec.starts, self.space.dim)))
         self.forward(zf)
         self.value_and_grad(zg)
@@ -395,7 +395,7 @@ class Evaluator:
                 t0 = time.perf_counter()
                 fn()
                 times.append(time.perf_counter() - t0)
-        return (min(gradient_s) / self.spec.starts) / (min(forward_s) / self.spec.block)
+        return (min(gradient_s) / self.spec.starts) / (min(forward_s) / self.width)
 
 
 def evaluate_chunks(evaluate: Callable, chunks: list, map_fn: Callable = map) -> list:
@@ -561,9 +561,10 @@ def _gradient(spec, evaluator, log, progress, map_fn, gradient_cost):
 
     def draws(n, offset):  # n points of the screen's stream; negative steps label its chunks
         z = _draw_uniform(spec, n, "gradient", offset)
-        outs = evaluate_chunks(evaluator.forward, _chunks(z, spec.block), map_fn)
-        first = -1 - math.ceil(offset / spec.block)  # after the chunks of the points before offset
-        for i, (chunk, out) in enumerate(zip(_chunks(z, spec.block), outs)):
+        width = evaluator.width
+        outs = evaluate_chunks(evaluator.forward, _chunks(z, width), map_fn)
+        first = -1 - math.ceil(offset / width)  # after the chunks of the points before offset
+        for i, (chunk, out) in enumerate(zip(_chunks(z, width), outs)):
             log.add(chunk, out, 1.0, first - i)
             progress(chunk.shape[0])
         return z, outs
