@@ -119,6 +119,22 @@ def _ulps(ours, reference):
     return np.abs(np.asarray(ours) - reference) / np.spacing(np.abs(reference))
 
 
+@pytest.mark.parametrize("kernel", ["_log64", "_sincos64"])
+def test_a_kernel_traced_once_inlines_as_its_own_operations(kernel):
+    """The float64 kernels are jit(inline=True) functions under their custom JVPs (traced once
+    per shape, not at each of the loop's calls): what a call leaves in the program is the
+    kernel's own operations, in order, with no call around them."""
+    from fmomr_jax.engine import fastmath
+
+    custom = getattr(fastmath, kernel)
+    x = jnp.linspace(0.5, 3.0, 5)
+    (call,) = jax.make_jaxpr(custom)(x).jaxpr.eqns
+    assert call.primitive.name == "custom_jvp_call"
+    inlined = [e.primitive.name for e in call.params["call_jaxpr"].jaxpr.eqns]
+    body = [e.primitive.name for e in jax.make_jaxpr(custom.fun.__wrapped__)(x).jaxpr.eqns]
+    assert inlined == body and len(body) > 20
+
+
 def test_vectorised_log_within_one_ulp_of_libm():
     from fmomr_jax.engine.fastmath import fast_log
 

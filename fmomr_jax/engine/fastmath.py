@@ -36,7 +36,11 @@ _PIO2_1, _PIO2_2, _PIO2_2T = 1.57079632673412561417e00, 6.07710050630396597660e-
 _REDUCTION_LIMIT = 2.0**30  # rad: beyond it (0, 1) stands in for (sin, cos), see _sincos64
 
 
+# The kernels are traced once per shape and dtype (``jax.jit(inline=True)``), then inlined where
+# called: the loop body calls them dozens of times, and tracing their ~40 jnp operations at each
+# call was about a third of the time to trace the loop. Inlined, the program is the same.
 @jax.custom_jvp
+@functools.partial(jax.jit, inline=True)
 def _log64(x):
     # x = 2^k (1 + f) with sqrt(2)/2 <= 1 + f < sqrt(2), then log(1 + f) from s = f / (2 + f).
     ix = lax.bitcast_convert_type(x, jnp.int64) + np.int64((0x3FF00000 - 0x3FE6A09E) << 32)
@@ -65,6 +69,7 @@ def fast_log(x):
 
 
 @jax.custom_jvp
+@functools.partial(jax.jit, inline=True)
 def _sincos64(x):
     # Within |x| <= 2^30 rad (about 1.1e9) the reduction keeps |y0| near pi/4 or below (its
     # error grows like ulp(x)); beyond it the polynomials grow without bound (sin(1e20) came out
