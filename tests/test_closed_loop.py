@@ -274,3 +274,23 @@ def test_a_user_model_of_the_wrong_shape_or_dtype_is_one_clear_error_at_trace_ti
             fm.simulate(params, cfg.settings.replace(**change))
     m = fm.simulate(plant(good_forces), cfg.settings).metrics  # a right one runs
     assert int(m["status"]) == STATUS_OK
+
+
+def test_a_loop_structure_is_checked_once_whatever_its_values_and_horizon(monkeypatch):
+    """check_user_models sees shapes only, so a structure that passed is not checked again (the
+    read check, the compiled block and its gradient trace one loop three times): other values
+    or another horizon reuse the check; another sample time or dtype is another check."""
+    from fmomr_jax.engine import closed_loop
+
+    calls = []
+    real = closed_loop._check_user_models
+    monkeypatch.setattr(closed_loop, "_CHECKED", type(closed_loop._CHECKED)())
+    monkeypatch.setattr(closed_loop, "_check_user_models", lambda p, s, d: calls.append((s.dt, str(d))) or real(p, s, d))
+    cfg = fm.load_config("nominal", sets=["settings.t_final=0.003"])
+    trace = lambda params, settings: jax.make_jaxpr(lambda p: closed_loop.simulate_unjitted(p, settings))(params)  # noqa: E731
+    trace(cfg.params, cfg.settings)
+    trace(fm.replace(cfg.params, **{"outer.T_x": 0.7}), cfg.settings.replace(t_final=0.005))
+    assert calls == [(1e-3, "float64")]
+    trace(cfg.params, cfg.settings.replace(dt=2e-3, t_final=0.006))
+    trace(cfg.params, cfg.settings.replace(dtype="float32"))
+    assert calls == [(1e-3, "float64"), (2e-3, "float64"), (1e-3, "float32")]

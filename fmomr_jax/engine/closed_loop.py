@@ -22,8 +22,10 @@ makes from its ``[components]`` (``components.controller``, ``components.plant``
 
 from __future__ import annotations
 
+import collections
 import dataclasses
 import functools
+import threading
 from typing import Any, Callable, NamedTuple
 
 import jax
@@ -454,12 +456,44 @@ def check_components(params: Params, settings: Settings, dtype) -> None:
             raise TypeError(f"{name}: {what} returned {_shapes(out)}: expected {jnp.dtype(dtype)}{list(shape)}")
 
 
+# The structures check_user_models passed: (the params' tree, its leaves' shapes and dtypes, the
+# settings it reads, the dtype). The check sees shapes only, so a structure that passed passes
+# again; a loop traced again (the read check, the compiled block, its gradient) is checked once.
+_CHECKED: collections.OrderedDict = collections.OrderedDict()
+_CHECKED_SIZE = 256
+_CHECKED_LOCK = threading.Lock()
+
+
+def _structure(params: Params, settings: Settings, dtype):
+    """The key of ``params`` under ``settings`` in :data:`_CHECKED`, or None if it has no hash."""
+    leaves, treedef = jax.tree_util.tree_flatten(params)
+    read = (settings.dt, settings.discretization, settings.substeps, settings.reference)  # the context's
+    key = (treedef, tuple((jnp.shape(x), str(jnp.result_type(x))) for x in leaves), read, str(jnp.dtype(dtype)))
+    try:
+        hash(key)
+    except TypeError:  # a setting or a component option that cannot be hashed: check every time
+        return None
+    return key
+
+
 def check_user_models(params: Params, settings: Settings, dtype) -> None:
     """A reference or uncertainty model the user passed as a callable (``Settings(reference=f)``,
     ``DynamicPlant(uncertainty=F)``) must return what the loop expects, and so must every
     component (:func:`check_components`); if not, one error names the setting, the function,
     what it returned and what was expected, at trace time (before XLA sees anything). Shapes
-    only: nothing is computed."""
+    only: nothing is computed, and a structure that passed is not checked again."""
+    key = _structure(params, settings, dtype)
+    if key is not None and key in _CHECKED:
+        return
+    _check_user_models(params, settings, dtype)
+    if key is not None:
+        with _CHECKED_LOCK:
+            _CHECKED[key] = None
+            while len(_CHECKED) > _CHECKED_SIZE:
+                _CHECKED.popitem(last=False)
+
+
+def _check_user_models(params: Params, settings: Settings, dtype) -> None:
 
     uncertainty = getattr(params.plant, "uncertainty", None)
 
