@@ -34,6 +34,61 @@ def test_a_store_compiles_each_key_once_and_drops_the_least_recently_used():
         programs.ProgramStore("test", size=0)
 
 
+def test_threads_asking_for_one_key_share_one_compilation():
+    """A program another thread is compiling is waited for, not compiled a second time."""
+    store = programs.ProgramStore("test")
+    started, release = threading.Event(), threading.Event()
+    calls = []
+
+    def slow():
+        calls.append("slow")
+        started.set()
+        assert release.wait(10)
+        return "program"
+
+    got = {}
+    first = threading.Thread(target=lambda: got.setdefault("first", store.get("k", slow)))
+    first.start()
+    assert started.wait(10)
+    second = threading.Thread(target=lambda: got.setdefault("second", store.get("k", lambda: calls.append("again"))))
+    second.start()
+    second.join(0.2)
+    assert second.is_alive()  # waiting for the first thread's compilation
+    release.set()
+    first.join(10)
+    second.join(10)
+    assert got == {"first": "program", "second": "program"} and calls == ["slow"]
+
+
+def test_a_failed_compilation_leaves_the_waiting_thread_to_compile_and_meet_its_own_error():
+    store = programs.ProgramStore("test")
+    started, release = threading.Event(), threading.Event()
+
+    def failing():
+        started.set()
+        assert release.wait(10)
+        raise RuntimeError("the first thread's error")
+
+    errors = {}
+
+    def ask(name, compile_):
+        try:
+            store.get("k", compile_)
+        except RuntimeError as err:
+            errors[name] = str(err)
+
+    first = threading.Thread(target=ask, args=("first", failing))
+    first.start()
+    assert started.wait(10)
+    second = threading.Thread(target=ask, args=("second", lambda: (_ for _ in ()).throw(RuntimeError("its own"))))
+    second.start()
+    release.set()
+    first.join(10)
+    second.join(10)
+    assert errors == {"first": "the first thread's error", "second": "its own"}
+    assert "k" not in store and store.get("k", lambda: "program") == "program"  # nothing left pending
+
+
 def test_headroom_releases_above_the_fraction_only_and_warns_once(monkeypatch):
     store = programs.ProgramStore("test")
     store.get("k", lambda: "program")

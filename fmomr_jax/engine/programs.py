@@ -11,7 +11,8 @@ cache (docs/upstream/xla-cpu-map-count.md has the reproducer).
 This module keeps the count bounded:
 
 - :class:`ProgramStore`: the package's stores of compiled programs (the sweep's blocks, the
-  falsifier's batches) are bounded, least recently used first out;
+  falsifier's batches) are bounded, least recently used first out, and safe to share between
+  threads (a program another thread is compiling is waited for, not compiled twice);
 - :func:`ensure_headroom`: before a store compiles a new program, and where a job starts, a
   process using more than :data:`HEADROOM_FRACTION` of its cap frees every compiled program
   (:func:`release`: the stores and JAX's own caches), with one warning. What is freed is
@@ -24,8 +25,10 @@ from __future__ import annotations
 
 import gc
 import os
+import threading
 import warnings
 from collections import OrderedDict
+from concurrent.futures import Future
 from typing import Any, Callable
 
 # Free the compiled programs when the process holds more than this share of its mapping cap:
@@ -44,6 +47,11 @@ class ProgramStore:
     ``get(key, compile)`` hands back the program stored under ``key``, or calls ``compile()``
     (after :func:`ensure_headroom`) and stores what it returns, dropping the least recently
     used program past ``size``. :func:`release` empties every store.
+
+    Threads may share a store: while one thread compiles the program of a key, another asking
+    for the same key waits for it (:func:`fmomr_jax.experiments.sweep.precompile` compiles a
+    program ahead in a background thread, and the loop that runs it finds it there). If that
+    compilation fails, the waiting thread compiles the program itself, and meets its own error.
     """
 
     def __init__(self, name: str, size: int = STORE_SIZE):
@@ -52,6 +60,8 @@ class ProgramStore:
         self.name = name
         self.size = size
         self._programs: OrderedDict[Any, Any] = OrderedDict()
+        self._compiling: dict[Any, Future] = {}
+        self._lock = threading.Lock()
         _stores.append(self)
 
     def __contains__(self, key) -> bool:
@@ -61,18 +71,38 @@ class ProgramStore:
         return len(self._programs)
 
     def get(self, key, compile: Callable[[], Any]):
-        if key in self._programs:
-            self._programs.move_to_end(key)
-            return self._programs[key]
-        ensure_headroom()
-        program = compile()
-        self._programs[key] = program
-        while len(self._programs) > self.size:
-            self._programs.popitem(last=False)
+        while True:
+            with self._lock:
+                if key in self._programs:
+                    self._programs.move_to_end(key)
+                    return self._programs[key]
+                pending = self._compiling.get(key)
+                if pending is None:
+                    pending = self._compiling[key] = Future()
+                    break
+            try:  # another thread compiles it: wait for that
+                return pending.result()
+            except Exception:  # noqa: BLE001 - its compilation failed: compile here (and raise here)
+                continue
+        try:
+            ensure_headroom()
+            program = compile()
+        except BaseException as err:
+            with self._lock:
+                del self._compiling[key]
+            pending.set_exception(err)
+            raise
+        with self._lock:
+            del self._compiling[key]
+            self._programs[key] = program
+            while len(self._programs) > self.size:
+                self._programs.popitem(last=False)
+        pending.set_result(program)
         return program
 
     def clear(self) -> None:
-        self._programs.clear()
+        with self._lock:
+            self._programs.clear()
 
 
 def mappings() -> tuple[int, int] | None:
