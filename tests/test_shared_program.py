@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from fmomr_jax.experiments.falsification import Evaluator, falsify, load_falsify
-from fmomr_jax.experiments.sweep import BlockRunner, load_sweep, sweep
+from fmomr_jax.experiments.sweep import BlockRunner, load_sweep, precompile, sweep
 
 CONFIG = {
     "preset": "nominal",
@@ -109,3 +109,24 @@ def test_the_gradient_cost_is_timed_per_point_of_the_runners_block(monkeypatch):
     cost = evaluator.measure_gradient_cost(repeats=2)
     assert set(seen) == {evaluator.width}
     assert cost == pytest.approx(evaluator.width / spec.starts)
+
+
+def test_a_sweep_compiled_ahead_in_another_thread_compiles_nothing_and_gives_the_same_table(swept):
+    """precompile in a background thread while the sweep starts: the sweep waits for that
+    program (or finds it) instead of compiling it again, and its table is the one-thread sweep's."""
+    import threading
+
+    spec = load_sweep(sweep_file(margin=True, block=4))  # a block width no other test compiles
+    ahead = {}
+    thread = threading.Thread(target=lambda: ahead.setdefault("runner", precompile(spec)))
+    thread.start()
+    result = sweep(spec, progress=False, plots=False, log=lambda line: None)
+    thread.join(60)
+    assert ahead["runner"].compilations + result.summary["timing"]["compilations"] == 1
+    assert precompile(spec).compilations == 0  # in the process's store now
+    for name in swept.table.column_names:  # the block width moves last bits (docs/sweeps.md#determinism)
+        got, want = column(result.table, name), column(swept.table, name)
+        if got.dtype.kind == "f":
+            np.testing.assert_allclose(got, want, rtol=1e-9, atol=1e-12, err_msg=name)
+        else:
+            assert np.array_equal(got, want), name

@@ -317,13 +317,21 @@ class BlockRunner:
         self.compilations += 1
         return program
 
+    def _program(self, placed, settings, key, margin):
+        """The compiled block of this structure: from the process's store, or compiled now."""
+        from ..engine.batch import simulate_batch_keyed
+
+        cache_key = (settings, key, self.lanes, tuple(self.devices), margin)
+        compile_block = functools.partial(self._compile, simulate_batch_keyed, placed, settings, key, margin)
+        return _COMPILED.get(cache_key, compile_block)
+
     def __call__(self, params, n: int, settings, on_block=None, margin=None) -> dict[str, np.ndarray]:
         """Metrics of the ``n`` runs of batched ``params`` (padded to whole blocks with the last
         run; the padding dropped); ``margin``: the smooth margin's temperature, to add each run's
         robustness margins (:func:`~fmomr_jax.engine.batch.simulate_batch_keyed`); None: none."""
         import jax
 
-        from ..engine.batch import AxesKey, batch_axes, simulate_batch_keyed
+        from ..engine.batch import AxesKey, batch_axes
 
         axes = batch_axes(params)
         key = AxesKey.of(axes)
@@ -331,9 +339,7 @@ class BlockRunner:
         for start in range(0, n, self.lanes):
             index = np.minimum(np.arange(start, start + self.lanes), n - 1)  # pad with the last real run
             placed = self._place(params, axes, index)
-            cache_key = (settings, key, self.lanes, tuple(self.devices), margin)
-            compile_block = functools.partial(self._compile, simulate_batch_keyed, placed, settings, key, margin)
-            result = _COMPILED.get(cache_key, compile_block)(placed)
+            result = self._program(placed, settings, key, margin)(placed)
             metrics = jax.tree_util.tree_map(np.asarray, result.metrics)
             valid = min(self.lanes, n - start)
             parts.append({k: v[:valid] for k, v in metrics.items()})
@@ -341,23 +347,55 @@ class BlockRunner:
                 on_block(valid)
         return {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
 
+    def prepare(self, params, n: int, settings, margin=None) -> None:
+        """Compile the program that ``self(params, n, settings, margin=margin)`` runs, and run
+        nothing: the call then finds it in the process's store (also while it is still being
+        compiled here, from another thread)."""
+        from ..engine.batch import AxesKey, batch_axes
+
+        axes = batch_axes(params)
+        index = np.minimum(np.arange(self.lanes), n - 1)
+        self._program(self._place(params, axes, index), settings, AxesKey.of(axes), margin)
+
+
+def chunk_params(spec: SweepSpec, chunk: Chunk, group=None):
+    """(the batched params of ``chunk``'s runs, their samples, their noise seeds): the draws of
+    its run ids (so any chunk of any process draws the same runs), on its group's base params."""
+    import jax.numpy as jnp
+
+    from ..params import replace
+
+    ids = chunk.run_ids
+    samples = D.sample(spec.distributions, ids.size, spec.seed, run_ids=ids)
+    seeds = D.run_seeds(spec.seed, ids.size, run_ids=ids)
+    params = D.apply(group_params(spec, group or {}), samples)
+    return replace(params, **{"noise.seed": jnp.asarray(seeds, jnp.int32)}), samples, seeds
+
+
+def precompile(spec: SweepSpec, runner: BlockRunner | None = None) -> BlockRunner:
+    """Compile the programs a sweep of ``spec`` runs in this process, one per static group, and
+    run none; returns the runner that compiled them (its ``compile_s`` and ``compilations``).
+    A sweep of ``spec`` then compiles nothing. Safe in a background thread while this process
+    runs another sweep: :func:`fmomr_jax.compare` compiles its next cell so, while a cell runs."""
+    runner = runner or BlockRunner(spec.block)
+    groups, chunks = plan(spec)
+    for g, group in enumerate(groups):
+        first = next(c for c in chunks if c.group == g)
+        params, _, _ = chunk_params(spec, first, group)
+        runner.prepare(params, first.run_ids.size, group_settings(spec, group), margin=sweep_margin(spec))
+    return runner
+
 
 def run_chunk(spec: SweepSpec, chunk: Chunk, settings, runner: BlockRunner, on_block=None, group=None):
     """One chunk -> a pyarrow Table, one row per run, ordered by run id.
 
     ``group``: the chunk's static values (checked against the samples), ``settings`` built from them.
     """
-    import jax.numpy as jnp
     import pyarrow as pa
-
-    from ..params import replace
 
     ids = chunk.run_ids
     group = group or {}
-    samples = D.sample(spec.distributions, ids.size, spec.seed, run_ids=ids)
-    seeds = D.run_seeds(spec.seed, ids.size, run_ids=ids)
-    params = D.apply(group_params(spec, group), samples)
-    params = replace(params, **{"noise.seed": jnp.asarray(seeds, jnp.int32)})
+    params, samples, seeds = chunk_params(spec, chunk, group)
     for path, value in group.items():  # the compiled settings are the ones the rows will name
         if not all(v == value for v in samples[path]):
             raise AssertionError(f"chunk {chunk.index}: {path} differs from its group's {value}")
@@ -725,6 +763,6 @@ def jsonable(x):
     return x
 
 
-__all__ = ["BlockRunner", "Chunk", "Counts", "SweepResult", "SweepSpec", "chunk_task", "finish", "load_sweep",
-           "jsonable", "pending_chunks", "plan", "process_runner", "run_chunk", "run_local", "run_remote", "sweep",
-           "sweep_margin"]
+__all__ = ["BlockRunner", "Chunk", "Counts", "SweepResult", "SweepSpec", "chunk_params", "chunk_task", "finish",
+           "load_sweep", "jsonable", "pending_chunks", "plan", "precompile", "process_runner", "run_chunk", "run_local",
+           "run_remote", "sweep", "sweep_margin"]
