@@ -152,6 +152,41 @@ def test_resume_after_an_interruption(tiny_out, tmp_path, monkeypatch):
     assert (tmp_path / "r" / "table.csv").read_bytes() == (out / "table.csv").read_bytes()
 
 
+def test_the_next_cell_compiles_ahead_in_a_thread_and_its_compilations_count_there(tiny_out, tmp_path,
+                                                                                  monkeypatch):
+    """While a cell runs, the next cell to compute has its program compiled in a background
+    thread (sweep.precompile), and what that cost is counted in the cell it was for. The real
+    compilation ahead is tests/test_shared_program.py's; here a stand-in counts one."""
+    import threading
+    from types import SimpleNamespace
+
+    from fmomr_jax.experiments import sweep as S
+
+    out, _ = tiny_out
+    calls = []
+
+    def ahead(spec, runner=None):
+        calls.append((spec.table["description"], threading.current_thread().name))
+        return SimpleNamespace(compile_s=1.5, compilations=1)
+
+    monkeypatch.setattr(S, "precompile", ahead)
+    result = C.compare(tiny(), out=tmp_path / "a", progress=False, log=lambda line: None)
+    assert [c[0] for c in calls] == ["compare: paper in limits", "compare: short in ideal", "compare: short in limits"]
+    assert all(name.startswith("fmomr-compile-ahead") for _, name in calls)
+    assert result.summary["timing"]["compilations"] == 3  # the stand-in's; the module's programs are reused
+    cell = json.loads((tmp_path / "a" / "cells" / "short" / "ideal" / "cell.json").read_text())
+    assert cell["timing"]["compilations"] == 1 and cell["timing"]["compile_s"] == pytest.approx(1.5)
+    assert (tmp_path / "a" / "table.csv").read_bytes() == (out / "table.csv").read_bytes()
+
+    def failing(spec, runner=None):
+        raise RuntimeError("a compilation that fails ahead")
+
+    monkeypatch.setattr(S, "precompile", failing)  # dropped: the cell's own run compiles (and would raise)
+    again = C.compare(tiny(), out=tmp_path / "b", progress=False, log=lambda line: None)
+    assert again.summary["timing"]["compilations"] == 0
+    assert (tmp_path / "b" / "table.csv").read_bytes() == (out / "table.csv").read_bytes()
+
+
 USER_LAW = '''
 from typing import Any
 

@@ -38,6 +38,7 @@ The per-cell metrics, the tables and the figures: :mod:`fmomr_jax.experiments.co
 from __future__ import annotations
 
 import copy
+import functools
 import json
 import re
 import sys
@@ -403,6 +404,53 @@ def _run_cell(spec: CompareSpec, law: str, scenario: str, tuned: dict | None, ce
     return metrics, table, timing
 
 
+class _CompileAhead:
+    """Compiles the next cell's program in a background thread while a cell runs.
+
+    A cell compiles its structure's program (about 6 s) and then runs it (a few seconds): on 2
+    cores the compilation leaves part of the machine idle and the running program waits on
+    nothing a compilation holds (XLA's compiler and a running program both release the GIL). So
+    while cell i runs, cell i + 1's program is compiled (:func:`~fmomr_jax.experiments.sweep.precompile`),
+    into the process's store of compiled blocks, where cell i + 1's sweep finds it, or waits for
+    it. The programs are the same whichever thread compiles them; only with this process's own
+    devices (no remote executor). A failed compilation here is dropped: the cell's own run meets
+    the error, in its order."""
+
+    def __init__(self, enabled: bool, depth: int = 2):
+        from concurrent.futures import ThreadPoolExecutor
+
+        self.depth = depth
+        self._pool = ThreadPoolExecutor(depth, thread_name_prefix="fmomr-compile-ahead") if enabled else None
+        self._futures: dict = {}
+
+    def submit(self, cell: tuple, sweep_file: Callable[[], dict], sets: tuple) -> None:
+        """Start compiling ``cell``'s program (``sweep_file()``: its sweep file content)."""
+        from .sweep import load_sweep, precompile
+
+        if self._pool is None or cell in self._futures:
+            return
+        try:
+            sweep_spec = load_sweep(sweep_file(), sets)
+        except ConfigError:  # the cell's own run says so, in its order
+            return
+        self._futures[cell] = self._pool.submit(precompile, sweep_spec)
+
+    def take(self, cell: tuple) -> tuple[float, int]:
+        """(compile seconds, compilations) spent ahead for ``cell`` (0, 0 if none)."""
+        future = self._futures.pop(cell, None)
+        if future is None:
+            return 0.0, 0
+        try:
+            runner = future.result()
+        except Exception:  # noqa: BLE001 - the cell's own run met it (and raised) first
+            return 0.0, 0
+        return runner.compile_s, runner.compilations
+
+    def close(self) -> None:
+        if self._pool is not None:
+            self._pool.shutdown(wait=True, cancel_futures=True)
+
+
 def compare(source, *, runs=None, seed=None, chunk=None, sets=(), out=None, resume=False, progress=True, plots=True,
             executor=None, log=None) -> CompareResult:
     """Run a comparison: every law x scenario cell, then the tables, figures and verdict.
@@ -455,11 +503,22 @@ def compare(source, *, runs=None, seed=None, chunk=None, sets=(), out=None, resu
     cells: dict[str, dict] = {law: {} for law in spec.laws}
     tables: dict[tuple, Any] = {}
     timing = {"compilations": 0, "compile_s": 0.0, "cells_computed": 0, "cells_reused": 0}
+
+    def finished(law, scenario):
+        cell_dir = out / "cells" / law / scenario if out is not None else None
+        return _read_json(cell_dir / "cell.json") if resume and cell_dir is not None else None
+
+    order = spec.cells()
+    ahead = _CompileAhead(enabled=executor is None or executor.name == "local")
     try:
-        for law, scenario in spec.cells():
+        for i, (law, scenario) in enumerate(order):
             cell_dir = out / "cells" / law / scenario if out is not None else None
-            done = _read_json(cell_dir / "cell.json") if resume and cell_dir is not None else None
+            done = finished(law, scenario)
             bar.set_postfix_str(f"{law} / {scenario}", refresh=True)
+            if done is None:  # the next cells to compute: their programs compile while this one runs
+                later = [(la, sc) for la, sc in order[i + 1:] if finished(la, sc) is None][:ahead.depth]
+                for cell in later:
+                    ahead.submit(cell, functools.partial(spec.sweep_file, *cell, tuned.get(cell[0])), spec.sets)
             if done is not None and cell_dir is not None:
                 import pyarrow.parquet as pq
 
@@ -470,6 +529,9 @@ def compare(source, *, runs=None, seed=None, chunk=None, sets=(), out=None, resu
             else:
                 metrics, table, cell_timing = _run_cell(spec, law, scenario, tuned.get(law), cell_dir, resume,
                                                         executor, log)
+                compile_s, compilations = ahead.take((law, scenario))
+                cell_timing["compile_s"] += compile_s
+                cell_timing["compilations"] += compilations
                 cells[law][scenario] = metrics
                 tables[law, scenario] = table
                 timing["cells_computed"] += 1
@@ -480,6 +542,7 @@ def compare(source, *, runs=None, seed=None, chunk=None, sets=(), out=None, resu
                     atomic_write(cell_dir / "cell.json", (json.dumps(R.jsonable(record), indent=1) + "\n").encode())
             bar.update(per_cell)
     finally:
+        ahead.close()
         bar.close()
     timing["wall_s"] = time.perf_counter() - t0
     summary, line, md = R.finish(spec, cells, tables, tuned, timing, out, plots)
