@@ -15,10 +15,11 @@ m and sigma of the paper's h under the sliding-mode wheel law (``predefined_time
 out unread. The analysis is structural: a parameter that enters the program
 counts as read even where its value happens not to matter (a limit that never binds).
 
-The trace costs about as much as tracing one run: a median 1.30 s for the paper preset, first
-in a fresh process, on this project's 2-core CPU (``benchmarks/read_check_cost.py``). It is
-cached per structure (the params' tree with its component classes and options, and the
-settings), so a second check of the same loop, whatever the values, is a look-up (0.7 ms).
+The trace costs about as much as tracing one run: a median 0.41 s for the paper preset, first
+in a fresh process, with fmomr_jax 0.1.0 on the project's 2-core AMD EPYC VM
+(``benchmarks/read_check_cost.py``). It is cached per structure (the params' tree with its
+component classes and options, and the settings), so a second check of the same loop,
+whatever the values, is a look-up (0.4 ms).
 """
 
 from __future__ import annotations
