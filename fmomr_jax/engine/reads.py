@@ -24,6 +24,7 @@ whatever the values, is a look-up (0.4 ms).
 
 from __future__ import annotations
 
+import threading
 from collections import OrderedDict
 
 import jax
@@ -39,6 +40,7 @@ from ..registry import KINDS
 
 _CACHE: OrderedDict = OrderedDict()
 _CACHE_SIZE = 64
+_LOCK = threading.Lock()
 
 
 def _trace_settings(settings: Settings) -> Settings:
@@ -56,15 +58,17 @@ def read_paths(params: Params, settings: Settings) -> frozenset[str]:
     leaves, treedef = jax.tree_util.tree_flatten_with_path(params)
     trace_settings = _trace_settings(settings)
     key = (treedef, tuple((jnp.shape(x), jnp.result_type(x)) for _, x in leaves), trace_settings)
-    if key in _CACHE:
-        _CACHE.move_to_end(key)
-        return _CACHE[key]
+    with _LOCK:  # threads may check at once (a compilation ahead beside a job's own checks)
+        if key in _CACHE:
+            _CACHE.move_to_end(key)
+            return _CACHE[key]
     closed = jax.make_jaxpr(lambda p: simulate_unjitted(p, trace_settings))(params)
     _, used = _pe.dce_jaxpr(closed.jaxpr, [True] * len(closed.jaxpr.outvars), instantiate=False)
     out = frozenset(leaf_path(path) for (path, _), read in zip(leaves, used) if read)
-    _CACHE[key] = out
-    if len(_CACHE) > _CACHE_SIZE:
-        _CACHE.popitem(last=False)
+    with _LOCK:
+        _CACHE[key] = out
+        while len(_CACHE) > _CACHE_SIZE:
+            _CACHE.popitem(last=False)
     return out
 
 
