@@ -405,16 +405,16 @@ def _run_cell(spec: CompareSpec, law: str, scenario: str, tuned: dict | None, ce
 
 
 class _CompileAhead:
-    """Compiles the next cell's program in a background thread while a cell runs.
+    """Compiles the next ``depth`` cells' programs in background threads while a cell runs.
 
     A cell compiles its structure's program (about 6 s) and then runs it (a few seconds): on 2
     cores the compilation leaves part of the machine idle and the running program waits on
     nothing a compilation holds (XLA's compiler and a running program both release the GIL). So
-    while cell i runs, cell i + 1's program is compiled (:func:`~fmomr_jax.experiments.sweep.precompile`),
-    into the process's store of compiled blocks, where cell i + 1's sweep finds it, or waits for
-    it. The programs are the same whichever thread compiles them; only with this process's own
-    devices (no remote executor). A failed compilation here is dropped: the cell's own run meets
-    the error, in its order."""
+    while cell i runs, the programs of the next cells to compute are compiled, one thread each
+    (:func:`~fmomr_jax.experiments.sweep.precompile`), into the process's store of compiled
+    blocks, where those cells' sweeps find them, or wait for them. The programs are the same
+    whichever thread compiles them; only with this process's own devices (no remote executor).
+    A failed compilation here is dropped: the cell's own run meets the error, in its order."""
 
     def __init__(self, enabled: bool, depth: int = 2):
         from concurrent.futures import ThreadPoolExecutor
@@ -504,19 +504,21 @@ def compare(source, *, runs=None, seed=None, chunk=None, sets=(), out=None, resu
     tables: dict[tuple, Any] = {}
     timing = {"compilations": 0, "compile_s": 0.0, "cells_computed": 0, "cells_reused": 0}
 
-    def finished(law, scenario):
-        cell_dir = out / "cells" / law / scenario if out is not None else None
-        return _read_json(cell_dir / "cell.json") if resume and cell_dir is not None else None
-
     order = spec.cells()
+    finished: dict[tuple, dict] = {}  # on resume, the cells an interrupted run completed: (law, scenario) -> cell.json
+    if resume and out is not None:
+        for cell in order:
+            record = _read_json(out / "cells" / cell[0] / cell[1] / "cell.json")
+            if record is not None:
+                finished[cell] = record
     ahead = _CompileAhead(enabled=executor is None or executor.name == "local")
     try:
         for i, (law, scenario) in enumerate(order):
             cell_dir = out / "cells" / law / scenario if out is not None else None
-            done = finished(law, scenario)
+            done = finished.get((law, scenario))
             bar.set_postfix_str(f"{law} / {scenario}", refresh=True)
             if done is None:  # the next cells to compute: their programs compile while this one runs
-                later = [(la, sc) for la, sc in order[i + 1:] if finished(la, sc) is None][:ahead.depth]
+                later = [cell for cell in order[i + 1:] if cell not in finished][:ahead.depth]
                 for cell in later:
                     ahead.submit(cell, functools.partial(spec.sweep_file, *cell, tuned.get(cell[0])), spec.sets)
             if done is not None and cell_dir is not None:
