@@ -197,8 +197,8 @@ MUTANTS = [
       "low, high = max(low, b_low), min(high, b_high)", "low, high = b_low, b_high",
       ("tests/test_tuning.py::test_constraints_follow_the_schema_dt_and_user_bounds",),
       "[tune.bounds] replace the field's range instead of narrowing it (m below 0)"),
-    M("dt-equal-to-T", "validation", "fmomr_jax/config.py",
-      "if s[\"dt\"] >= float(np.min(times[shortest])):", "if s[\"dt\"] > float(np.min(times[shortest])):",
+    M("dt-equal-to-T", "validation", "fmomr_jax/fields.py",
+      "if dt >= lowest[shortest]:", "if dt > lowest[shortest]:",
       ("tests/test_validation_edges.py",), "a predefined time equal to the sample time accepted"),
     # --- falsification -------------------------------------------------------------------------
     M("lse-no-rescale", "falsification", "fmomr_jax/engine/margin.py",

@@ -22,6 +22,7 @@ from .engine.batch import simulate_batch, simulate_initial_conditions  # noqa: E
 from .engine.closed_loop import LoopState, SimulationResult, System, make_system, simulate, step, tracking_error  # noqa: E402
 from .engine.metrics import AXES, STATUS_NAMES, Status  # noqa: E402
 from .engine.programs import release as release_compiled  # noqa: E402
+from .errors import ComponentError  # noqa: E402
 from .experiments.compare import compare  # noqa: E402
 from .experiments.falsification import falsify  # noqa: E402
 from .experiments.sweep import sweep  # noqa: E402
@@ -60,6 +61,7 @@ from .model.plant import DynamicPlant, KinematicPlant  # noqa: E402
 from .model.predefined_time import ArctanFunction, PaperFunction, PaperPredefinedTime, PredefinedTimeFunction  # noqa: E402
 from .params import Params, Settings, get_field, replace  # noqa: E402
 from .registry import register  # noqa: E402
+from .validation import check_params  # noqa: E402
 
 __version__ = "0.1.0"
 
@@ -69,6 +71,7 @@ __all__ = [
     "Actuator",
     "ArctanFunction",
     "Compensator",
+    "ComponentError",
     "Config",
     "ConfigError",
     "Disturbance",
@@ -108,6 +111,7 @@ __all__ = [
     "System",
     "T1FNN",
     "batch_axes",
+    "check_params",
     "compare",
     "component",
     "falsify",

@@ -26,7 +26,7 @@ from typing import Any
 import numpy as np
 
 from .errors import ConfigError, did_you_mean
-from .fields import Field, check_value
+from .fields import Field, check_above_dt, check_value
 from .fields import show_value as _show
 from .model.actuator import OneSampleDelay  # noqa: F401 - registers "one_sample_delay"
 from .model.components import describe, section_schema
@@ -39,6 +39,7 @@ from .model.predefined_time import PaperPredefinedTime
 from .model.reference import REFERENCE_CLASSES
 from .model.sensor import DelayedGaussianNoise, GaussianNoise
 from .paper.presets import preset as load_preset
+from .params import InitialParams, LimitParams, RobotParams, Settings, check_samples
 from .registry import KINDS, lookup
 
 
@@ -58,29 +59,9 @@ def _pos(**kw):
 
 
 SCHEMA: dict[str, dict[str, Field]] = {
-    "settings": {
-        "dt": _pos(doc="sample time Ts, s"),
-        "t_final": _pos(doc="horizon, s"),
-        "substeps": Field("int", low=1, high=1000, low_open=False, high_open=False, doc="RK4 substeps per sample"),
-        "discretization": Field("choice", choices=("exact", "explicit")),
-        "band": _pos(doc="settling band, in the signal's unit"),
-        "coupling": Field("bool"),
-        "dtype": Field("choice", choices=("float64", "float32")),
-        "saturation": Field("choice", choices=("hard", "smooth")),
-        "record": Field("bool"),
-        "divergence_position": _pos(),
-        "divergence_wheel_speed": _pos(),
-        "checkpoint_segments": Field("int", low=0, low_open=False),
-    },
-    "robot": {
-        "lx": _pos(doc="m"),
-        "ly": _pos(doc="m"),
-        "mass": _pos(doc="kg"),
-        "radius": _pos(doc="wheel radius, m"),
-        "I_z": _pos(doc="yaw inertia, kg m^2"),
-        "I_w": _pos(doc="wheel inertia, kg m^2"),
-        "damping": Field("vector", size=4, low=0.0, low_open=False),
-    },
+    # The types' own fields: each checks itself (fmomr_jax.params), and the config with them.
+    "settings": Settings.schema(),
+    "robot": RobotParams.schema(),
     # The parameters of the paper's laws, network and predefined-time function, each in the
     # section of its kind: the fields of every paper component of that kind (one file serves
     # every components.controller; the components a controller is made of read their own).
@@ -94,15 +75,8 @@ SCHEMA: dict[str, dict[str, Field]] = {
         "position_covariance": Field("vector", size=3, low=0.0, low_open=False),
         "velocity_covariance": Field("vector", size=3, low=0.0, low_open=False),
     },
-    "limits": {
-        "twist": Field("vector", size=3, low=0.0, allow_inf=True),
-        "wheel_speed": Field("vector", size=4, low=0.0, allow_inf=True),
-        "torque": Field("vector", size=4, low=0.0, allow_inf=True),
-    },
-    "initial": {
-        "pose": Field("vector", size=3, doc="[x, y, theta], m, m, rad"),
-        "wheel_speed": Field("vector", size=4, doc="rad/s"),
-    },
+    "limits": LimitParams.schema(),
+    "initial": InitialParams.schema(),
     "reference": REFERENCE_CLASSES["circle"].schema(),  # radius, rate: every shipped reference's
     # The paper's plants: the dynamic one reads F of (38) in this reading (the kinematic one none).
     "plant": {"uncertainty": Field("choice", choices=tuple(UNCERTAINTY_MODELS),
@@ -355,9 +329,6 @@ def validate(data: dict, schema=None) -> dict:
     return out
 
 
-MAX_SAMPLES = 100_000_000  # t_final / dt above this is a typo, not a simulation
-
-
 def _cross_check(cfg: dict, schema: dict):
     s, c = cfg.get("settings", {}), cfg.get("compensator", {})
     if "fnn_centres" in c and "fnn_width" in c:
@@ -371,29 +342,10 @@ def _cross_check(cfg: dict, schema: dict):
     if "dt" in s:
         # Every predefined time (a field declared above_dt: the paper's T_x ... T_w, a user
         # law's own) must be longer than the sample.
-        times = {f"{section}.{key}": value for section, table in cfg.items() if section != "settings"
-                 for key, value in table.items() if getattr(schema.get(section, {}).get(key), "above_dt", False)}
-        if times:
-            shortest = min(times, key=lambda path: float(np.min(times[path])))
-            if s["dt"] >= float(np.min(times[shortest])):
-                raise ConfigError(
-                    f"settings.dt = {s['dt']} is out of range: allowed 0 < dt < {shortest} = {times[shortest]}"
-                )
-    if "dt" in s and "t_final" in s:
-        if s["t_final"] < s["dt"]:
-            raise ConfigError(f"settings.t_final = {s['t_final']} is out of range: allowed t_final >= settings.dt = {s['dt']}")
-        if s["t_final"] / s["dt"] > MAX_SAMPLES:
-            raise ConfigError(
-                f"settings.t_final = {s['t_final']} is out of range: allowed t_final/dt <= {MAX_SAMPLES:.0e} samples "
-                f"(dt = {s['dt']})"
-            )
-        n = int(round(s["t_final"] / s["dt"]))
-        segments = s.get("checkpoint_segments", 0)
-        if segments and n % segments:
-            raise ConfigError(
-                f"settings.checkpoint_segments = {segments} is out of range: allowed a divisor of the "
-                f"sample count {n} (t_final/dt), or 0"
-            )
+        check_above_dt(s["dt"], {f"{section}.{key}": value for section, table in cfg.items() if section != "settings"
+                                 for key, value in table.items()
+                                 if getattr(schema.get(section, {}).get(key), "above_dt", False)})
+    check_samples(s)  # Settings' own check of dt, t_final and checkpoint_segments together
 
 
 # ---------------------------------------------------------------------------------------------
@@ -733,7 +685,7 @@ class Config:
         return tomli_w.dumps(copy.deepcopy(self._data))
 
 
-def _is_file(source) -> bool:
+def is_config_file(source) -> bool:
     """Whether ``load_config``'s first argument names a config file (or its content), not a preset:
     a ``Path``, a dict, or text ending in ``.toml`` or holding a path separator (no preset does)."""
     if isinstance(source, (Path, dict)):
@@ -750,8 +702,9 @@ def load_config(preset: str | Path | dict | None = None, config: str | Path | di
     ``"paper"``), as ``load_config(config="my.toml")`` does. A file is a ``Path``, a dict, or text
     ending in ``.toml`` or holding a path separator.
 
-    A component named by import path is looked for on ``sys.path`` and in the config file's
-    directory (``base_dir`` for a dict). Importing it runs its code with your rights.
+    A component named by import path is looked for in ``components.search_path`` and the config
+    file's directory (``base_dir`` for a dict), on ``sys.path``, and in the current directory.
+    Importing it runs its code with your rights: name only code you trust.
 
     Args:
       preset: ``"paper"`` (Tables 2-3, the paper's noise, band 0.05) or ``"nominal"`` (the same,
@@ -773,7 +726,7 @@ def load_config(preset: str | Path | dict | None = None, config: str | Path | di
     Raises:
       ConfigError: one line naming the field, the value and the allowed range.
     """
-    if _is_file(preset):
+    if is_config_file(preset):
         if config is not None:
             raise ConfigError(f"load_config({_name(preset)!r}, config={_name(config)!r}): two config files: "
                               f"allowed a preset name and a file, or one file")

@@ -15,7 +15,9 @@ import math
 from dataclasses import dataclass
 from typing import Any
 
+import jax
 import numpy as np
+from jax.core import Tracer
 
 from .errors import ConfigError, did_you_mean
 
@@ -211,3 +213,112 @@ def check_table(section: str, table: Any, fields: dict[str, Field]) -> dict:
 def defaults(fields: dict[str, Field]) -> dict:
     """The default of each field that has one (a job spec's dataclass defaults come from here)."""
     return {k: f.default for k, f in fields.items() if f.default is not NO_DEFAULT}
+
+
+# ---------------------------------------------------------------------------------------------
+# Concrete arrays: the values a type holds (a component's parameters, the robot's constants)
+# ---------------------------------------------------------------------------------------------
+
+FIELD_KEY = "fmomr_field"
+"""The ``dataclasses.field`` metadata key under which a type's field carries its :class:`Field`."""
+
+
+def is_concrete(value) -> bool:
+    """Whether ``value`` is a number or an array whose entries can be read on the host: not a
+    tracer (inside a user's ``jit``, ``grad`` or ``vmap`` values are abstract and are not
+    checked), not a shape (``jax.ShapeDtypeStruct``), not None or an object of another kind."""
+    if isinstance(value, Tracer):
+        return False
+    return isinstance(value, (int, float, np.ndarray, np.generic, jax.Array, list, tuple))
+
+
+def _entry(value):
+    """One entry of an array as the Python number a config would give (``0.7``, ``3``)."""
+    return value.item() if isinstance(value, np.generic) else value
+
+
+def check_array(path: str, value: Any, field: Field) -> None:
+    """Check a concrete value of any shape (a batch of runs, a vector over axes) entry by entry
+    against ``field``: the message of :func:`check_value` for the first entry out of range, the
+    same line the config gives for that value, and the run where a batch holds it.
+
+    The check of a type's values where the type is made (:class:`~fmomr_jax.params.RobotParams`,
+    a :func:`~fmomr_jax.model.components.component`), and of the params at each entry point
+    (:func:`fmomr_jax.validation.check_params`). Not a tracer's: see :func:`is_concrete`.
+
+    Raises:
+      ConfigError: an entry of the wrong type, not finite, or out of range; one line.
+    """
+    if field.kind not in ("float", "int", "vector", "rules"):
+        return  # a choice, a flag or a text is a static option, checked where it is read
+    try:
+        a = np.asarray(value)
+    except Exception:  # noqa: BLE001 - an object that is not an array is the loop's to refuse
+        return
+    if a.dtype.kind not in "biuf":
+        raise ConfigError(f"{path} = {show_value(_shown(a))} has the wrong type: allowed {field.range_text(path.split('.')[-1])}")
+    if a.dtype.kind == "b":
+        _fail(path, _shown(a), field, "has the wrong type")
+    x = a.astype(float)
+    ok = ~np.isnan(x)
+    ok &= ~np.isinf(x) | ((x > 0) if field.allow_inf else False)
+    low, high = field.low, field.high
+    if field.kind == "rules":
+        if low is not None:
+            ok &= x > low
+    else:
+        if low is not None:
+            ok &= (x > low) if field.low_open else (x >= low)
+        if high is not None:
+            ok &= (x < high) if field.high_open else (x <= high)
+        if field.kind == "int":
+            ok &= np.where(np.isfinite(x), x == np.floor(x), False)
+    if ok.all():
+        return
+    index = np.unravel_index(int(np.argmin(ok.reshape(-1))), ok.shape) if ok.ndim else ()
+    entry = _entry(a[index]) if ok.ndim else _entry(a[()])
+    where = _where(index, a.ndim - field.rank, a.shape)
+    if field.kind == "rules":  # check_value's lines for a rule base
+        if not np.isfinite(x[index]):
+            raise ConfigError(f"{path} = {show_value(entry)} is not finite{where}: allowed {field.doc}, finite")
+        raise ConfigError(f"{path} = {show_value(entry)} is out of range{where}: allowed {field.doc}, each > 0")
+    value_x = x[index] if ok.ndim else x[()]
+    if np.isnan(value_x) or (np.isinf(value_x) and not (field.allow_inf and value_x > 0)):
+        why = "is not finite"
+    elif field.kind == "int" and value_x != np.floor(value_x):
+        why = "has the wrong type"
+    else:
+        why = "is out of range"
+    # _fail's line, with the run of a batch: the config's message for the same value.
+    raise ConfigError(f"{path} = {show_value(entry)} {why}{where}: allowed {field.range_text(path.split('.')[-1])}")
+
+
+def _shown(a: np.ndarray):
+    return a.tolist() if a.size <= 8 else f"an array of shape {a.shape}"
+
+
+def _where(index: tuple, batch_axes: int, shape) -> str:
+    """`` (run 3 of 16)`` for an entry of a batch (an array with more axes than its field)."""
+    if batch_axes <= 0 or not index:
+        return ""
+    runs = index[:batch_axes]
+    return f" (run {', '.join(map(str, runs))} of {' x '.join(map(str, shape[:batch_axes]))})"
+
+
+def check_above_dt(dt: float, times: dict[str, Any]) -> None:
+    """Every predefined time (a field declared ``above_dt``) exceeds the sample time:
+    ``times`` maps each such field's path to its value (a number or an array).
+
+    Raises:
+      ConfigError: ``settings.dt`` at or above the shortest, naming it.
+    """
+    # np.asarray first: a jnp reduction inside a user's jit would be staged out, not computed.
+    given = {path: value for path, value in times.items() if is_concrete(value) and np.size(value)}
+    if not given:
+        return
+    lowest = {path: float(np.min(np.asarray(value, float))) for path, value in given.items()}
+    shortest = min(lowest, key=lowest.__getitem__)
+    value = given[shortest]
+    if dt >= lowest[shortest]:
+        shown = value if isinstance(value, (int, float, list)) else np.asarray(value).tolist()
+        raise ConfigError(f"settings.dt = {dt} is out of range: allowed 0 < dt < {shortest} = {shown}")

@@ -2,58 +2,123 @@
 
 Every leaf of :class:`Params` is an array that may carry a leading batch axis for ``vmap``;
 changing a value never recompiles. :class:`Settings` holds the structure (sample time and
-count, integrator substeps, discretization, plant, ...): it is hashable, and a
-change recompiles. Section and field names match the TOML config (``fmomr simulate``).
+count, integrator substeps, discretization, plant, ...): it is hashable, and a change
+recompiles. Section and field names match the TOML config (``fmomr simulate``).
+
+Each type checks itself (docs/getting-started.md#what-is-checked-where): :class:`Settings`
+every field when it is made or replaced, and :class:`RobotParams`, :class:`LimitParams` and
+:class:`InitialParams` their concrete values when made, against the :class:`~fmomr_jax.fields.Field`
+each field declares; the config reads its ``[settings]``, ``[robot]``, ``[limits]`` and
+``[initial]`` schema from them, so a value gets one check and one message wherever it comes from.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import numbers
 from dataclasses import dataclass
 from typing import Any, Callable, dataclass_transform
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
+from .errors import ConfigError
+from .fields import FIELD_KEY, Field, check_array, check_value, is_concrete
 from .registry import KINDS
 
 
-@dataclass_transform(frozen_default=True)
-def _pytree(cls):
-    cls = dataclass(frozen=True)(cls)
-    names = [f.name for f in dataclasses.fields(cls)]
-    return jax.tree_util.register_dataclass(cls, data_fields=names, meta_fields=[])
+def _field(field: Field, default: Any = dataclasses.MISSING):
+    """A dataclass field that declares its config :class:`~fmomr_jax.fields.Field`."""
+    return dataclasses.field(default=default, metadata={FIELD_KEY: field})
 
 
-@_pytree
-class RobotParams:
+def schema_of(cls) -> dict[str, Field]:
+    """The :class:`~fmomr_jax.fields.Field` each field of ``cls`` declares, by name."""
+    return {f.name: f.metadata[FIELD_KEY] for f in dataclasses.fields(cls) if FIELD_KEY in f.metadata}
+
+
+@dataclass_transform(frozen_default=True, field_specifiers=(_field, dataclasses.field))
+def _pytree(section: str):
+    """A frozen dataclass and JAX pytree whose concrete values are checked when it is made
+    (against the fields it declares, named ``section.KEY``). JAX rebuilds it without
+    ``__init__`` (its own unflatten, as a component's), so a tracer or an ``in_axes`` tree
+    never meets the check."""
+
+    def wrap(cls):
+        cls = dataclass(frozen=True)(cls)
+        names = [f.name for f in dataclasses.fields(cls)]
+        schema = schema_of(cls)
+        init = cls.__init__
+
+        def __init__(self, *args, **kwargs):
+            init(self, *args, **kwargs)
+            for name, field in schema.items():
+                value = getattr(self, name)
+                if is_concrete(value):
+                    check_array(f"{section}.{name}", value, field)
+
+        __init__.__doc__ = init.__doc__
+        cls.__init__ = __init__  # type: ignore[misc]
+
+        def unflatten(_, children):
+            obj = object.__new__(cls)
+            for n, v in zip(names, children):
+                object.__setattr__(obj, n, v)
+            return obj
+
+        jax.tree_util.register_pytree_with_keys(
+            cls, lambda o: ([(jax.tree_util.GetAttrKey(n), getattr(o, n)) for n in names], None), unflatten,
+            lambda o: ([getattr(o, n) for n in names], None))
+        return cls
+
+    return wrap
+
+
+class _Section:
+    """Base of the robot's, the limits' and the start's types: the schema of their fields."""
+
+    @classmethod
+    def schema(cls) -> dict[str, Field]:
+        """The :class:`~fmomr_jax.fields.Field` of each field, by name (the config's section)."""
+        return schema_of(cls)
+
+
+def _pos(**kw) -> Field:
+    return Field("float", low=0.0, **kw)
+
+
+@_pytree("robot")
+class RobotParams(_Section):
     """Robot constants (Table 2). Lengths in m, mass in kg, inertias in kg m^2."""
 
-    lx: Any
-    ly: Any
-    mass: Any
-    radius: Any
-    I_z: Any  # yaw inertia, inside Y of (3)
-    I_w: Any  # wheel inertia, on the diagonal of (3)
-    damping: Any  # D of (4), diagonal, Float[Array, "4"]
+    lx: Any = _field(_pos(doc="m"))
+    ly: Any = _field(_pos(doc="m"))
+    mass: Any = _field(_pos(doc="kg"))
+    radius: Any = _field(_pos(doc="wheel radius, m"))
+    I_z: Any = _field(_pos(doc="yaw inertia, kg m^2"))  # inside Y of (3)
+    I_w: Any = _field(_pos(doc="wheel inertia, kg m^2"))  # on the diagonal of (3)
+    damping: Any = _field(Field("vector", size=4, low=0.0, low_open=False))  # D of (4), diagonal, Float[Array, "4"]
 
 
-@_pytree
-class LimitParams:
+@_pytree("limits")
+class LimitParams(_Section):
     """Saturation limits; ``inf`` means none (the default)."""
 
-    twist: Any  # Float[Array, "3"], |v_x|, |v_y|, |w_z|
-    wheel_speed: Any  # Float[Array, "4"], |omega_d|
-    torque: Any  # Float[Array, "4"], |tau|
+    twist: Any = _field(Field("vector", size=3, low=0.0, allow_inf=True))  # Float[Array, "3"], |v_x|, |v_y|, |w_z|
+    wheel_speed: Any = _field(Field("vector", size=4, low=0.0, allow_inf=True))  # Float[Array, "4"], |omega_d|
+    torque: Any = _field(Field("vector", size=4, low=0.0, allow_inf=True))  # Float[Array, "4"], |tau|
 
 
-@_pytree
-class InitialParams:
-    pose: Any  # Float[Array, "3"]
-    wheel_speed: Any  # Float[Array, "4"]
+@_pytree("initial")
+class InitialParams(_Section):
+    """The start: the pose (X, Y, theta) and the wheel speeds."""
+
+    pose: Any = _field(Field("vector", size=3, doc="[x, y, theta], m, m, rad"))  # Float[Array, "3"]
+    wheel_speed: Any = _field(Field("vector", size=4, doc="rad/s"))  # Float[Array, "4"]
 
 
-@_pytree
+@_pytree("params")
 class Params:
     """Every traced value of one closed loop. The parts of the loop are components
     (:mod:`fmomr_jax.model.components`), one field per kind (:data:`~fmomr_jax.registry.KINDS`),
@@ -115,24 +180,61 @@ def _aliases():
             "noise": ({key: "sensor" for key in DelayedGaussianNoise.schema()}, (GaussianNoise,))}
 
 
+MAX_SAMPLES = 100_000_000
+"""The most samples a run may have: ``t_final / dt`` above this is a typo, not a simulation."""
+
+
+def check_samples(settings: dict) -> None:
+    """The checks of :class:`Settings` that tie its fields together, on those of its fields a
+    (partial) ``[settings]`` table gives: ``dt <= t_final``, at most :data:`MAX_SAMPLES`
+    samples, a whole number of samples, and ``checkpoint_segments`` dividing them. The config
+    and :class:`Settings` both call it: one check, one message.
+
+    Raises:
+      ConfigError: one line naming the field, the value and what is allowed.
+    """
+    if "dt" not in settings or "t_final" not in settings:
+        return
+    dt, t_final = settings["dt"], settings["t_final"]
+    if t_final < dt:
+        raise ConfigError(f"settings.t_final = {t_final} is out of range: allowed t_final >= settings.dt = {dt}")
+    ratio = t_final / dt
+    if ratio > MAX_SAMPLES:
+        raise ConfigError(f"settings.t_final = {t_final} is out of range: allowed t_final/dt <= {MAX_SAMPLES:.0e} "
+                          f"samples (dt = {dt})")
+    n = int(round(ratio))
+    # t_final/dt in floating point is within a few ulps of the sample count it stands for.
+    if abs(ratio - n) > 1e-6:
+        raise ConfigError(f"settings.t_final = {t_final} is out of range: allowed a whole number of samples of "
+                          f"settings.dt = {dt} (t_final/dt = {ratio:.6g})")
+    segments = settings.get("checkpoint_segments", 0)
+    if segments and n % segments:
+        raise ConfigError(f"settings.checkpoint_segments = {segments} is out of range: allowed a divisor of the "
+                          f"sample count {n} (t_final/dt), or 0")
+
+
 @dataclass(frozen=True)
 class Settings:
     """Static configuration: hashable; a change means a new compiled function.
 
-    Attributes mirror the ``[settings]`` table of the TOML config.
+    Attributes mirror the ``[settings]`` table of the TOML config. Every field is checked
+    when the settings are made and by :meth:`replace` (its range or choices, and
+    :func:`check_samples`): a bad value raises :class:`~fmomr_jax.ConfigError` with the line
+    the config gives for it.
     """
 
-    dt: float = 1e-3
+    dt: float = _field(_pos(doc="sample time Ts, s"), 1e-3)
     """The sample time Ts, s."""
-    t_final: float = 10.0
-    """The horizon, s: ``n_steps = round(t_final / dt)`` samples."""
-    substeps: int = 1
+    t_final: float = _field(_pos(doc="horizon, s"), 10.0)
+    """The horizon, s: ``n_steps = round(t_final / dt)`` samples, a whole number."""
+    substeps: int = _field(Field("int", low=1, high=1000, low_open=False, high_open=False,
+                                 doc="RK4 substeps per sample"), 1)
     """RK4 steps per sample of the plant."""
-    discretization: str = "exact"
+    discretization: str = _field(Field("choice", choices=("exact", "explicit")), "exact")
     """``"exact"`` (the exact-flow rate, docs/model.md §4) or ``"explicit"`` (the literal law)."""
     # No controller here: the laws are the components Params holds. The config's
     # components.controller chooses which of the paper's it makes (controllers.BUNDLES).
-    band: float = 0.02
+    band: float = _field(_pos(doc="settling band, in the signal's unit"), 0.02)
     """The absolute settling band b, in the error's unit (m or rad) (docs/model.md §11)."""
     # No uncertainty or plant here: the plant is a component of Params (the config's
     # components.plant chooses DynamicPlant (4), with plant.uncertainty its F, or KinematicPlant).
@@ -141,21 +243,21 @@ class Settings:
     reference: Callable | None = None
     """None (the reference component of the params), or a function ``f(t, radius, rate)``
     returning ``(pose_d, pose_d_dot)`` (Python API only)."""
-    coupling: bool = False
+    coupling: bool = _field(Field("bool"), False)
     """Add the coupling terms w e_y, -w e_x of (8) (docs/model.md §5)."""
     # No filter switch: the estimator is a component of Params (the config's
     # components.estimator chooses the Kalman filter or none).
-    dtype: str = "float64"
+    dtype: str = _field(Field("choice", choices=("float64", "float32")), "float64")
     """``"float64"`` or ``"float32"``: the dtype of the loop's arrays."""
-    saturation: str = "hard"
+    saturation: str = _field(Field("choice", choices=("hard", "smooth")), "hard")
     """``"hard"`` (clip to the limits) or ``"smooth"`` (L tanh(x/L), for gradients)."""
-    record: bool = False
+    record: bool = _field(Field("bool"), False)
     """Keep the time series (``SimulationResult.series``); else the metrics only."""
-    divergence_position: float = 1e3
+    divergence_position: float = _field(_pos(), 1e3)
     """The tracking error, m, beyond which a run is diverged (docs/model.md §12)."""
-    divergence_wheel_speed: float = 1e6
+    divergence_wheel_speed: float = _field(_pos(), 1e6)
     """The wheel speed, rad/s, beyond which a run is diverged."""
-    checkpoint_segments: int = 0
+    checkpoint_segments: int = _field(Field("int", low=0, low_open=False), 0)
     """> 0: the scan in that many segments under ``jax.checkpoint`` (gradients with bounded
     memory); it must divide the number of samples."""
 
@@ -164,6 +266,21 @@ class Settings:
             raise TypeError(f"settings.reference = {self.reference!r}: allowed None or a function f(t, radius, rate); "
                             f"a named reference is a component of the params (load_config(sets=["
                             f"'components.reference={self.reference}']))")
+        values = {}
+        for name, field in schema_of(Settings).items():
+            value = getattr(self, name)
+            if isinstance(value, np.generic):  # a NumPy scalar is the number it holds
+                value = value.item()
+            elif isinstance(value, numbers.Integral) and not isinstance(value, bool) and field.kind == "int":
+                value = int(value)
+            values[name] = check_value(f"settings.{name}", value, field)
+            object.__setattr__(self, name, values[name])  # normalised: 1 -> 1.0, as the config's
+        check_samples(values)
+
+    @classmethod
+    def schema(cls) -> dict[str, Field]:
+        """The :class:`~fmomr_jax.fields.Field` of each field (the config's ``[settings]``)."""
+        return schema_of(cls)
 
     @property
     def n_steps(self) -> int:
@@ -178,7 +295,18 @@ class Settings:
 
         Returns:
           New :class:`Settings` (a new compiled function where they are used).
+
+        Raises:
+          ConfigError: a value out of its range or choices (one line, as the config's), or a
+            field :class:`Settings` does not have (with the nearest one).
         """
+        unknown = [k for k in changes if k not in {f.name for f in dataclasses.fields(self)}]
+        if unknown:
+            from .errors import did_you_mean
+
+            names = [f.name for f in dataclasses.fields(self)]
+            raise ConfigError(f"settings.{unknown[0]} is not a known key: allowed {sorted(names)}"
+                              f"{did_you_mean(unknown[0], names)}")
         return dataclasses.replace(self, **changes)
 
 
@@ -255,6 +383,10 @@ def replace(params: Params, **sections) -> Params:
         section, _, key = resolve_path(out, path).partition(".")
         sub = getattr(out, section)
         if key:
+            # The value as given, before the cast below (2**31 as an int32 leaf would overflow).
+            schema = sub.value_schema() if hasattr(sub, "value_schema") else getattr(type(sub), "schema", dict)()
+            if key in schema and is_concrete(value):
+                check_array(config_path(out, f"{section}.{key}"), value, schema[key])
             # Keep the leaf's dtype (a weakly typed Python float would change the signature).
             old = getattr(sub, key)
             sub = dataclasses.replace(sub, **{key: jnp.asarray(value, dtype=jnp.asarray(old).dtype)})

@@ -53,7 +53,8 @@ def test_numpy_loop_equals_jax_under_limits_and_a_frozen_run():
     cfg = fm.load_config("nominal", sets=["settings.t_final=0.1", "limits.twist=5.0", "limits.torque=1e4"])
     poses = initial_poses(3, seed=4)
     poses[2, 0] = np.nan
-    result = fm.simulate_initial_conditions(cfg.params, cfg.settings, jnp.asarray(poses))
+    # Traced, so that the NaN passes the door's check (a concrete NaN is refused there).
+    result = jax.jit(lambda p: fm.simulate_initial_conditions(cfg.params, cfg.settings, p))(jnp.asarray(poses))
     metrics, state = nl.simulate_batched(nl.constants(cfg.params, cfg.settings), poses)
     assert list(np.asarray(result.metrics["status"])) == [0, 0, 2] == list(metrics["status"])
     for key, value in result.metrics.items():

@@ -43,9 +43,14 @@ def test_explicit_law_diverges_without_spoiling_a_healthy_neighbour():
     assert tree_allclose(jax.tree_util.tree_map(lambda x: x[1], both), alone, rtol=1e-12, atol=1e-14)
 
 
-def test_a_nan_input_is_frozen_and_flagged(nominal):
+def test_a_nan_input_is_refused_at_the_door_and_frozen_and_flagged_when_traced(nominal):
     poses = jnp.array([[0.0, 0.0, 0.0], [np.nan, 0.0, 0.0], [0.2, 0.1, 0.0]])
-    m = fm.simulate_initial_conditions(nominal.params, nominal.settings, poses).metrics
+    with pytest.raises(fm.ConfigError, match=r"^initial\.pose = nan is not finite \(run 1 of 3\)"):
+        fm.simulate_initial_conditions(nominal.params, nominal.settings, poses)
+    # Traced (inside a user's jit) the value is not checked: that run is frozen and flagged, and
+    # the others are unharmed.
+    run = jax.jit(lambda p: fm.simulate_initial_conditions(nominal.params, nominal.settings, p).metrics)
+    m = run(poses)
     assert list(np.asarray(m["status"])) == [0, 2, 0]
     assert np.all(np.isnan(np.asarray(m["settling_time"][1])))
     assert np.all(np.isfinite(np.asarray(m["iae"])[[0, 2]]))

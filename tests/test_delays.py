@@ -144,10 +144,19 @@ def test_a_latency_out_of_range_is_one_line_before_anything_compiles(value, tmp_
     with pytest.raises(fm.ConfigError) as err:
         fm.load_config(path)
     assert str(err.value) == f"noise.latency = {value} is out of range: allowed an integer, 0 <= latency <= 32"
-    with pytest.raises(fm.ConfigError, match=rf"^noise.latency = {value} is out of range: allowed 0 <= latency "
-                                             r"<= max_latency = 32 \(samples\)$"):
+    with pytest.raises(fm.ConfigError) as replaced:  # the Python API: the same line
         fm.replace(fm.load_config("nominal", sets=["components.sensor=delayed_gaussian"]).params,
                    **{"noise.latency": value})
+    assert str(replaced.value) == str(err.value)
+
+
+def test_a_longer_buffer_takes_a_longer_latency_and_no_more():
+    sensor = fm.load_config("nominal", sets=["components.sensor=delayed_gaussian"]).params.sensor
+    longer = sensor.replace(max_latency=64, latency=40)
+    assert int(longer.latency) == 40
+    with pytest.raises(fm.ConfigError, match=r"^noise\.latency = 65 is out of range: allowed an integer, "
+                                             r"0 <= latency <= 64$"):
+        longer.replace(latency=65)
 
 
 def test_the_gaussian_sensor_has_no_latency_to_set():

@@ -15,6 +15,7 @@ import jax.numpy as jnp
 
 from ..params import Params, Settings, replace, resolve_path
 from ..registry import KINDS
+from ..validation import check_params
 from .axes import batch_axes, batch_size
 from .closed_loop import SimulationResult, simulate_unjitted
 from .devices import local_devices, map_over_devices
@@ -109,6 +110,7 @@ def simulate_batch(params: Params, settings: Settings) -> SimulationResult:
       ValueError: batched fields of different sizes, or a field of the wrong rank.
     """
     batch_size(params)  # shape check before compiling
+    check_params(params, settings)  # concrete values in range, on the host
     return simulate_batch_keyed(params, settings, axes_key(params), local_devices())
 
 

@@ -31,6 +31,7 @@ from typing import Any, Callable, NamedTuple
 import jax
 import jax.numpy as jnp
 
+from ..errors import ComponentError
 from ..model.components import Actuation, InnerInputs, PlantInputs, Sensor, describe
 from ..model.controllers import LoopContext, add_coupling, saturate
 from ..model.dynamics import inertia_matrix
@@ -38,6 +39,7 @@ from ..model.kinematics import forward_jacobian, inverse_jacobian, rotate_to_bod
 from ..model.reference import reference_function
 from ..params import Params, Settings, cast
 from ..process import require_dtype
+from ..validation import check_params
 from . import metrics
 from .fastmath import materialise, matvec, max_abs, sincos, sincos_at
 
@@ -330,6 +332,12 @@ def _step(params: Params, derived: _Derived, settings: Settings, state: LoopStat
     return new_state, sample
 
 
+def _first_line(err: Exception) -> str:
+    """The first line of an error's message (JAX's run to a paragraph): the one line a user sees."""
+    lines = str(err).strip().splitlines()
+    return lines[0] if lines else ""
+
+
 def _name_of(fn) -> str:
     return getattr(fn, "__qualname__", None) or type(fn).__name__
 
@@ -355,7 +363,10 @@ def _same_state(state, new, init: str):
 
 def check_components(params: Params, settings: Settings, dtype) -> None:
     """Each user component's outputs have the shape and dtype the loop expects; if not, one
-    TypeError names the component, the output and the expected shape, at trace time."""
+    :class:`~fmomr_jax.errors.ComponentError` (a TypeError and a ConfigError: exit status 2 from
+    the command line) names the component, the method, what it returned and what was expected,
+    at trace time, before anything compiles. The predefined-time function is checked first,
+    then the components in the order the loop calls them."""
     context = LoopContext(settings.dt, settings.discretization, params.predefined_time, settings.substeps,
                           t=jnp.zeros((), dtype))
     v3, v4 = jax.ShapeDtypeStruct((3,), dtype), jax.ShapeDtypeStruct((4,), dtype)
@@ -363,8 +374,18 @@ def check_components(params: Params, settings: Settings, dtype) -> None:
     calls: list[tuple[str, Any, str, Callable, tuple, tuple]] = []
     for kind, what in (("outer", "an outer law"), ("inner", "an inner law"), ("plant", "a plant")):
         if getattr(params, kind) is None:
-            raise TypeError(f"params.{kind} is None: allowed {what} (build params with load_config, or "
-                            f"give a component: fmomr_jax.model.components)")
+            raise ComponentError(f"params.{kind} is None: allowed {what} (build params with load_config, or "
+                                 f"give a component: fmomr_jax.model.components)")
+    # The predefined-time function first: the laws call it, so a g that breaks its contract is
+    # named as itself, not as the law that called it (the order a user reads the loop in).
+    if params.predefined_time is not None:
+        checks = []
+        if not getattr(params.predefined_time, "time_varying", False):  # a law of time has no g
+            checks += [("loop(0).g(r)", lambda f, r: f.loop(0).g(r)),
+                       ("loop(0).g_inverse(y)", lambda f, r: f.loop(0).g_inverse(r))]
+        checks += [("loop(0).rate(e, T, context)", lambda f, e: f.loop(0).rate(e, jnp.ones((), dtype), context))]
+        for what, fn in checks:
+            calls.append(("predefined_time", params.predefined_time, what, fn, (scalar,), ()))
     k0 = jnp.zeros((), jnp.int32)
     if type(params.sensor).observe is Sensor.observe:  # a stateless sensor: its measure
         calls.append(("sensor", params.sensor, "measure(pose, velocity, k, context)",
@@ -439,21 +460,14 @@ def check_components(params: Params, settings: Settings, dtype) -> None:
                                  f"wheel_speed_d), {d}[4], {d}[3] and {d}[4]")
             return jnp.concatenate(fields)
         calls.append(("actuator", params.actuator, "apply(state, command, context)", apply, (v4, v3, v4), (11,)))
-    if params.predefined_time is not None:
-        checks = [("loop(0).rate(e, T, context)", lambda f, e: f.loop(0).rate(e, jnp.ones((), dtype), context))]
-        if not getattr(params.predefined_time, "time_varying", False):  # a law of time has no g
-            checks += [("loop(0).g(r)", lambda f, r: f.loop(0).g(r)),
-                       ("loop(0).g_inverse(y)", lambda f, r: f.loop(0).g_inverse(r))]
-        for what, fn in checks:
-            calls.append(("predefined_time", params.predefined_time, what, fn, (scalar,), ()))
     for kind, part, what, call, args, shape in calls:
         name = f"components.{kind} = {describe(type(part))}"
         try:
             out = jax.eval_shape(call, part, *args)
         except Exception as err:  # noqa: BLE001 - the user's code: say whose it is
-            raise TypeError(f"{name}: {what} failed: {type(err).__name__}: {err}") from err
+            raise ComponentError(f"{name}: {what} failed: {type(err).__name__}: {_first_line(err)}") from err
         if not (hasattr(out, "shape") and tuple(out.shape) == shape and out.dtype == jnp.dtype(dtype)):
-            raise TypeError(f"{name}: {what} returned {_shapes(out)}: expected {jnp.dtype(dtype)}{list(shape)}")
+            raise ComponentError(f"{name}: {what} returned {_shapes(out)}: expected {jnp.dtype(dtype)}{list(shape)}")
 
 
 # The structures check_user_models passed: (the params' tree, its leaves' shapes and dtypes, the
@@ -504,28 +518,28 @@ def _check_user_models(params: Params, settings: Settings, dtype) -> None:
         got = [(tuple(o.shape), str(o.dtype)) for o in (out if isinstance(out, tuple) else (out,))]
         want = [(shape, str(jnp.dtype(dtype))) for shape in expected]
         if got != want:
-            raise TypeError(f"{where}.{setting} = {_name_of(fn)} returned ({show(got)}): expected "
-                            f"({show(want)})")
+            raise ComponentError(f"{where}.{setting} = {_name_of(fn)} returned ({show(got)}): expected "
+                                 f"({show(want)})")
 
     t = jnp.zeros((), dtype)
     if callable(settings.reference):
         try:
             out = jax.eval_shape(settings.reference, t, params.reference.radius, params.reference.rate)
         except Exception as err:  # noqa: BLE001 - the user's code: say whose it is
-            raise TypeError(f"settings.reference = {_name_of(settings.reference)} failed on (t, radius, rate): "
-                            f"{type(err).__name__}: {err}") from err
+            raise ComponentError(f"settings.reference = {_name_of(settings.reference)} failed on (t, radius, rate): "
+                                 f"{type(err).__name__}: {_first_line(err)}") from err
         if not (isinstance(out, tuple) and len(out) == 2):
             what = (f"one array {out.dtype}{list(out.shape)}" if hasattr(out, "shape")
                     else type(out).__name__)
-            raise TypeError(f"settings.reference = {_name_of(settings.reference)} returned {what}: "
-                            f"expected (pose_d, pose_d_dot), two arrays {jnp.dtype(dtype)}[3]")
+            raise ComponentError(f"settings.reference = {_name_of(settings.reference)} returned {what}: "
+                                 f"expected (pose_d, pose_d_dot), two arrays {jnp.dtype(dtype)}[3]")
         check("reference", settings.reference, out, [(3,), (3,)])
     if callable(uncertainty):
         try:
             out = jax.eval_shape(uncertainty, jnp.zeros(4, dtype), t)
         except Exception as err:  # noqa: BLE001
-            raise TypeError(f"plant.uncertainty = {_name_of(uncertainty)} failed on (omega, t): "
-                            f"{type(err).__name__}: {err}") from err
+            raise ComponentError(f"plant.uncertainty = {_name_of(uncertainty)} failed on (omega, t): "
+                                 f"{type(err).__name__}: {_first_line(err)}") from err
         check("uncertainty", uncertainty, out, [(4,)], where="plant")
     check_components(params, settings, dtype)
 
@@ -675,8 +689,18 @@ def simulate_unjitted(params: Params, settings: Settings) -> SimulationResult:
 
 
 @functools.partial(jax.jit, static_argnames=("settings",))
+def simulate_jitted(params: Params, settings: Settings) -> SimulationResult:
+    """:func:`simulate` without its check at the door: the jitted loop itself (``.lower``,
+    ``._cache_size``), for ahead-of-time use."""
+    return simulate_unjitted(params, settings)
+
+
 def simulate(params: Params, settings: Settings) -> SimulationResult:
     """Simulate one closed loop (jitted; ``settings`` static, ``params`` traced).
+
+    Concrete params are checked on the host first (:func:`fmomr_jax.validation.check_params`:
+    every value in its field's range, every predefined time above ``settings.dt``), once per
+    params object; inside a user's ``jit``, ``grad`` or ``vmap`` they are tracers and are not.
 
     Args:
       params: :class:`~fmomr_jax.params.Params` (unbatched; :func:`~fmomr_jax.simulate_batch`
@@ -686,5 +710,13 @@ def simulate(params: Params, settings: Settings) -> SimulationResult:
     Returns:
       :class:`SimulationResult` with the run's metrics, the time series (if ``settings.record``)
       and the final state.
+
+    Raises:
+      ConfigError: a value out of its range (the config's line for it), before compiling.
     """
-    return simulate_unjitted(params, settings)
+    check_params(params, settings)
+    return simulate_jitted(params, settings)
+
+
+simulate.lower = simulate_jitted.lower  # type: ignore[attr-defined]
+simulate._cache_size = simulate_jitted._cache_size  # type: ignore[attr-defined]

@@ -36,13 +36,16 @@ The kinds a user can replace (:data:`~fmomr_jax.registry.KINDS`), each a base cl
 from __future__ import annotations
 
 import dataclasses
+import inspect
 import math
 from typing import Any, ClassVar, NamedTuple, dataclass_transform
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
-from ..fields import Field
+from ..errors import ConfigError, did_you_mean
+from ..fields import Field, check_array, is_concrete
 
 _FIELD = "fmomr_field"
 _STATIC = "fmomr_static"
@@ -132,7 +135,49 @@ def component(cls):
         return obj
 
     jax.tree_util.register_pytree_with_keys(cls, flatten_with_keys, unflatten, flatten)
+    # Made or replaced (dataclasses.replace calls __init__), its concrete values are checked
+    # against their param(...) declarations; JAX's unflatten above bypasses __init__, so a
+    # tracer or an in_axes tree never meets the check.
+    init = cls.__init__
+
+    def __init__(self, *args, **kwargs):
+        init(self, *args, **kwargs)
+        check_values(self)
+
+    __init__.__signature__ = inspect.signature(init)  # type: ignore[attr-defined]
+    __init__.__doc__ = init.__doc__
+    cls.__init__ = __init__  # type: ignore[misc]
     return cls
+
+
+def section_name(cls) -> str:
+    """The config section a component's fields are named in: its kind's (``outer``), or the
+    paper's name for it (``filter`` for the Kalman filter, ``noise`` for the paper's noise)."""
+    return getattr(cls, "config_section", "") or cls.kind
+
+
+def check_values(part) -> None:
+    """Check a component's concrete parameter values against their :func:`param` declarations,
+    entry by entry (a batch too), then its own cross-field check (:meth:`Component.validate`).
+    Tracers (inside a user's ``jit``, ``grad`` or ``vmap``) are not checked: their values are
+    abstract. Called when a component is made or replaced, and by
+    :func:`fmomr_jax.validation.check_params` at each entry point.
+
+    Raises:
+      ConfigError: the line the config gives for that value (``predefined_time.m_y = 0.7 is out
+        of range: allowed 0.0 < m_y < 0.5``).
+    """
+    cls = type(part)
+    section = section_name(cls)
+    declared = {f.name for f in dataclasses.fields(cls) if _FIELD in f.metadata}
+    for name, field in part.value_schema().items():  # as the config's section has them
+        value = getattr(part, name)
+        if not is_concrete(value):
+            continue
+        if name not in declared and np.asarray(value).dtype.kind not in "biuf":
+            continue  # an undeclared field holding something else: the user's own business
+        check_array(f"{section}.{name}", value, field)
+    part.validate()
 
 
 class Component:
@@ -155,6 +200,47 @@ class Component:
                 continue
             out[f.name] = list(f.default) if isinstance(f.default, tuple) else f.default
         return out
+
+    def value_schema(self) -> dict[str, Field]:
+        """The field each traced parameter's concrete values are checked against, by name: its
+        config section's (:func:`section_schema`). A component whose range depends on one of its
+        static options (a buffer's length) overrides it.
+
+        Returns:
+          ``{name: Field}``.
+        """
+        return section_schema(self.kind, type(self))
+
+    def replace(self, **changes):
+        """This component with some parameters (or options) changed, checked as when it is made:
+        ``law.replace(T_y=0.4)``.
+
+        Args:
+          **changes: field name -> new value.
+
+        Returns:
+          A new component of the same class.
+
+        Raises:
+          ConfigError: a value out of its range (the config's line for it), or a field the
+            class does not have (with the nearest one).
+        """
+        names = [f.name for f in dataclasses.fields(self)]  # type: ignore[arg-type]
+        unknown = [k for k in changes if k not in names]
+        if unknown:
+            raise ConfigError(f"{section_name(type(self))}.{unknown[0]} is not a known key: allowed {sorted(names)}"
+                              f"{did_you_mean(unknown[0], names)}")
+        return dataclasses.replace(self, **changes)  # type: ignore[type-var]
+
+    def validate(self) -> None:
+        """Checks of this component's values that tie its fields together, where a field's own
+        range (:func:`param`) is not enough: none by default. Called after the fields' own
+        checks when the component is made or replaced, and at each entry point; a value that
+        is a tracer is not checked (:func:`fmomr_jax.fields.is_concrete` says which are).
+
+        Raises:
+          ConfigError: one line naming the field, the value and what is allowed.
+        """
 
     def for_batch(self, varying: frozenset):
         """This component for a batch whose runs differ in the traced fields named in ``varying``
@@ -577,5 +663,5 @@ class Plant(Component):
 
 
 __all__ = ["Actuation", "Actuator", "Compensator", "Component", "Disturbance", "Estimator", "InnerInputs", "InnerLaw",
-           "OuterLaw", "Plant", "PlantInputs", "Reference", "Sensor", "component", "describe", "param", "section_schema", "static",
-           "static_fields"]
+           "OuterLaw", "Plant", "PlantInputs", "Reference", "Sensor", "check_values", "component", "describe", "param",
+           "section_name", "section_schema", "static", "static_fields"]

@@ -16,7 +16,7 @@ The steady-state gain equals the one from the discrete algebraic Riccati equatio
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, ClassVar
 
 import jax.numpy as jnp
 
@@ -94,6 +94,8 @@ class KalmanFilter(Estimator):
     the diagonal of H, ``Float[Array, "3"]``, R at t = 0. At k = 0 there is no interval to
     predict over: the update alone runs. ``components.estimator = "kalman"`` makes it from the
     config's ``[filter]`` section."""
+
+    config_section: ClassVar[str] = "filter"  # the config's [filter]
 
     Q: Any = param(low=0.0, size=3, doc="diagonal, positive definite")
     R: Any = param(low=0.0, size=3, doc="diagonal, positive definite")

@@ -430,7 +430,7 @@ class PredefinedTimeFunction(Component):
         Returns:
           g(r) in [0, 1), the shape of ``r``.
         """
-        raise NotImplementedError
+        raise NotImplementedError(f"{type(self).__module__}:{type(self).__qualname__} must define g(r)")
 
     def g_inverse(self, y):
         """g^-1 on [0, 1): by default :func:`numeric_inverse` (bisection, within one ulp);

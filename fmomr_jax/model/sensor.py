@@ -20,14 +20,12 @@ in a ring buffer, its state in the loop's carry.
 from __future__ import annotations
 
 import dataclasses
-from typing import Any
+from typing import Any, ClassVar
 
 import jax
 import jax.numpy as jnp
-import numpy as np
 
 from ..engine.fastmath import materialise
-from ..errors import ConfigError
 from ..registry import register
 from .components import Sensor, component, param, static
 
@@ -38,6 +36,8 @@ class GaussianNoise(Sensor):
     """Additive white Gaussian noise, standard deviations per axis, on the measured pose and
     on the measured world velocity (docs/model.md §8.1; ``components.sensor = "gaussian"``, the
     config's ``[noise]`` section)."""
+
+    config_section: ClassVar[str] = "noise"  # the config's [noise]
 
     position_std: Any = param(low=0.0, low_open=False, size=3)
     velocity_std: Any = param(low=0.0, low_open=False, size=3)
@@ -90,16 +90,11 @@ class DelayedGaussianNoise(GaussianNoise):
                          doc="the measurement's age L, in samples")
     max_latency: int = static(MAX_LATENCY, doc="the longest latency the ring buffer holds, in samples")
 
-    def __post_init__(self):
-        # A concrete value out of the buffer's range is refused where it is made (a config's
-        # range is the default buffer's, checked before this); a traced one is clipped in observe.
-        if isinstance(self.latency, jax.core.Tracer):
-            return
-        value = np.asarray(self.latency)
-        if value.size and (np.any(value < 0) or np.any(value > self.max_latency)):
-            shown = value.tolist()
-            raise ConfigError(f"noise.latency = {shown} is out of range: allowed 0 <= latency <= max_latency = "
-                              f"{self.max_latency} (samples)")
+    def value_schema(self):
+        """Its fields, the latency's range this buffer's: 0 <= latency <= ``max_latency`` (the
+        config's is the default buffer's). A traced latency is clipped in :meth:`observe`."""
+        fields = super().value_schema()
+        return {**fields, "latency": dataclasses.replace(fields["latency"], high=self.max_latency)}
 
     def init(self, pose, dtype):
         """The ring buffer at t = 0: every slot the start pose and zero velocity.

@@ -38,10 +38,12 @@ def run(args) -> int:
         out = Path(args.out)
         out.mkdir(parents=True, exist_ok=True)
         (out / "metrics.json").write_text(json.dumps(summary, indent=2))
-        arrays: dict[str, Any] = {k: np.asarray(v) for k, v in result.series.items()}
+        series = result.series
+        assert series is not None  # settings.record is on with --out
+        arrays: dict[str, Any] = {k: np.asarray(v) for k, v in series.items()}
         np.savez_compressed(out / "rollout.npz", **arrays)
-        plot_trajectory(result.series, out / "trajectory.png")
-        plot_errors(result.series, result.metrics["bound"], settings.band, out / "errors.png")
+        plot_trajectory(series, out / "trajectory.png")
+        plot_errors(series, result.metrics["bound"], settings.band, out / "errors.png")
         (out / "config.toml").write_text(cfg.to_toml())
         print(f"wrote {out}/metrics.json, rollout.npz, trajectory.png, errors.png, config.toml")
     return 0
