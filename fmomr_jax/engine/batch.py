@@ -13,6 +13,7 @@ import functools
 import jax
 import jax.numpy as jnp
 
+from ..errors import ConfigError
 from ..params import Params, Settings, replace, resolve_path
 from ..registry import KINDS
 from ..validation import check_params
@@ -108,8 +109,13 @@ def simulate_batch(params: Params, settings: Settings) -> SimulationResult:
 
     Raises:
       ValueError: batched fields of different sizes, or a field of the wrong rank.
+      ConfigError: no field is batched (nothing to map over: :func:`~fmomr_jax.simulate` runs one).
     """
     batch_size(params)  # shape check before compiling
+    if all(axis is None for axis in jax.tree_util.tree_leaves(batch_axes(params), is_leaf=lambda x: x is None)):
+        raise ConfigError("simulate_batch: no field of params has a batch axis, so there is nothing to map over: "
+                          "allowed params with a leading batch axis on the fields that vary (fm.replace(params, "
+                          "**{\"outer.T_y\": jnp.linspace(0.2, 0.5, N)})), or fm.simulate for one run")
     check_params(params, settings)  # concrete values in range, on the host
     return simulate_batch_keyed(params, settings, axes_key(params), local_devices())
 
@@ -121,14 +127,26 @@ def simulate_initial_conditions(params: Params, settings: Settings, poses, wheel
       params: :class:`~fmomr_jax.Params`, unbatched.
       settings: :class:`~fmomr_jax.Settings`.
       poses: start poses (X, Y, theta), ``Float[Array, "N 3"]``, m and rad.
-      wheel_speeds: start wheel speeds, ``Float[Array, "N 4"]``, rad/s; None: those of
-        ``params`` (at rest by default) for every run.
+      wheel_speeds: start wheel speeds, ``Float[Array, "N 4"]`` (or ``"4"``, the same for
+        every run), rad/s; None: those of ``params`` (at rest by default) for every run.
 
     Returns:
       :class:`~fmomr_jax.SimulationResult` with a leading axis of N.
+
+    Raises:
+      ConfigError: ``poses`` not of shape (N, 3), or ``wheel_speeds`` neither (N, 4) nor (4,)
+        (one for every run).
     """
     poses = jnp.asarray(poses)
+    if poses.ndim != 2 or poses.shape[1] != 3 or poses.shape[0] < 1:
+        raise ConfigError(f"poses has shape {tuple(poses.shape)}: allowed (N, 3), one start pose (X, Y, theta) per "
+                          f"run (a single pose as poses[None], or fm.simulate for one run)")
     changes = {"initial.pose": poses}
     if wheel_speeds is not None:
-        changes["initial.wheel_speed"] = jnp.asarray(wheel_speeds)
+        wheel_speeds = jnp.asarray(wheel_speeds)
+        if wheel_speeds.shape not in ((poses.shape[0], 4), (4,)):
+            raise ConfigError(f"wheel_speeds has shape {tuple(wheel_speeds.shape)} for {poses.shape[0]} poses: "
+                              f"allowed ({poses.shape[0]}, 4), the start wheel speeds of each run, or (4,), the "
+                              f"same for every run")
+        changes["initial.wheel_speed"] = wheel_speeds
     return simulate_batch(replace(params, **changes), settings)

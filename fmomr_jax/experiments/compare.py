@@ -52,6 +52,7 @@ from ..errors import ConfigError
 from ..fields import Field, check_table
 from ..registry import KINDS
 from .falsification import METHODS
+from .overrides import refuse_sets, with_table_values
 
 COMPARE_TABLE = {
     "runs": Field("int", low=1, low_open=False, high=2**32, default=1024, doc="runs per cell"),
@@ -298,6 +299,17 @@ def load_compare(source, sets=(), runs=None, seed=None, chunk=None) -> CompareSp
     return spec
 
 
+def with_sizes(spec: CompareSpec, runs=None, seed=None, chunk=None) -> CompareSpec:
+    """``spec`` with its runs per cell, seed or chunk overridden, each checked as in a compare
+    file (``runs=0``: ``compare.runs = 0 is out of range ...``): what :func:`load_compare`'s
+    arguments do to a file's. None keeps the spec's.
+
+    Raises:
+      ConfigError: a value out of its range.
+    """
+    return with_table_values(spec, "compare", COMPARE_TABLE, {"runs": runs, "seed": seed, "chunk": chunk})
+
+
 # ---------------------------------------------------------------------------------------------
 # Running
 # ---------------------------------------------------------------------------------------------
@@ -457,10 +469,11 @@ def compare(source, *, runs=None, seed=None, chunk=None, sets=(), out=None, resu
 
     Args:
       source: a compare TOML path, its content as a dict, or a :class:`CompareSpec`.
-      runs: override ``compare.runs`` (runs per cell).
-      seed: override ``compare.seed``.
-      chunk: override ``compare.chunk``.
-      sets: ``SECTION.KEY=VALUE`` overrides of every cell's config.
+      runs: override ``compare.runs`` (runs per cell), of a file or a spec.
+      seed: override ``compare.seed``, of a file or a spec.
+      chunk: override ``compare.chunk``, of a file or a spec.
+      sets: ``SECTION.KEY=VALUE`` overrides of every cell's config, with a file; refused with a
+        :class:`CompareSpec` (give them to :func:`load_compare`).
       out: output directory: ``table.md``, ``table.csv``, ``heatmap.png``, ``settling_vs_e0/LAW.png``,
         ``compare.json`` and ``cells/`` (each cell's sweep and search, for resume); None: in memory.
       resume: finish the comparison in ``out``: finished cells are reused, the others resume.
@@ -474,7 +487,8 @@ def compare(source, *, runs=None, seed=None, chunk=None, sets=(), out=None, resu
       :class:`CompareResult`.
 
     Raises:
-      ConfigError: a bad compare file (before anything compiles), or ``out`` holds another comparison.
+      ConfigError: a bad compare file or argument (one that would change nothing, above), before
+        anything compiles; or ``out`` holds another comparison.
       OutputError: ``out`` cannot be written (finished cells are kept; rerun with resume).
       ExecutorError: the cluster could not finish (finished cells are kept; rerun with resume).
     """
@@ -483,7 +497,11 @@ def compare(source, *, runs=None, seed=None, chunk=None, sets=(), out=None, resu
     from .sweep_store import atomic_write
 
     log = log or (lambda line: print(line, file=sys.stderr))
-    spec = source if isinstance(source, CompareSpec) else load_compare(source, sets, runs, seed, chunk)
+    if isinstance(source, CompareSpec):  # the sizes override the spec's, as they override a file's
+        refuse_sets(sets, source, "load_compare")
+        spec = with_sizes(source, runs=runs, seed=seed, chunk=chunk)
+    else:
+        spec = load_compare(source, sets, runs, seed, chunk)
     if executor is not None and executor.name != "local" and out is None:
         raise ConfigError(f"--executor {executor.name} needs --out DIR: its workers write the chunks there "
                           f"(a directory every worker can reach)")
@@ -551,4 +569,4 @@ def compare(source, *, runs=None, seed=None, chunk=None, sets=(), out=None, resu
     return CompareResult(cells, summary, line, md, out)
 
 
-__all__ = ["COMPARE_TABLE", "CompareResult", "CompareSpec", "TUNE_DEFAULTS", "compare", "load_compare"]
+__all__ = ["COMPARE_TABLE", "CompareResult", "CompareSpec", "TUNE_DEFAULTS", "compare", "load_compare", "with_sizes"]

@@ -76,6 +76,28 @@ _HORIZONS = (0.5, 1.0, 2.0, 5.0, 10.0)
 _NO_LIMIT = 1e6  # a limit slider at its top means no limit (inf)
 
 
+DEFAULT_HORIZON = 2.0
+"""The explorer's t_final, s, where neither ``horizon`` nor the config gives one."""
+
+
+def _given_t_final(preset, config, sets):
+    """The ``settings.t_final`` a caller's config file (``preset`` or ``config``, as
+    :func:`~fmomr_jax.load_config` reads them) or ``sets`` give, the last one winning; None if none."""
+    from ..config import is_config_file, read_toml
+
+    given = None
+    for source in (preset, config):
+        data = source if isinstance(source, dict) else read_toml(source) if is_config_file(source) else None
+        settings = data.get("settings") if isinstance(data, dict) else None
+        if isinstance(settings, dict) and "t_final" in settings:
+            given = settings["t_final"]
+    for item in sets:
+        section, key, value = parse_set(item, None) if isinstance(item, str) else tuple(item)
+        if (section, key) == ("settings", "t_final"):
+            given = value
+    return given
+
+
 def _widgets():
     try:
         import ipywidgets
@@ -120,7 +142,9 @@ class Explorer:
       sets: ``SECTION.KEY=VALUE`` overrides.
       batch: starts in the batch (a disk of radius ``disk`` m around the reference start, heading
         within +-0.5 rad, fixed by ``seed``).
-      horizon: the initial horizon t_final, s (a dropdown changes it: one compilation per value).
+      horizon: the initial horizon t_final, s (a dropdown changes it: one compilation per value);
+        None: the ``settings.t_final`` that ``config`` or ``sets`` give, else 2 s. Refused when
+        they give another one (one of the two would be ignored).
       disk: the radius of the batch's disk of start positions, m.
       seed: the seed of the batch's starts.
       debounce_s: seconds of quiet before an update runs; 0 runs each change at once (tests).
@@ -145,9 +169,17 @@ class Explorer:
     """
 
     def __init__(self, preset: str | None = "paper", config=None, sets=(), *, batch: int = 1000,
-                 horizon: float = 2.0, disk: float = 1.0, seed: int = 0, debounce_s: float = 0.15, dpi: int = 72):
+                 horizon: float | None = None, disk: float = 1.0, seed: int = 0, debounce_s: float = 0.15,
+                 dpi: int = 72):
         self._w = _widgets()
-        self.base = load_config(preset, config, [*sets, f"settings.t_final={horizon}", "settings.record=false"])
+        given = _given_t_final(preset, config, sets)
+        if horizon is not None and given is not None and given != horizon:
+            raise ConfigError(f"horizon = {horizon!r} and settings.t_final = {given!r} (in config or sets) disagree: "
+                              f"the explorer's horizon is its t_final, and one of them would be ignored: allowed "
+                              f"one of the two, or the same value")
+        horizon_set = [] if horizon is None and given is not None else [
+            f"settings.t_final={DEFAULT_HORIZON if horizon is None else horizon}"]
+        self.base = load_config(preset, config, [*sets, *horizon_set, "settings.record=false"])
         self.data = copy.deepcopy(self.base.data)
         self.batch, self.disk, self.seed, self.debounce_s, self.dpi = batch, disk, seed, debounce_s, dpi
         self._lock = threading.Lock()

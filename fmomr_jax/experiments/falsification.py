@@ -50,7 +50,6 @@ search of one config compile one program (:func:`~fmomr_jax.compare` runs each c
 
 from __future__ import annotations
 
-import dataclasses
 import functools
 import math
 import sys
@@ -70,6 +69,7 @@ from ..engine.reads import check_read
 from ..errors import ConfigError
 from ..fields import Field, check_table, check_value, defaults
 from .falsify_records import OUTPUTS, FalsifyResult, MethodLog
+from .overrides import refuse_sets, with_table_values
 from .progress import progress_bar
 from .search_space import SearchSpace, parse_space
 
@@ -216,6 +216,18 @@ def load_falsify(source, sets=(), budget=None, methods=None, seed=None) -> Falsi
     for entry in spec.space.entries:  # a part the config lacks, or a field the loop does not read: before compiling
         check_read(params, settings, entry.path, "falsify.vary.")
     return spec
+
+
+def with_options(spec: FalsifySpec, budget=None, methods=None, seed=None) -> FalsifySpec:
+    """``spec`` with ``budget``, ``methods`` and ``seed`` overridden, each checked as in a search
+    file (``budget=0``: ``falsify.budget = 0 is out of range ...``): what :func:`load_falsify`'s
+    arguments do to a file's. None keeps the spec's.
+
+    Raises:
+      ConfigError: a value out of its range, or an unknown method.
+    """
+    return with_table_values(spec, "falsify", FALSIFY_TABLE, {"budget": budget, "methods": methods, "seed": seed},
+                             parse={"methods": parse_methods})
 
 
 # ---------------------------------------------------------------------------------------------
@@ -636,14 +648,15 @@ def falsify(source, *, budget=None, methods=None, seed=None, sets=(), out=None, 
 
     Args:
       source: a search file (TOML path), its content as a dict, or a :class:`FalsifySpec`.
-      budget: override ``falsify.budget``, closed-loop simulations per method.
+      budget: override ``falsify.budget`` (a file's or a spec's), closed-loop simulations per method.
       methods: override ``falsify.methods``: a list or ``"a,b"`` of ``gradient``, ``cmaes``,
         ``sobol``, ``lhs``, ``random``.
       seed: override ``falsify.seed``.
-      sets: ``SECTION.KEY=VALUE`` overrides of the config.
+      sets: ``SECTION.KEY=VALUE`` overrides of a file's config; refused with a
+        :class:`FalsifySpec` (its config is resolved: give them to :func:`load_falsify`).
       out: write ``evaluations.parquet``, ``report.json``, ``search.json``, ``worst.toml``,
         ``budget.png``, ``worst_trajectory.png`` and ``worst_errors.png`` here.
-      resume: in ``out``, reuse the methods an interrupted search finished.
+      resume: in ``out``, reuse the methods an interrupted search finished (refused without ``out``).
       progress: a progress bar on stderr (budget spent, all methods together).
       executor: where the independent chunks of points run (:mod:`fmomr_jax.experiments.executor`,
         as for :func:`~fmomr_jax.sweep` and :func:`~fmomr_jax.tune`): None or a local executor, this
@@ -662,17 +675,20 @@ def falsify(source, *, budget=None, methods=None, seed=None, sets=(), out=None, 
       :class:`FalsifyResult`.
 
     Raises:
-      ConfigError: a bad search file, before anything compiles.
+      ConfigError: a bad search file or argument (one that would change nothing, above),
+        before anything compiles.
     """
     from . import falsify_report as R
 
     log = log or (lambda line: print(line, file=sys.stderr))
     map_fn: Callable = map
-    spec = source if isinstance(source, FalsifySpec) else load_falsify(source, sets, budget, methods, seed)
-    if isinstance(source, FalsifySpec) and (budget is not None or methods is not None or seed is not None):
-        spec = dataclasses.replace(spec, budget=budget or spec.budget,
-                                   methods=parse_methods(methods) if methods is not None else spec.methods,
-                                   seed=spec.seed if seed is None else seed)
+    if isinstance(source, FalsifySpec):
+        refuse_sets(sets, source, "load_falsify")
+        spec = with_options(source, budget=budget, methods=methods, seed=seed)
+    else:
+        spec = load_falsify(source, sets, budget, methods, seed)
+    if resume and out is None:
+        raise ConfigError("resume = True needs out: allowed the directory of the interrupted search")
     if executor is not None and getattr(executor, "name", "local") != "local":
         map_fn = executor_map(executor, spec, block=runner.block if runner is not None else None)
     store = R.Store(out, spec.identity(), resume) if out is not None else None
@@ -727,5 +743,5 @@ def falsify(source, *, budget=None, methods=None, seed=None, sets=(), out=None, 
 
 
 __all__ = ["DEFAULT_METHODS", "cmaes_fitness", "Evaluator", "FalsifyResult", "FalsifySpec", "METHODS", "MethodLog", "evaluate_chunks",
-           "falsify", "load_falsify", "parse_methods", "run_method", "verify"]
+           "falsify", "load_falsify", "parse_methods", "run_method", "verify", "with_options"]
 

@@ -61,6 +61,7 @@ from ..engine.programs import ProgramStore
 from ..errors import ConfigError
 from ..fields import Field, check_table
 from . import distributions as D
+from .overrides import refuse_sets, with_table_values
 from .progress import progress_bar
 
 SWEEP_TABLE = {
@@ -157,6 +158,17 @@ def load_sweep(sweep_file, sets=(), runs=None, chunk=None, seed=None, preset=Non
     return spec
 
 
+def with_sizes(spec: SweepSpec, runs=None, chunk=None, seed=None) -> SweepSpec:
+    """``spec`` with some of its sizes overridden, each checked as in a sweep file
+    (``runs=0``: ``sweep.runs = 0 is out of range ...``): what :func:`load_sweep`'s ``runs``,
+    ``chunk`` and ``seed`` do to a file's. None keeps the spec's.
+
+    Raises:
+      ConfigError: a value out of its range.
+    """
+    return with_table_values(spec, "sweep", SWEEP_TABLE, {"runs": runs, "chunk": chunk, "seed": seed})
+
+
 def _static_combinations(spec: SweepSpec):
     """Every combination of the static values (a superset of the groups a plan can have)."""
     import itertools
@@ -175,6 +187,7 @@ def _check_corners(spec: SweepSpec, sets=()):
     refuse a traced entry, or a ``--set``, that no group's loop reads."""
     from ..config import schema_for, traced_set_paths
     from ..engine.reads import check_read
+    from .sweep_summary import bound_labels
 
     unread_sets: dict[str, ConfigError] = {}
     read_sets: set[str] = set()
@@ -186,6 +199,7 @@ def _check_corners(spec: SweepSpec, sets=()):
         except ConfigError as err:
             raise ConfigError(f"sweep.vary {combo}: {err}") from None
         params, settings = group_params(spec, combo), group_settings(spec, combo)
+        bound_labels(params.outer)  # the verdict names the bounds so: a law's bad labels, before compiling
         for d in spec.traced:
             # A gain of a part it lacks (outer.kp_x under ptc), or one the loop does not read.
             check_read(params, settings, d.path, "sweep.vary.")
@@ -332,7 +346,9 @@ class BlockRunner:
         import jax
 
         from ..engine.batch import AxesKey, batch_axes
+        from ..validation import check_params
 
+        check_params(params, settings)  # the door of every job's blocks: concrete values in range
         axes = batch_axes(params)
         key = AxesKey.of(axes)
         parts = []
@@ -517,17 +533,21 @@ def sweep(sweep_file, *, runs=None, chunk=None, seed=None, sets=(), out=None, re
     """Run a sweep; with ``out`` write chunks, ``results.parquet``, ``summary.json`` and plots.
 
     Args:
-      sweep_file: a sweep TOML path or the same content as a dict.
-      runs: override the file's ``sweep.runs`` (closed loops in all).
-      chunk: override ``sweep.chunk`` (runs per chunk file).
-      seed: override ``sweep.seed`` (the draws depend on it alone, not on chunks or devices).
-      sets: ``SECTION.KEY=VALUE`` overrides of the fixed config.
+      sweep_file: a sweep TOML path, the same content as a dict, or a :class:`SweepSpec`
+        (:func:`load_sweep`).
+      runs: override the file's (or the spec's) ``sweep.runs`` (closed loops in all).
+      chunk: override ``sweep.chunk`` (runs per chunk file), of a file or a spec.
+      seed: override ``sweep.seed`` (the draws depend on it alone, not on chunks or devices),
+        of a file or a spec.
+      sets: ``SECTION.KEY=VALUE`` overrides of a file's fixed config; refused with a
+        :class:`SweepSpec` (its config is resolved: give them to :func:`load_sweep`).
       out: output directory (None: keep everything in memory, nothing written, no resume).
-      resume: finish the sweep in ``out``, reusing its valid chunks.
+      resume: finish the sweep in ``out``, reusing its valid chunks (refused without ``out``).
       progress: show a progress bar (runs done, runs/s, ETA) on stderr.
-      devices: the devices to shard over (default: all local devices).
+      devices: the devices to shard over (default: all local devices); refused with a remote
+        executor, whose workers shard over their own.
       process_index: this process's index among ``process_count`` processes that share ``out``
-        and split its chunks (job arrays; default ``jax.process_index()``).
+        and split its chunks (job arrays; default ``jax.process_index()``), 0 <= index < count.
       process_count: the number of those processes (default ``jax.process_count()``).
       plots: write the PNG figures with ``out`` (``settling_vs_e0.png``, ``settling_hist.png``,
         ``violation_map.png`` where a field is varied).
@@ -539,7 +559,8 @@ def sweep(sweep_file, *, runs=None, chunk=None, seed=None, sets=(), out=None, re
       :class:`SweepResult`; ``table`` holds this process's chunks unless it merged them all.
 
     Raises:
-      ConfigError: a bad sweep file, before anything compiles.
+      ConfigError: a bad sweep file or argument (one that would change nothing, above), before
+        anything compiles.
       OutputError: ``out`` cannot be written (finished chunks are kept; rerun with resume).
       ExecutorError: the cluster could not finish (finished chunks are kept; rerun with resume).
     """
@@ -548,11 +569,13 @@ def sweep(sweep_file, *, runs=None, chunk=None, seed=None, sets=(), out=None, re
     from .sweep_store import SweepStore
 
     log = log or (lambda line: print(line, file=sys.stderr))
-    spec = sweep_file if isinstance(sweep_file, SweepSpec) else load_sweep(sweep_file, sets, runs, chunk, seed)
     remote = executor is not None and executor.name != "local"
-    if remote and out is None:
-        raise ConfigError(f"--executor {executor.name} needs --out DIR: its workers write the chunks there "
-                          f"(a directory every worker can reach)")
+    check_run_arguments(sweep_file, sets=sets, out=out, resume=resume, devices=devices, executor=executor,
+                        process_index=process_index, process_count=process_count)
+    if isinstance(sweep_file, SweepSpec):  # the sizes override the spec's, as they override a file's
+        spec = with_sizes(sweep_file, runs=runs, chunk=chunk, seed=seed)
+    else:
+        spec = load_sweep(sweep_file, sets, runs, chunk, seed)
     groups, chunks = plan(spec)
     settings = [group_settings(spec, g) for g in groups]
     store = SweepStore(out, spec.identity(), resume).open() if out is not None else None
@@ -586,6 +609,47 @@ def sweep(sweep_file, *, runs=None, chunk=None, seed=None, sets=(), out=None, re
                 f"{len(chunks)} not there yet: when every process is done, rerun with --resume on one process to merge")
         return SweepResult(_concat(tables), None, Path(out) if out is not None else None)
     return finish(spec, store, chunks, tables, timing, reproducibility(spec, runner.devices), plots)
+
+
+def check_run_arguments(source, *, sets=(), out=None, resume=False, devices=None, executor=None,
+                        process_index=None, process_count=None) -> None:
+    """Refuse the arguments of :func:`sweep` that would change nothing, with one line each:
+    ``sets`` with a :class:`SweepSpec` (its config is resolved already), ``resume`` without
+    ``out``, a remote ``executor`` without ``out`` or with ``devices`` (its workers shard over
+    their own), and a process index outside ``0 <= index < count``.
+
+    Raises:
+      ConfigError: the argument, its value and why.
+    """
+    if isinstance(source, SweepSpec):
+        refuse_sets(sets, source, "load_sweep")
+    if resume and out is None:
+        raise ConfigError("resume = True needs out: allowed the directory of the interrupted sweep")
+    if executor is not None and executor.name != "local":
+        if out is None:
+            raise ConfigError(f"--executor {executor.name} needs --out DIR: its workers write the chunks there "
+                              f"(a directory every worker can reach)")
+        if devices is not None:
+            raise ConfigError(f"devices = {list(devices)!r} with the {executor.name} executor: its workers shard "
+                              f"their chunks over their own devices: allowed devices with the local executor, or "
+                              f"none")
+    if process_count is not None and (not _is_int(process_count) or process_count < 1):
+        raise ConfigError(f"process_count = {process_count!r} is out of range: allowed an integer >= 1")
+    if process_index is not None:
+        count = process_count if process_count is not None else _process_count()
+        if not _is_int(process_index) or not 0 <= process_index < count:
+            raise ConfigError(f"process_index = {process_index!r} is out of range: allowed 0 <= index < "
+                              f"process_count = {count} (otherwise this process computes no chunk)")
+
+
+def _is_int(x) -> bool:
+    return isinstance(x, (int, np.integer)) and not isinstance(x, bool)
+
+
+def _process_count() -> int:
+    import jax
+
+    return jax.process_count()
 
 
 def pending_chunks(chunks, store, resume: bool, pindex: int, pcount: int, log) -> tuple[set, list]:
@@ -680,6 +744,25 @@ def _concat(tables: dict):
     return pa.concat_tables([tables[i] for i in sorted(tables)]) if tables else None
 
 
+def group_bound_labels(spec, combo: dict) -> tuple[str, str, str]:
+    """The bound labels of the outer law of ``spec``'s group with the static values ``combo``
+    (:func:`group_params`: a group may choose another controller)."""
+    from .sweep_summary import bound_labels
+
+    return bound_labels(group_params(spec, combo).outer)
+
+
+def run_bound_labels(spec, table, row: int) -> tuple[str, str, str]:
+    """The bound labels of the law that ran row ``row`` of a results table: made from the
+    spec's config and the row's static values, so a table read back from disk (a resumed or a
+    Dask sweep) names its bounds as the runs in memory would."""
+    combo = {}
+    for d in spec.static:
+        value = table.column(d.path).to_numpy(zero_copy_only=False)[row]
+        combo[d.path] = value.item() if hasattr(value, "item") else value
+    return group_bound_labels(spec, combo)
+
+
 def finish(spec: SweepSpec, store, chunks: list, tables: dict, timing: dict, provenance: dict,
            plots: bool = True) -> "SweepResult":
     """Every chunk is done: the summary and the verdict; with a store, also ``results.parquet``
@@ -689,14 +772,14 @@ def finish(spec: SweepSpec, store, chunks: list, tables: dict, timing: dict, pro
 
     if store is None:
         results = _concat(tables)
-        summary = summarize(results, spec, timing, provenance)
+        summary = summarize(results, spec, timing, provenance, functools.partial(run_bound_labels, spec, results))
         return SweepResult(results, summary, None, verdict(summary))
 
     # Rows in chunk order (= run id order unless static fields vary: then by group, run id within).
     digest = store.merge([c.index for c in chunks], "results.parquet")
     # Read back only what the summary and plots use: memory stays flat in the number of runs.
     results = store.read("results.parquet", columns=needed_columns(store.schema("results.parquet").names))
-    summary = summarize(results, spec, timing, provenance)
+    summary = summarize(results, spec, timing, provenance, functools.partial(run_bound_labels, spec, results))
     summary["results_sha256"] = digest
     if summary["worst"] is not None:
         import tomli_w
@@ -764,5 +847,5 @@ def jsonable(x):
 
 
 __all__ = ["BlockRunner", "Chunk", "Counts", "SweepResult", "SweepSpec", "chunk_params", "chunk_task", "finish",
-           "load_sweep", "jsonable", "pending_chunks", "plan", "precompile", "process_runner", "run_chunk", "run_local",
-           "run_remote", "sweep", "sweep_margin"]
+           "check_run_arguments", "load_sweep", "jsonable", "pending_chunks", "plan", "precompile", "process_runner", "run_chunk", "run_local",
+           "run_remote", "sweep", "sweep_margin", "with_sizes"]

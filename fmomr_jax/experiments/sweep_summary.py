@@ -12,6 +12,11 @@ the band" is decided by the noise, not by the controller: the summary counts tho
 injected noise on and when the last second lies past every bound T (``window_past_bounds``);
 otherwise the "floor" measures an unsettled transient, and the count is left out (None).
 
+The worst run's bound is named as its outer law names it (``worst.bound_label``,
+:meth:`~fmomr_jax.OuterLaw.bound_labels`: ``T_y`` for the paper's laws), from the spec's config
+and the row's static values alone, so a summary made from a results table on disk (a resumed
+or a Dask sweep) names it as one made in memory does.
+
 Confidence (:mod:`fmomr_jax.experiments.confidence`): the runs that did not hold the bound are
 the violations; the summary's ``confidence`` gives the exact one-sided upper bound on the
 violation probability at ``[sweep] confidence`` (95 % by default) and, with violations, the
@@ -76,8 +81,14 @@ def _run_inputs(table, row: int) -> dict:
     return out
 
 
-def summarize(table, spec, timing: dict, reproduce: dict) -> dict:
-    """``summary.json``'s content. ``table``: the results (pyarrow), ``spec``: the SweepSpec."""
+def summarize(table, spec, timing: dict, reproduce: dict, labels=None) -> dict:
+    """``summary.json``'s content. ``table``: the results (pyarrow), ``spec``: the SweepSpec;
+    ``labels``: row -> the names its outer law gives its three bounds
+    (:func:`~fmomr_jax.experiments.sweep.run_bound_labels`), for the worst run's ``bound_label``;
+    None: those of the spec's own outer law, for every row."""
+    if labels is None:
+        own = bound_labels(spec.config.params.outer)
+        labels = lambda row: own  # noqa: E731 - one law for every row
     status = _col(table, "status").astype(int)
     ok = status == STATUS_OK
     band = float(spec.config.data["settings"]["band"])
@@ -121,7 +132,7 @@ def summarize(table, spec, timing: dict, reproduce: dict) -> dict:
             "settled_by_T_not_floor_limited": _fraction(within_all[ok & ~limited]),
         },
         "confidence": _confidence(table, spec, within_all & ok),
-        "worst": _worst(table, ok, settling, bound),
+        "worst": _worst(table, ok, settling, bound, labels),
         "failed_examples": [_run_inputs(table, int(i)) | {"status": int(status[i])}
                             for i in np.flatnonzero(~ok)[:5]],
         "timing": timing,
@@ -163,8 +174,9 @@ def _confidence(table, spec, held) -> dict:
     return out
 
 
-def _worst(table, ok, settling, bound) -> dict | None:
-    """The ok run and axis with the largest settling time / T (never settled = infinite)."""
+def _worst(table, ok, settling, bound, labels) -> dict | None:
+    """The ok run and axis with the largest settling time / T (never settled = infinite), with
+    the name its outer law gives that bound (``bound_label``)."""
     if not ok.any():
         return None
     ratio = np.stack([np.where(np.isnan(settling[a]), np.inf, settling[a] / bound[a]) for a in AXES], axis=1)
@@ -176,9 +188,33 @@ def _worst(table, ok, settling, bound) -> dict | None:
         "axis": name,
         "settling_time": None if math.isnan(value) else float(value),
         "bound": float(bound[name][row]),
+        "bound_label": labels(int(row))[int(axis)],
         "violated": bool(not (value <= bound[name][row])),
         "inputs": _run_inputs(table, int(row)),
     }
+
+
+def bound_labels(outer) -> tuple[str, str, str]:
+    """The names an outer law gives its bounds on x, y and theta
+    (:meth:`~fmomr_jax.OuterLaw.bound_labels`: ``("T_x", "T_y", "T_theta")`` for the paper's laws).
+
+    Args:
+      outer: the outer law (a concrete instance).
+
+    Returns:
+      Three non-empty strings.
+
+    Raises:
+      TypeError: the law's ``bound_labels()`` does not return three non-empty strings.
+    """
+    from ..model.components import describe
+
+    labels = outer.bound_labels()
+    if not (isinstance(labels, (tuple, list)) and len(labels) == len(AXES)
+            and all(isinstance(label, str) and label for label in labels)):
+        raise TypeError(f"components.outer = {describe(type(outer))}: bound_labels() returned {labels!r}: "
+                        f"expected three non-empty strings, the names of its bounds on x, y and theta")
+    return tuple(labels)  # type: ignore[return-value]
 
 
 def _warnings(summary) -> list[str]:
@@ -202,10 +238,6 @@ def _pct(x):
     return "no run (none left)" if x is None else f"{100 * x:.1f} %"
 
 
-def _axis_T(axis):
-    return {"x": "T_x", "y": "T_y", "theta": "T_theta"}[axis]
-
-
 def verdict(summary: dict) -> str:
     """``bound held in 9,871 of 10,000 runs (98.7 %); worst: y settled at 0.81 s > T_y = 0.5 s (e0 = ...)``."""
     runs, held = summary["runs"], summary["bound_held"]
@@ -217,7 +249,9 @@ def verdict(summary: dict) -> str:
     w = summary["worst"]
     if w is not None:
         e0 = ", ".join(f"{v:.3g}" for v in w["inputs"]["e0"])
-        T = f"{_axis_T(w['axis'])} = {w['bound']:g} s"
+        # The law's own name for the bound (summarize's bound_label); a summary without one
+        # (written before labels) names it plainly.
+        T = f"{w.get('bound_label') or 'the bound on ' + w['axis']} = {w['bound']:g} s"
         if w["settling_time"] is None:
             what = f"{w['axis']} never settled (T: {T})"
         else:
@@ -243,4 +277,5 @@ def _confidence_clause(conf: dict | None) -> str:
     return f"; no confidence bound: {conf['assumption']}"
 
 
-__all__ = ["bound_entry", "summarize", "verdict", "input_columns"]
+__all__ = ["bound_entry", "bound_labels", "input_columns", "summarize",
+           "verdict"]

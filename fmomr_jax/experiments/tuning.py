@@ -226,7 +226,8 @@ def tune(source, spec: TuneSpec | None = None, *, sets=(), out=None, optimizer=N
         ``fmomr tune FILE`` reads it; or a loaded :class:`~fmomr_jax.Config` (its settings,
         limits and noise are the user's), then with ``spec``.
       spec: :class:`TuneSpec`: the file's ``[tune]`` table by default; needed with a Config.
-      sets: ``SECTION.KEY=VALUE`` overrides of a file's config (kept in ``tuned.toml``).
+      sets: ``SECTION.KEY=VALUE`` overrides of a file's config (kept in ``tuned.toml``);
+        refused with a loaded Config (load it with them).
       out: write ``tuned.toml``, ``sweep_tuned.toml``, ``sweep_initial.toml``, ``history.csv``,
         ``loss.png`` and ``report.json`` here (:func:`write_outputs`), as ``fmomr tune --out``.
       optimizer: an ``optax.GradientTransformation`` to descend with, or an optimiser's name
@@ -234,22 +235,27 @@ def tune(source, spec: TuneSpec | None = None, *, sets=(), out=None, optimizer=N
       train: the training batch ``{path: array}`` (each array with a leading batch axis of
         ``spec.train_runs``); by default drawn from ``spec.vary``.
       held_out: the held-out batch the winner is chosen on, the same form; by default drawn
-        from ``spec.vary`` with other run ids.
+        from ``spec.vary`` with other run ids (also when ``train`` is given); ``{}``: none, the
+        winner is chosen on the training batch.
       log: called with one line per step (loss, gradient norm, current values); None: silent.
       executor: where the hard-limit verifications run (:func:`verification_metrics`, chunks
         of ``verify_chunk_runs`` runs); the optimiser itself always runs in this process.
-      verify_chunk_runs: runs per verification chunk (``fmomr tune --verify-chunk``).
+      verify_chunk_runs: runs per verification chunk (``fmomr tune --verify-chunk``), with a
+        remote executor; another value than the default is refused without one.
 
     Returns:
       :class:`TuneResult`; ``report`` holds the hard-limit metrics before and after on both
       batches, the smooth training objective before and after, every path's outcome and every
       round's verification.
     """
+    check_verify_chunk(verify_chunk_runs, executor)
     if isinstance(source, Config):
         if spec is None:
             raise TypeError("tune(config, spec): a loaded Config needs its TuneSpec (or pass a tuning file)")
         if sets:
-            raise TypeError("tune(config, spec, sets=...): sets apply to a tuning file; load the Config with them")
+            raise ConfigError(f"sets = {list(sets)!r} with a loaded Config: its values are resolved already, so they "
+                              f"would change nothing: allowed load_config(..., sets=...) and the Config it returns, "
+                              f"or a tuning file with sets")
         cfg, overrides = source, dict(source.data)
     else:
         cfg, file_spec, overrides = load_tuning_file(source, sets)
@@ -262,6 +268,23 @@ def tune(source, spec: TuneSpec | None = None, *, sets=(), out=None, optimizer=N
         write_outputs(result, overrides, out, source=str(source) if isinstance(source, (str, Path)) else "",
                       spec=spec)
     return result
+
+
+def check_verify_chunk(runs, executor) -> None:
+    """Refuse a ``verify_chunk_runs`` that is not a whole number >= 1, or one other than the
+    default without a remote executor: there every verification runs in this process as one
+    batch, and the chunk would change nothing.
+
+    Raises:
+      ConfigError: the value and why.
+    """
+    if isinstance(runs, bool) or not isinstance(runs, (int, np.integer)) or runs < 1:
+        raise ConfigError(f"verify_chunk_runs (--verify-chunk) = {runs!r} is out of range: allowed an integer >= 1")
+    remote = executor is not None and getattr(executor, "name", "local") != "local"
+    if not remote and runs != VERIFY_CHUNK:
+        raise ConfigError(f"verify_chunk_runs (--verify-chunk) = {runs} without a remote executor: the "
+                          f"verifications run in this process as one batch, so it would change nothing: allowed "
+                          f"it with a Dask executor (--executor dask), or the default {VERIFY_CHUNK}")
 
 
 def with_sets(overrides: dict, sets) -> dict:
@@ -285,8 +308,10 @@ def _tune(cfg: Config, spec: TuneSpec, optimizer, *, train, held_out, log, execu
     base = cfg.params
     for p in spec.fields:  # a part it lacks, or a field the loop does not read: one line, before any compile
         check_read(base, settings, p, "tune.fields: ")
-    if train is None and held_out is None:
-        train, held_out = draw_batches(cfg, spec)
+    if train is None or held_out is None:  # each one not given is drawn, as the docstring says
+        drawn_train, drawn_held_out = draw_batches(cfg, spec)
+        train = drawn_train if train is None else train
+        held_out = drawn_held_out if held_out is None else held_out
     initial = {p: np.asarray(get_field(base, p), np.float64) for p in spec.fields}
     u = reparam.to_unconstrained(initial)
     start = {p: to_python(v) for p, v in reparam.to_natural(u).items()}  # nudged inside the bounds

@@ -46,6 +46,7 @@ import numpy as np
 
 from ..errors import ConfigError
 from . import confidence as C
+from .overrides import refuse_sets
 from .progress import progress_bar
 from .sweep import SweepSpec, load_sweep
 
@@ -94,6 +95,7 @@ def load_verify(source, *, epsilon: float, confidence: float = C.DEFAULT_CONFIDE
       falsify_budget: simulations per method of a falsification of the same config over the set
         of ``[sweep.vary]`` (its distributions' supports), joined to the report.
       falsify_methods: the falsifier's methods (a list or ``"a,b"``); default its own default.
+        Refused without ``falsify_budget`` (no search would run).
 
     Returns:
       The :class:`VerifySpec`.
@@ -102,14 +104,13 @@ def load_verify(source, *, epsilon: float, confidence: float = C.DEFAULT_CONFIDE
       ConfigError: one line naming the option or field, the value and the allowed range; or
         why the file's runs are not i.i.d. draws.
     """
-    if not (isinstance(epsilon, (int, float)) and 0.0 <= epsilon < 1.0):
-        raise ConfigError(f"--epsilon = {epsilon!r} is out of range: allowed 0 <= epsilon < 1")
-    if not (isinstance(confidence, (int, float)) and 0.0 < confidence < 1.0):
-        raise ConfigError(f"--confidence = {confidence!r} is out of range: allowed 0 < confidence < 1")
-    if max_runs is not None and max_runs < 1:
-        raise ConfigError(f"--max-runs = {max_runs} is out of range: allowed an integer >= 1")
+    _check_question(epsilon, confidence, max_runs)
     if falsify_budget is not None and falsify_budget < 1:
         raise ConfigError(f"--falsify = {falsify_budget} is out of range: allowed an integer >= 1")
+    if falsify_methods is not None and falsify_budget is None:
+        raise ConfigError(f"--falsify-methods = {falsify_methods!r} without --falsify BUDGET: no search runs, so "
+                          f"they would change nothing: allowed --falsify BUDGET (falsify_budget) with them, or "
+                          f"neither")
     spec = load_sweep(source, sets, runs=max_runs, chunk=chunk, seed=seed)
     design = C.sampling_design(spec.distributions, bool(spec.config.data["noise"]["enabled"]))
     if not design["iid"]:
@@ -130,6 +131,38 @@ def load_verify(source, *, epsilon: float, confidence: float = C.DEFAULT_CONFIDE
             table["methods"] = falsify_methods
         search = load_falsify({**data, "falsify": table})
     return VerifySpec(spec, float(epsilon), float(confidence), search)
+
+
+def _check_question(epsilon, confidence, max_runs) -> None:
+    """The one-line refusals of an epsilon, a confidence or a max_runs out of range (None: not given)."""
+    if epsilon is not None and not (isinstance(epsilon, (int, float)) and 0.0 <= epsilon < 1.0):
+        raise ConfigError(f"--epsilon = {epsilon!r} is out of range: allowed 0 <= epsilon < 1")
+    if confidence is not None and not (isinstance(confidence, (int, float)) and 0.0 < confidence < 1.0):
+        raise ConfigError(f"--confidence = {confidence!r} is out of range: allowed 0 < confidence < 1")
+    if max_runs is not None and max_runs < 1:
+        raise ConfigError(f"--max-runs = {max_runs} is out of range: allowed an integer >= 1")
+
+
+def with_question(spec: VerifySpec, epsilon=None, confidence=None, max_runs=None) -> VerifySpec:
+    """``spec`` with its epsilon, confidence or max_runs overridden (None keeps the spec's),
+    each checked as :func:`load_verify` checks a file's.
+
+    Raises:
+      ConfigError: a value out of its range.
+    """
+    import dataclasses
+
+    from .sweep import with_sizes
+
+    _check_question(epsilon, confidence, max_runs)
+    changes: dict[str, Any] = {}
+    if epsilon is not None:
+        changes["epsilon"] = float(epsilon)
+    if confidence is not None:
+        changes["confidence"] = float(confidence)
+    if max_runs is not None:
+        changes["sweep"] = with_sizes(spec.sweep, runs=max_runs)
+    return dataclasses.replace(spec, **changes) if changes else spec
 
 
 def look_alpha(look: int, confidence: float) -> float:
@@ -257,19 +290,21 @@ def counterexample(spec: SweepSpec, table) -> int:
     return int(ids[int(np.argmax(ratio))])
 
 
-def verify(source, *, epsilon: float | None = None, confidence: float = C.DEFAULT_CONFIDENCE,
+def verify(source, *, epsilon: float | None = None, confidence: float | None = None,
            max_runs: int | None = None, sets=(), out=None, resume: bool = False, progress: bool = True,
            executor=None, log=None) -> VerifyResult:
     """Sample the sweep's distribution until the violation probability is settled (module docstring).
 
     Args:
       source: a :class:`VerifySpec` (:func:`load_verify`), or a sweep file with ``epsilon``.
-      epsilon: with a file: the probability to certify below.
-      confidence: with a file: C.
-      max_runs: with a file: the runs at most.
-      sets: with a file: ``SECTION.KEY=VALUE`` overrides.
+      epsilon: the probability to certify below: needed with a file; with a spec, overrides its own.
+      confidence: C (default 0.95 with a file); with a spec, overrides its own.
+      max_runs: the runs at most (default the file's ``[sweep] runs``); with a spec, overrides its own.
+      sets: with a file: ``SECTION.KEY=VALUE`` overrides; refused with a :class:`VerifySpec`
+        (its config is resolved: give them to :func:`load_verify`).
       out: write the chunks, ``verify.json`` and (refuted) ``worst_run.toml`` here; resumable.
-      resume: finish the interrupted verification in ``out``, reusing its chunks.
+      resume: finish the interrupted verification in ``out``, reusing its chunks (refused
+        without ``out``).
       progress: a progress bar on stderr (runs against ``max_runs``).
       executor: where the chunks run (:mod:`fmomr_jax.experiments.executor`): None or the local
         one, here; a Dask one, as tasks, as many at once as it has workers (a chunk computed
@@ -280,7 +315,8 @@ def verify(source, *, epsilon: float | None = None, confidence: float = C.DEFAUL
       :class:`VerifyResult`.
 
     Raises:
-      ConfigError: bad input, before anything compiles.
+      ConfigError: bad input (an argument that would change nothing, above, included), before
+        anything compiles.
     """
     import pyarrow as pa
 
@@ -289,15 +325,19 @@ def verify(source, *, epsilon: float | None = None, confidence: float = C.DEFAUL
 
     log = log or (lambda line: print(line, file=sys.stderr))
     if isinstance(source, VerifySpec):
-        spec = source
+        refuse_sets(sets, source, "load_verify")
+        spec = with_question(source, epsilon=epsilon, confidence=confidence, max_runs=max_runs)
     else:
         if epsilon is None:
             raise ConfigError("verify needs epsilon: allowed 0 <= epsilon < 1")
-        spec = load_verify(source, epsilon=epsilon, confidence=confidence, max_runs=max_runs, sets=sets)
+        spec = load_verify(source, epsilon=epsilon, confidence=C.DEFAULT_CONFIDENCE if confidence is None else confidence,
+                           max_runs=max_runs, sets=sets)
     sweep = spec.sweep
     remote = executor is not None and executor.name != "local"
     if remote and out is None:
         raise ConfigError(f"--executor {executor.name} needs --out DIR: its workers write the chunks there")
+    if resume and out is None:
+        raise ConfigError("resume = True needs out: allowed the directory of the interrupted verification")
     groups, chunks = plan(sweep)
     settings = group_settings(sweep, groups[0])
     store = SweepStore(out, spec.identity(), resume).open() if out is not None else None
@@ -451,4 +491,4 @@ def outcome_line(report: dict, out: Path | None = None) -> str:
 
 
 __all__ = ["OUTCOMES", "VerifyResult", "VerifySpec", "counterexample", "decide", "load_verify", "look_alpha",
-           "operating_characteristic", "outcome_line", "verify"]
+           "operating_characteristic", "outcome_line", "verify", "with_question"]

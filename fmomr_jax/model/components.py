@@ -318,6 +318,25 @@ class OuterLaw(Component):
                             f"settling_bound(self) returning the bound per axis, Float[Array, \"3\"]")
         return jnp.stack([jnp.asarray(getattr(self, n)) for n in names])
 
+    def bound_labels(self) -> tuple[str, str, str]:
+        """What reports call the bound on x, y and theta: the sweep's verdict line says
+        ``y settled at 0.118 s <= T_y = 0.5 s``.
+
+        The default depends on where the bound comes from. If the law uses the default
+        :meth:`settling_bound` (the fields ``T_x``, ``T_y``, ``T_theta``), the labels are those
+        field names. If the law has its own ``settling_bound``, the labels are ``the law's bound
+        on x``, ``... on y`` and ``... on theta``. To get other labels, override this method
+        (``return ("T", "T", "T")``). It is called on the host, on a concrete law, when a report
+        is made.
+
+        Returns:
+          Three non-empty strings, for x, y and theta.
+        """
+        names = ("T_x", "T_y", "T_theta")
+        if type(self).settling_bound is OuterLaw.settling_bound and all(hasattr(self, n) for n in names):
+            return names
+        return ("the law's bound on x", "the law's bound on y", "the law's bound on theta")
+
     def band_entry_time(self, e0, band, context):
         """The predicted time to enter the band from e0, per axis (the ``predicted`` metric);
         NaN by default (the law makes no prediction).
