@@ -1,16 +1,21 @@
 """Components by name: :func:`register` and the lookup a config file's ``[components]`` uses.
 
 A config names a component either by its registered name (``predefined_time = "arctan"``) or
-by an import path ``"package.module:Class"`` (``outer = "mylab.laws:MyLaw"``), found on
-``sys.path`` or in the directories of ``components.search_path`` (the config file's own
-directory is added when the file is read). **An import path runs that module's code with your
-rights**, as any Python import does: name only code you trust. Only the module named is
-imported (and the packages above it, as Python does); nothing else is searched or loaded.
+by an import path ``"package.module:Class"`` (``outer = "mylab.laws:MyLaw"``), looked for in
+the directories of ``components.search_path`` (the config file's own directory is added when
+the file is read), then on ``sys.path``, then in the current working directory (so a
+``my_laws.py`` beside you is found from ``fmomr``, ``python -c`` and pytest alike).
+
+**An import path runs that module's code with your rights**, as any Python import does: name
+only code you trust. As the current directory is searched, a module there of the name you give
+is the one imported: run ``fmomr`` in a directory whose files you trust. Only the module named
+is imported (and the packages above it, as Python does); nothing else is searched or loaded.
 """
 
 from __future__ import annotations
 
 import importlib
+import os
 import sys
 from typing import Any
 
@@ -79,14 +84,24 @@ def registered(kind: str) -> dict[str, type]:
     return _REGISTRY[kind]
 
 
+def _working_directory() -> str | None:
+    try:
+        return os.getcwd()
+    except OSError:  # a directory removed under the process
+        return None
+
+
 def _import(path: str, search_path) -> Any:
     module_name, _, attr = path.partition(":")
     added = [str(d) for d in search_path if str(d) not in sys.path]
-    sys.path[:0] = added  # the config's directories first, for this import only
+    here = _working_directory()
+    last = [here] if here is not None and here not in sys.path and here not in added else []
+    sys.path[:0] = added  # the config's directories first, the current directory last, for this import only
+    sys.path.extend(last)
     try:
         module = importlib.import_module(module_name)
     finally:
-        for d in added:
+        for d in added + last:
             sys.path.remove(d)
     obj = module
     for part in attr.split("."):
@@ -136,8 +151,9 @@ def lookup(kind: str, spec: str, search_path=()) -> type:
         cls = _import(spec, search_path)
     except ModuleNotFoundError as err:
         dirs = ", ".join(str(d) for d in search_path) or "none"
-        raise ConfigError(f"{where}: no module named {err.name!r} on sys.path or in the config's "
-                          f"directories ({dirs}){_renamed(module_name, attr)}") from None
+        raise ConfigError(f"{where}: no module named {err.name!r} in the config's directories ({dirs}), "
+                          f"on sys.path or in the current directory ({_working_directory() or 'none'})"
+                          f"{_renamed(module_name, attr)}") from None
     except AttributeError:
         raise ConfigError(f"{where}: module {module_name!r} has no {attr!r}{_renamed(module_name, attr)}") from None
     if not is_component_of(kind, cls):

@@ -82,7 +82,7 @@ class KappaExponentialFunction(PredefinedTimeFunction):
     g^-1(y) = -ln(1 - y^(1/(1 - rho2))) / ln a. At rho2 = 0 the gain phi(0+) = 1/ln a is
     finite, so the law is discontinuous at 0 (a sign term); rho2 > 0 makes it continuous.
 
-    Args:
+    Attributes:
       a: the base a > 1 of kappa.
       rho2: the exponent rho2, 0 <= rho2 < 1.
     """
@@ -114,7 +114,7 @@ class KappaRationalFunction(PredefinedTimeFunction):
     g^-1(y) = a k / (1 - k) with k = y^(1/(1 - rho2)). The gain phi grows like r^2 / a far out;
     at rho2 = 0, phi(0+) = a is finite (a discontinuous law).
 
-    Args:
+    Attributes:
       a: the scale a > 0 of kappa, in the error's unit.
       rho2: the exponent rho2, 0 <= rho2 < 1.
     """
@@ -146,7 +146,7 @@ class ExponentialFunction(PredefinedTimeFunction):
     law). The paper's h (10) is this class at p = 2m with r rescaled
     (examples/predefined_time/sanchez_torres.py writes the same class as a user's own).
 
-    Args:
+    Attributes:
       p: the exponent p, 0 < p <= 1.
     """
 
@@ -382,7 +382,7 @@ class FixedTimeSupFunction(PredefinedTimeFunction):
     M. Defoort, "Enhancing the settling time estimation of a class of fixed-time stable systems",
     Int. J. Robust Nonlinear Control 29(12), 2019 (arXiv 1809.07012).
 
-    Args:
+    Attributes:
       alpha: alpha > 0.
       beta: beta > 0.
       p: the exponent near 0, 0 < p < 1.
@@ -423,7 +423,7 @@ class FixedTimeFunction(FixedTimeSupFunction):
     Reference: A. Polyakov, "Nonlinear feedback design for fixed-time stabilization of linear
     control systems", IEEE TAC 57(8), 2012.
 
-    Args: those of :class:`FixedTimeSupFunction` (alpha, beta > 0; 0 < p < 1 < q).
+    Attributes: those of :class:`FixedTimeSupFunction` (alpha, beta > 0; 0 < p < 1 < q).
     """
 
     strongly_predefined: ClassVar[bool] = False
@@ -463,7 +463,7 @@ class FiniteTimeFunction(PredefinedTimeFunction):
     Reference: S. P. Bhat, D. S. Bernstein, "Finite-time stability of continuous autonomous
     systems", SIAM J. Control Optim. 38(3), 2000 (the settling-time function of sig^alpha).
 
-    Args:
+    Attributes:
       alpha: the exponent, 0 <= alpha < 1 (0: the sign law).
       a: the error, in the error's unit, from which the law settles at exactly T.
     """
@@ -536,7 +536,7 @@ class PrescribedTimeFunction(PredefinedTimeFunction):
     Reference: Y. Song, Y. Wang, J. Holloway, M. Krstic, "Time-varying feedback for regulation
     of normal-form nonlinear systems in prescribed finite time", Automatica 83, 2017.
 
-    Args:
+    Attributes:
       k: the exponent k > 0 of the decay ((T - t)/T)^k.
       mu_max: the cap of mu = T / (T - t), >= 1.
     """
