@@ -9,9 +9,12 @@ defaults the same way and are checked by :func:`check_table`. A bad value raises
 
 from __future__ import annotations
 
+import collections
 import copy
 import dataclasses
 import math
+import threading
+import weakref
 from dataclasses import dataclass
 from typing import Any
 
@@ -251,6 +254,83 @@ def check_array(path: str, value: Any, field: Field) -> None:
     """
     if field.kind not in ("float", "int", "vector", "rules"):
         return  # a choice, a flag or a text is a static option, checked where it is read
+    # A JAX array is immutable: one that passed against this field passes again (the door
+    # checks params made of the same leaves again and again, as fm.replace rebuilds them).
+    memo = isinstance(value, jax.Array) and not isinstance(value, Tracer)
+    if memo and _ARRAYS.get(value) in (field,):
+        return
+    _check_entries(path, value, field)
+    if memo:
+        _ARRAYS.put(value, field)
+
+
+class _WeakLRU:
+    """A bounded map from objects, by identity and held weakly (a new object given a freed
+    one's id is not mistaken for it), to a value; the least recently used goes first."""
+
+    def __init__(self, size: int):
+        self._items: collections.OrderedDict = collections.OrderedDict()
+        self._size = size
+        self._lock = threading.Lock()
+
+    def get(self, obj):
+        # No lock on the read path (the door's hot path): a dict read is atomic under the GIL,
+        # and an entry evicted by another thread meanwhile is only not moved.
+        item = self._items.get(id(obj))
+        if item is None or item[0]() is not obj:
+            return None
+        try:
+            self._items.move_to_end(id(obj))
+        except KeyError:
+            pass
+        return item[1]
+
+    def put(self, obj, value) -> None:
+        try:
+            ref = weakref.ref(obj)
+        except TypeError:  # no weak reference: not remembered
+            return
+        with self._lock:
+            self._items[id(obj)] = (ref, value)
+            self._items.move_to_end(id(obj))
+            while len(self._items) > self._size:
+                self._items.popitem(last=False)
+
+
+_ARRAYS = _WeakLRU(8192)
+"""The JAX arrays that passed, each with the field it passed against."""
+
+
+def mark_passed(array, field: Field) -> None:
+    """Remember a JAX array as passed against ``field``: the value it was cast from was
+    checked (:func:`fmomr_jax.replace` checks the value as given, then casts it to the leaf's
+    dtype), so the component made of it does not check it again."""
+    if isinstance(array, jax.Array) and not isinstance(array, Tracer):
+        _ARRAYS.put(array, field)
+
+
+class Passed:
+    """Immutable objects (components, the robot's, limits' and start's values) whose concrete
+    values passed their check, by identity and held weakly, so that the check at a loop's door
+    skips an object checked where it was made. Bounded: the least recently used goes first."""
+
+    def __init__(self, size: int = 4096):
+        self._seen = _WeakLRU(size)
+
+    def __contains__(self, obj) -> bool:
+        return self._seen.get(obj) is True
+
+    def add(self, obj) -> None:
+        """Remember ``obj`` (an object without weak references is not remembered)."""
+        self._seen.put(obj, True)
+
+
+PASSED = Passed()
+"""The objects whose every value was concrete and passed (:func:`fmomr_jax.model.components.check_values`,
+the robot's types when made, :func:`fmomr_jax.validation.check_params`)."""
+
+
+def _check_entries(path: str, value: Any, field: Field) -> None:
     try:
         a = np.asarray(value)
     except Exception:  # noqa: BLE001 - an object that is not an array is the loop's to refuse

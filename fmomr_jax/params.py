@@ -15,6 +15,7 @@ each field declares; the config reads its ``[settings]``, ``[robot]``, ``[limits
 from __future__ import annotations
 
 import dataclasses
+import functools
 import numbers
 from dataclasses import dataclass
 from typing import Any, Callable, dataclass_transform
@@ -24,7 +25,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .errors import ConfigError
-from .fields import FIELD_KEY, Field, check_array, check_value, is_concrete
+from .fields import FIELD_KEY, PASSED, Field, check_array, check_value, is_concrete, mark_passed
 from .registry import KINDS
 
 
@@ -53,10 +54,7 @@ def _pytree(section: str):
 
         def __init__(self, *args, **kwargs):
             init(self, *args, **kwargs)
-            for name, field in schema.items():
-                value = getattr(self, name)
-                if is_concrete(value):
-                    check_array(f"{section}.{name}", value, field)
+            check_section(self, section, schema)
 
         __init__.__doc__ = init.__doc__
         cls.__init__ = __init__  # type: ignore[misc]
@@ -75,13 +73,42 @@ def _pytree(section: str):
     return wrap
 
 
+def check_section(part, section: str, schema: dict[str, Field]) -> bool:
+    """Check the concrete values of ``part`` (a :class:`RobotParams`, ...) against ``schema``,
+    named ``section.KEY``; remembered once every value was concrete and passed.
+
+    Returns:
+      Whether every value was concrete.
+
+    Raises:
+      ConfigError: the config's line for the first value out of range.
+    """
+    if part in PASSED:
+        return True
+    concrete = True
+    for name, field in schema.items():
+        value = getattr(part, name)
+        if is_concrete(value):
+            check_array(f"{section}.{name}", value, field)
+        else:
+            concrete = False
+    if concrete:
+        PASSED.add(part)
+    return concrete
+
+
 class _Section:
     """Base of the robot's, the limits' and the start's types: the schema of their fields."""
 
     @classmethod
     def schema(cls) -> dict[str, Field]:
         """The :class:`~fmomr_jax.fields.Field` of each field, by name (the config's section)."""
-        return schema_of(cls)
+        return dict(_section_fields(cls))  # type: ignore[arg-type]
+
+
+@functools.lru_cache(maxsize=None)
+def _section_fields(cls) -> dict[str, Field]:
+    return schema_of(cls)
 
 
 def _pos(**kw) -> Field:
@@ -385,11 +412,15 @@ def replace(params: Params, **sections) -> Params:
         if key:
             # The value as given, before the cast below (2**31 as an int32 leaf would overflow).
             schema = sub.value_schema() if hasattr(sub, "value_schema") else getattr(type(sub), "schema", dict)()
-            if key in schema and is_concrete(value):
+            checked = key in schema and is_concrete(value)
+            if checked:
                 check_array(config_path(out, f"{section}.{key}"), value, schema[key])
             # Keep the leaf's dtype (a weakly typed Python float would change the signature).
             old = getattr(sub, key)
-            sub = dataclasses.replace(sub, **{key: jnp.asarray(value, dtype=jnp.asarray(old).dtype)})
+            new = jnp.asarray(value, dtype=jnp.asarray(old).dtype)
+            if checked and (new.dtype == jnp.float64 or jnp.issubdtype(new.dtype, jnp.integer)):
+                mark_passed(new, schema[key])  # an exact cast of the value checked (float32 may round)
+            sub = dataclasses.replace(sub, **{key: new})
         else:
             sub = value
         out = dataclasses.replace(out, **{section: sub})

@@ -244,20 +244,30 @@ def test_tracers_pass_through_grad_and_jit_vmap_without_recompiling():
 
 
 def test_the_door_checks_a_params_object_once(monkeypatch):
-    from fmomr_jax import validation
+    from fmomr_jax import fields, validation
 
-    calls = []
-    real = validation._check
+    calls, entries = [], []
+    real, real_entries = validation._check, fields._check_entries
     monkeypatch.setattr(validation, "_check", lambda p, s: calls.append(1) or real(p, s))
-    params = fm.replace(NOMINAL.params, **{"outer.T_x": 0.9})
+    monkeypatch.setattr(fields, "_check_entries", lambda *a: entries.append(a[0]) or real_entries(*a))
+    base = fm.load_config("nominal").params  # made by the constructors: every part checked
+    entries.clear()
+    params = fm.replace(base, **{"outer.T_x": 0.9})
+    assert entries == ["outer.T_x"]  # fm.replace checked the new value, and only it
     validation.check_params(params, NOMINAL.settings)
     validation.check_params(params, NOMINAL.settings)
-    assert len(calls) == 1
-    validation.check_params(params, NOMINAL.settings.replace(dt=2e-3))  # another dt: checked again
+    assert len(calls) == 1 and entries == ["outer.T_x"]  # every part was checked where it was made
+    validation.check_params(params, NOMINAL.settings.replace(dt=2e-3))  # another dt: the pair again
     assert len(calls) == 2
-    rebuilt = jax.tree_util.tree_map(lambda x: x, params)  # same leaves, another object: by leaves
+    # Rebuilt without the constructors (tree_map): new objects of the same arrays, each array
+    # already passed against its field.
+    rebuilt = jax.tree_util.tree_map(lambda x: x, params)
     validation.check_params(rebuilt, NOMINAL.settings)
-    assert len(calls) == 2
+    assert len(calls) == 3 and entries == ["outer.T_x"]
+    # A new array in a rebuilt tree is checked, and a bad one refused.
+    negated = jax.tree_util.tree_map(lambda x: -x if x is params.outer.T_y else x, params)
+    with pytest.raises(ConfigError, match=r"^outer\.T_y = -0\.5 is out of range"):
+        validation.check_params(negated, NOMINAL.settings)
 
 
 # ---------------------------------------------------------------------------------------------

@@ -36,6 +36,7 @@ The kinds a user can replace (:data:`~fmomr_jax.registry.KINDS`), each a base cl
 from __future__ import annotations
 
 import dataclasses
+import functools
 import inspect
 import math
 from typing import Any, ClassVar, NamedTuple, dataclass_transform
@@ -45,7 +46,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..errors import ConfigError, did_you_mean
-from ..fields import Field, check_array, is_concrete
+from ..fields import PASSED, Field, check_array, is_concrete
 
 _FIELD = "fmomr_field"
 _STATIC = "fmomr_static"
@@ -156,7 +157,7 @@ def section_name(cls) -> str:
     return getattr(cls, "config_section", "") or cls.kind
 
 
-def check_values(part) -> None:
+def check_values(part) -> bool:
     """Check a component's concrete parameter values against their :func:`param` declarations,
     entry by entry (a batch too), then its own cross-field check (:meth:`Component.validate`).
     Tracers (inside a user's ``jit``, ``grad`` or ``vmap``) are not checked: their values are
@@ -167,17 +168,30 @@ def check_values(part) -> None:
       ConfigError: the line the config gives for that value (``predefined_time.m_y = 0.7 is out
         of range: allowed 0.0 < m_y < 0.5``).
     """
+    if part in PASSED:  # checked when it was made, and nothing in it can change
+        return True
     cls = type(part)
     section = section_name(cls)
-    declared = {f.name for f in dataclasses.fields(cls) if _FIELD in f.metadata}
+    declared = _declared(cls)  # type: ignore[arg-type]
+    concrete = True
     for name, field in part.value_schema().items():  # as the config's section has them
         value = getattr(part, name)
         if not is_concrete(value):
+            concrete = False
             continue
         if name not in declared and np.asarray(value).dtype.kind not in "biuf":
             continue  # an undeclared field holding something else: the user's own business
         check_array(f"{section}.{name}", value, field)
     part.validate()
+    if concrete:
+        PASSED.add(part)
+    return concrete
+
+
+@functools.lru_cache(maxsize=None)
+def _declared(cls) -> frozenset:
+    """The names of a component class's fields declared with :func:`param`."""
+    return frozenset(f.name for f in dataclasses.fields(cls) if _FIELD in f.metadata)
 
 
 class Component:
@@ -188,8 +202,7 @@ class Component:
     @classmethod
     def schema(cls) -> dict[str, Field]:
         """The config field of each traced parameter (a plain field: any finite number)."""
-        return {f.name: f.metadata.get(_FIELD, Field("float")) for f in dataclasses.fields(cls)  # type: ignore[arg-type]
-                if _STATIC not in f.metadata}
+        return dict(_schema(cls))  # type: ignore[arg-type]
 
     @classmethod
     def defaults(cls) -> dict[str, Any]:
@@ -265,6 +278,13 @@ class Component:
         return cls(**{name: value(name, field) for name, field in cls.schema().items()})
 
 
+@functools.lru_cache(maxsize=None)
+def _schema(cls) -> dict[str, Field]:
+    """A component class's fields, made once per class (a class's fields never change)."""
+    return {f.name: f.metadata.get(_FIELD, Field("float")) for f in dataclasses.fields(cls)
+            if _STATIC not in f.metadata}
+
+
 def static_fields(cls) -> tuple[str, ...]:
     """The names of a component's :func:`static` options."""
     return tuple(f.name for f in dataclasses.fields(cls) if _STATIC in f.metadata)
@@ -274,6 +294,11 @@ def section_schema(kind: str, cls) -> dict[str, Field]:
     """The config section of a component of ``kind``: its fields. A predefined-time function
     serves the four loops, so each of its parameters is a vector over (x, y, theta, w), unless
     the class names a field per loop itself (``vector_fields = False``)."""
+    return dict(_section_schema(kind, cls))
+
+
+@functools.lru_cache(maxsize=None)
+def _section_schema(kind: str, cls) -> dict[str, Field]:
     fields = cls.schema()
     if kind == "predefined_time" and getattr(cls, "vector_fields", True):
         fields = {k: dataclasses.replace(f, kind="vector", size=4, doc=(f.doc + "; over x, y, theta, w").lstrip("; "))
