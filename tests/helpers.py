@@ -108,3 +108,18 @@ def assert_tables_identical(a, b):
             assert np.array_equal(x.view(np.uint64), y.view(np.uint64)), name
         else:
             assert np.array_equal(x, y), name
+
+
+def unchecked_replace(params, **paths):
+    """``params`` with the leaves at ``paths`` (``"initial.pose"``) set without any check, as a
+    pytree made by ``tree_map`` is: how a test puts a NaN start into a batch, to exercise the
+    loop's per-run failure path. The door of ``fm.simulate_batch`` refuses such a concrete
+    value; run it traced (``jax.jit``), as a user's jit would, or below the door."""
+    import jax.numpy as jnp
+
+    from fmomr_jax.params import leaf_path
+
+    missing = set(paths) - {leaf_path(p) for p, _ in jax.tree_util.tree_leaves_with_path(params)}
+    assert not missing, missing
+    return jax.tree_util.tree_map_with_path(
+        lambda p, leaf: jnp.asarray(paths[leaf_path(p)]) if leaf_path(p) in paths else leaf, params)

@@ -2,7 +2,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from helpers import spy_for_batch, tree_allclose
+from helpers import spy_for_batch, tree_allclose, unchecked_replace
 
 import fmomr_jax as fm
 from fmomr_jax.engine.metrics import STATUS_OK
@@ -223,8 +223,9 @@ def test_batch_results_convert_to_a_dataframe_and_plot_themselves():
     cfg = fm.load_config("nominal", sets=["settings.t_final=0.1"])
     T_y = jnp.array([0.3, 0.5, 0.8])
     poses = jnp.array([[0.0, 0.0, 0.0], [0.1, 0.2, 0.0], [np.nan, 0.5, 0.3]])
-    p = fm.replace(cfg.params, **{"outer.T_y": T_y, "initial.pose": poses})
-    result = fm.simulate_batch(p, cfg.settings)
+    # The NaN start set past the checks and run traced (a concrete NaN is refused at the door).
+    p = unchecked_replace(fm.replace(cfg.params, **{"outer.T_y": T_y}), **{"initial.pose": poses})
+    result = jax.jit(fm.simulate_batch, static_argnums=1)(p, cfg.settings)
     df = result.to_dataframe(p)
     assert len(df) == 3 and list(df["run"]) == [0, 1, 2]
     np.testing.assert_array_equal(df["outer.T_y"], np.asarray(T_y))

@@ -9,7 +9,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from helpers import tree_allclose
+from helpers import tree_allclose, unchecked_replace
 
 import fmomr_jax as fm
 from fmomr_jax.engine import devices
@@ -27,7 +27,8 @@ def _batch(n, t_final=0.05, torque_limit=2000.0):
     poses = np.column_stack([rng.uniform(-1, 1, n), rng.uniform(0, 2, n), rng.uniform(-0.5, 0.5, n)])
     poses[-1] = np.nan  # a failed run, last: the padding copies it
     T_y = np.linspace(0.3, 0.9, n)
-    return cfg, fm.replace(cfg.params, **{"initial.pose": jnp.asarray(poses), "outer.T_y": jnp.asarray(T_y)})
+    # Set past the checks (the door refuses a concrete NaN): the loop's per-run failure path.
+    return cfg, unchecked_replace(fm.replace(cfg.params, **{"outer.T_y": jnp.asarray(T_y)}), **{"initial.pose": poses})
 
 
 @pytest.mark.skipif(USER_CHOSE or jax.default_backend() != "cpu", reason="the device count was chosen by the user")
@@ -49,8 +50,8 @@ def test_a_split_batch_equals_one_device(n):
     assert status[-1] == STATUS_NONFINITE and np.all(status[:-1] == STATUS_OK)
     if n % len(jax.local_devices()) == 0:  # laid out over every device, not gathered onto one
         assert split.metrics["iae"].sharding.device_set == set(jax.local_devices())
-    # simulate_batch is the split path
-    assert tree_allclose(fm.simulate_batch(params, cfg.settings), split, rtol=0, atol=0)
+    # simulate_batch is the split path (traced here, as in a user's jit: the NaN passes its door)
+    assert tree_allclose(jax.jit(fm.simulate_batch, static_argnums=1)(params, cfg.settings), split, rtol=0, atol=0)
 
 
 @needs_two

@@ -10,7 +10,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..config import Config
-from ..engine.metrics import AXES, STATUS_NAMES
+from ..engine.metrics import AXES, STATUS_NAMES, STATUS_NONFINITE
 from ..params import Params, Settings, replace
 
 
@@ -112,6 +112,8 @@ def verification_metrics(cfg: Config, values: dict, batch: dict | None, executor
     rows are put back in batch order. A run is then a lane of a batch of another width, so a
     metric can differ from the local one in its last bit (docs/sweeps.md, Determinism).
     """
+    if not all(np.all(np.isfinite(np.asarray(v, np.float64))) for v in values.values()):
+        return broken_metrics(run_count(batch))
     if executor is None or executor.name == "local" or not batch:
         base = cfg.params if params is None else params
         return hard_metrics(with_values(base, values), cfg.settings, batch)
@@ -125,6 +127,20 @@ def verification_metrics(cfg: Config, values: dict, batch: dict | None, executor
     results = {piece[0]: metrics for piece, metrics in executor.map_unordered(task, pieces, label="tune_verify")}
     ordered = [results[i] for i in range(len(pieces))]
     return {k: np.concatenate([r[k] for r in ordered]) for k in ordered[0]}
+
+
+def broken_metrics(runs: int) -> dict:
+    """The metrics of ``runs`` runs with gains that are not numbers (a tuning path whose loss or
+    gradient turned non-finite): every run non-finite, none within its bound, as the loop flags
+    such runs. Not simulated: a concrete NaN gain is refused at the loop's door
+    (:func:`fmomr_jax.check_params`), and a verification is of the values a path holds.
+
+    Returns:
+      ``{metric: ndarray}`` with what :func:`summarize` and :func:`within_all_axes` read.
+    """
+    return {"within_bound": np.zeros((runs, len(AXES)), bool), "settling_time": np.full((runs, len(AXES)), np.nan),
+            "status": np.full(runs, STATUS_NONFINITE), "peak_torque": np.zeros(runs),
+            "bound": np.full((runs, len(AXES)), np.nan), "iae": np.zeros((runs, len(AXES)))}
 
 
 def within_all_axes(metrics: dict) -> np.ndarray:
