@@ -264,7 +264,7 @@ def check_array(path: str, value: Any, field: Field) -> None:
         _ARRAYS.put(value, field)
 
 
-class _WeakLRU:
+class WeakLRU:
     """A bounded map from objects, by identity and held weakly (a new object given a freed
     one's id is not mistaken for it), to a value; the least recently used goes first."""
 
@@ -297,7 +297,7 @@ class _WeakLRU:
                 self._items.popitem(last=False)
 
 
-_ARRAYS = _WeakLRU(8192)
+_ARRAYS = WeakLRU(8192)
 """The JAX arrays that passed, each with the field it passed against."""
 
 
@@ -315,7 +315,7 @@ class Passed:
     skips an object checked where it was made. Bounded: the least recently used goes first."""
 
     def __init__(self, size: int = 4096):
-        self._seen = _WeakLRU(size)
+        self._seen = WeakLRU(size)
 
     def __contains__(self, obj) -> bool:
         return self._seen.get(obj) is True
@@ -328,6 +328,57 @@ class Passed:
 PASSED = Passed()
 """The objects whose every value was concrete and passed (:func:`fmomr_jax.model.components.check_values`,
 the robot's types when made, :func:`fmomr_jax.validation.check_params`)."""
+
+
+def check_fields(part, section: str, schema: dict[str, Field], declared=None, validate=None) -> bool:
+    """Check the concrete values of an immutable object's fields (a component, the robot's
+    constants) against ``schema``, named ``section.KEY``, then ``validate()``; remembered in
+    :data:`PASSED` once every value was concrete and passed, and skipped after that.
+
+    Args:
+      part: the object.
+      section: the config section its fields are named in (``"outer"``, ``"robot"``).
+      schema: name -> :class:`Field` of the fields to check.
+      declared: the names declared with a range; another field holding something that is not a
+        number is left alone (None: every field is declared).
+      validate: a cross-field check to run after the fields' own (None: none).
+
+    Returns:
+      Whether every value was concrete (inside a user's jit some are tracers, not checked).
+
+    Raises:
+      ConfigError: the config's line for the first value out of range.
+    """
+    if part in PASSED:  # checked when it was made, and nothing in it can change
+        return True
+    concrete = True
+    for name, field in schema.items():
+        value = getattr(part, name)
+        if not is_concrete(value):
+            concrete = False
+            continue
+        if declared is not None and name not in declared and np.asarray(value).dtype.kind not in "biuf":
+            continue  # an undeclared field holding something else: the user's own business
+        check_array(f"{section}.{name}", value, field)
+    if validate is not None:
+        validate()
+    if concrete:
+        PASSED.add(part)
+    return concrete
+
+
+def check_known(section: str, changes, names) -> None:
+    """Refuse a change of a field an object does not have: ``settings.satur is not a known
+    key: allowed [...] (did you mean 'saturation'?)``.
+
+    Raises:
+      ConfigError: the first unknown name, with the nearest known one.
+    """
+    names = list(names)
+    unknown = [k for k in changes if k not in names]
+    if unknown:
+        raise ConfigError(f"{section}.{unknown[0]} is not a known key: allowed {sorted(names)}"
+                          f"{did_you_mean(unknown[0], names)}")
 
 
 def _check_entries(path: str, value: Any, field: Field) -> None:

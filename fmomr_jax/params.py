@@ -25,7 +25,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .errors import ConfigError
-from .fields import FIELD_KEY, PASSED, Field, check_array, check_value, is_concrete, mark_passed
+from .fields import FIELD_KEY, Field, check_array, check_fields, check_known, check_value, is_concrete, mark_passed
 from .registry import KINDS
 
 
@@ -54,10 +54,11 @@ def _pytree(section: str):
 
         def __init__(self, *args, **kwargs):
             init(self, *args, **kwargs)
-            check_section(self, section, schema)
+            check_fields(self, section, schema)
 
-        __init__.__doc__ = init.__doc__
-        cls.__init__ = __init__  # type: ignore[misc]
+        if schema:  # Params itself declares no field of its own: its parts check themselves
+            __init__.__doc__ = init.__doc__
+            cls.__init__ = __init__  # type: ignore[misc]
 
         def unflatten(_, children):
             obj = object.__new__(cls)
@@ -71,30 +72,6 @@ def _pytree(section: str):
         return cls
 
     return wrap
-
-
-def check_section(part, section: str, schema: dict[str, Field]) -> bool:
-    """Check the concrete values of ``part`` (a :class:`RobotParams`, ...) against ``schema``,
-    named ``section.KEY``; remembered once every value was concrete and passed.
-
-    Returns:
-      Whether every value was concrete.
-
-    Raises:
-      ConfigError: the config's line for the first value out of range.
-    """
-    if part in PASSED:
-        return True
-    concrete = True
-    for name, field in schema.items():
-        value = getattr(part, name)
-        if is_concrete(value):
-            check_array(f"{section}.{name}", value, field)
-        else:
-            concrete = False
-    if concrete:
-        PASSED.add(part)
-    return concrete
 
 
 class _Section:
@@ -294,7 +271,7 @@ class Settings:
                             f"a named reference is a component of the params (load_config(sets=["
                             f"'components.reference={self.reference}']))")
         values = {}
-        for name, field in schema_of(Settings).items():
+        for name, field in _section_fields(Settings).items():
             value = getattr(self, name)
             if isinstance(value, np.generic):  # a NumPy scalar is the number it holds
                 value = value.item()
@@ -307,7 +284,7 @@ class Settings:
     @classmethod
     def schema(cls) -> dict[str, Field]:
         """The :class:`~fmomr_jax.fields.Field` of each field (the config's ``[settings]``)."""
-        return schema_of(cls)
+        return dict(_section_fields(cls))  # type: ignore[arg-type]
 
     @property
     def n_steps(self) -> int:
@@ -327,13 +304,7 @@ class Settings:
           ConfigError: a value out of its range or choices (one line, as the config's), or a
             field :class:`Settings` does not have (with the nearest one).
         """
-        unknown = [k for k in changes if k not in {f.name for f in dataclasses.fields(self)}]
-        if unknown:
-            from .errors import did_you_mean
-
-            names = [f.name for f in dataclasses.fields(self)]
-            raise ConfigError(f"settings.{unknown[0]} is not a known key: allowed {sorted(names)}"
-                              f"{did_you_mean(unknown[0], names)}")
+        check_known("settings", changes, (f.name for f in dataclasses.fields(self)))
         return dataclasses.replace(self, **changes)
 
 

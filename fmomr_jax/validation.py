@@ -18,23 +18,17 @@ one lookup.
 
 from __future__ import annotations
 
-import collections
-import threading
-import weakref
-
 from .errors import ConfigError
-from .fields import check_above_dt
+from .fields import WeakLRU, check_above_dt, check_fields
 from .model.components import check_values, section_name, section_schema
-from .params import InitialParams, LimitParams, Params, RobotParams, Settings, check_section
+from .params import InitialParams, LimitParams, Params, RobotParams, Settings
 from .registry import KINDS
 
 _SECTIONS = (("robot", RobotParams), ("limits", LimitParams), ("initial", InitialParams))
 
-# The params objects that passed at a sample time, by id (frozen dataclasses of immutable
-# arrays): the first look, before anything is walked.
-_SEEN: collections.OrderedDict = collections.OrderedDict()
-_SEEN_SIZE = 64
-_SEEN_LOCK = threading.Lock()
+# The params objects that passed, each with the sample time it passed at (frozen dataclasses
+# of immutable arrays): the first look, before anything is walked.
+_SEEN = WeakLRU(64)
 
 
 def check_params(params: Params, settings: Settings) -> None:
@@ -55,20 +49,16 @@ def check_params(params: Params, settings: Settings) -> None:
                         f"(load_config(...).settings, or Settings(...))")
     if not isinstance(params, Params):
         raise TypeError(f"params = {type(params).__name__}: allowed a fmomr_jax.Params (load_config(...).params)")
-    seen = _SEEN.get(id(params))
-    if seen is not None and seen[0]() is params and seen[1] == settings.dt:
+    if _SEEN.get(params) == settings.dt:
         return  # this very params object passed at this sample time
     if _check(params, settings):
-        with _SEEN_LOCK:
-            _SEEN[id(params)] = (weakref.ref(params), settings.dt)
-            while len(_SEEN) > _SEEN_SIZE:
-                _SEEN.popitem(last=False)
+        _SEEN.put(params, settings.dt)
 
 
 def _check(params: Params, settings: Settings) -> bool:
     """Check every part of ``params`` not checked already (a part made by its constructor was);
     return whether every value was concrete (inside a user's ``jit`` some are tracers)."""
-    concrete = all([check_section(getattr(params, section), section, cls.schema()) for section, cls in _SECTIONS])
+    concrete = all([check_fields(getattr(params, section), section, cls.schema()) for section, cls in _SECTIONS])
     times = {}
     for kind in KINDS:
         part = getattr(params, kind)

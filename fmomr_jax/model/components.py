@@ -43,10 +43,8 @@ from typing import Any, ClassVar, NamedTuple, dataclass_transform
 
 import jax
 import jax.numpy as jnp
-import numpy as np
 
-from ..errors import ConfigError, did_you_mean
-from ..fields import PASSED, Field, check_array, is_concrete
+from ..fields import Field, check_fields, check_known
 
 _FIELD = "fmomr_field"
 _STATIC = "fmomr_static"
@@ -168,24 +166,8 @@ def check_values(part) -> bool:
       ConfigError: the line the config gives for that value (``predefined_time.m_y = 0.7 is out
         of range: allowed 0.0 < m_y < 0.5``).
     """
-    if part in PASSED:  # checked when it was made, and nothing in it can change
-        return True
     cls = type(part)
-    section = section_name(cls)
-    declared = _declared(cls)  # type: ignore[arg-type]
-    concrete = True
-    for name, field in part.value_schema().items():  # as the config's section has them
-        value = getattr(part, name)
-        if not is_concrete(value):
-            concrete = False
-            continue
-        if name not in declared and np.asarray(value).dtype.kind not in "biuf":
-            continue  # an undeclared field holding something else: the user's own business
-        check_array(f"{section}.{name}", value, field)
-    part.validate()
-    if concrete:
-        PASSED.add(part)
-    return concrete
+    return check_fields(part, section_name(cls), part.value_schema(), _declared(cls), part.validate)  # type: ignore[arg-type]
 
 
 @functools.lru_cache(maxsize=None)
@@ -238,11 +220,7 @@ class Component:
           ConfigError: a value out of its range (the config's line for it), or a field the
             class does not have (with the nearest one).
         """
-        names = [f.name for f in dataclasses.fields(self)]  # type: ignore[arg-type]
-        unknown = [k for k in changes if k not in names]
-        if unknown:
-            raise ConfigError(f"{section_name(type(self))}.{unknown[0]} is not a known key: allowed {sorted(names)}"
-                              f"{did_you_mean(unknown[0], names)}")
+        check_known(section_name(type(self)), changes, (f.name for f in dataclasses.fields(self)))  # type: ignore[arg-type]
         return dataclasses.replace(self, **changes)  # type: ignore[type-var]
 
     def validate(self) -> None:
